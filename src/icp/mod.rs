@@ -1,0 +1,22 @@
+//! Point-to-plane ICP: Gauss-Newton on SE(3) over a k-d tree of the target (DESIGN §4).
+//!
+//! One stage per file: [`config`] (every default), [`kernel`] (robust weights), [`target`]
+//! (normals + tree, built once), [`correspondences`] (nearest neighbours, cached across
+//! iterations), [`linearize`] (correspondences → normal equations),
+//! [`registration`] (the iteration and the Censi-style covariance), [`prepare`] (voxel/normals).
+
+pub mod config;
+pub mod correspondences;
+pub mod error;
+pub mod kernel;
+pub mod linearize;
+pub mod prepare;
+pub mod registration;
+pub mod target;
+
+pub use config::IcpConfig;
+pub use error::IcpError;
+pub use kernel::RobustKernel;
+pub use prepare::{PrepareConfig, prepare_source, prepare_target};
+pub use registration::{HessianCovariance, IcpResult, hessian_covariance, register};
+pub use target::Target;
