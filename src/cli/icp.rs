@@ -110,8 +110,7 @@ pub fn run(args: IcpArgs) -> anyhow::Result<()> {
         })??;
 
     if args.json {
-        let out = report(&outcome, preprocess_ms, registration_ms, counts);
-        println!("{}", serde_json::to_string_pretty(&out)?);
+        print_json(&report(&outcome, preprocess_ms, registration_ms, counts));
     } else {
         print_text(&outcome, preprocess_ms, registration_ms, counts);
     }
@@ -130,26 +129,47 @@ fn rows6(m: &Matrix6<f64>) -> Vec<Vec<f64>> {
         .collect()
 }
 
-fn report(r: &IcpResult, pre: f64, reg: f64, (ns, nt): (usize, usize)) -> serde_json::Value {
-    json!({
-        "transform": rows4(&r.target_from_source.to_matrix()),
-        "converged": r.converged,
-        "iterations": r.iterations,
-        "inliers": r.inliers,
-        "inlier_ratio": r.inlier_ratio,
-        "rmse": r.rmse,
-        "hessian": rows6(&r.hessian),
-        "covariance": rows6(&r.covariance),
-        "covariance_frame": "source (right perturbation of target_from_source), [x y z roll pitch yaw], m and rad",
-        "degenerate": r.degenerate,
-        "condition": r.condition,
-        "weakest_direction": r.weakest_direction.as_slice(),
-        "residual_variance": r.residual_variance,
-        "source_points": ns,
-        "target_points": nt,
-        "preprocess_ms": pre,
-        "registration_ms": reg,
-    })
+/// One JSON object, a field a line (matrices as nested arrays on their line), fields in the
+/// order the README documents them.
+fn print_json(fields: &[(&str, serde_json::Value)]) {
+    println!("{{");
+    for (i, (key, value)) in fields.iter().enumerate() {
+        let comma = if i + 1 < fields.len() { "," } else { "" };
+        println!("  {}: {value}{comma}", serde_json::Value::from(*key));
+    }
+    println!("}}");
+}
+
+fn report(
+    r: &IcpResult,
+    pre: f64,
+    reg: f64,
+    (ns, nt): (usize, usize),
+) -> Vec<(&'static str, serde_json::Value)> {
+    vec![
+        ("transform", json!(rows4(&r.target_from_source.to_matrix()))),
+        ("converged", json!(r.converged)),
+        ("iterations", json!(r.iterations)),
+        ("inliers", json!(r.inliers)),
+        ("inlier_ratio", json!(r.inlier_ratio)),
+        ("rmse", json!(r.rmse)),
+        ("hessian", json!(rows6(&r.hessian))),
+        ("covariance", json!(rows6(&r.covariance))),
+        (
+            "covariance_frame",
+            json!(
+                "source frame, right perturbation of target_from_source; [x y z roll pitch yaw]; m, rad"
+            ),
+        ),
+        ("residual_variance", json!(r.residual_variance)),
+        ("degenerate", json!(r.degenerate)),
+        ("condition", json!(r.condition)),
+        ("weakest_direction", json!(r.weakest_direction.as_slice())),
+        ("source_points", json!(ns)),
+        ("target_points", json!(nt)),
+        ("preprocess_ms", json!(pre)),
+        ("registration_ms", json!(reg)),
+    ]
 }
 
 fn print_text(r: &IcpResult, pre: f64, reg: f64, (ns, nt): (usize, usize)) {

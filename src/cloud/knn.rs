@@ -76,3 +76,153 @@ impl PointIndex {
         }));
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use std::num::NonZeroUsize;
+
+    use nalgebra::Point3;
+    use rand::rngs::Xoshiro256PlusPlus;
+    use rand::{RngExt, SeedableRng};
+
+    use super::{Neighbour, PointIndex};
+
+    fn random_points(n: usize, half: f32, rng: &mut Xoshiro256PlusPlus) -> Vec<Point3<f32>> {
+        (0..n)
+            .map(|_| {
+                Point3::new(
+                    rng.random_range(-half..half),
+                    rng.random_range(-half..half),
+                    rng.random_range(-half..half),
+                )
+            })
+            .collect()
+    }
+
+    /// Every point as (squared distance in f64, index), closest first, ties by index.
+    fn brute_force(points: &[Point3<f32>], q: &Point3<f32>) -> Vec<(f64, usize)> {
+        let mut d: Vec<(f64, usize)> = points
+            .iter()
+            .enumerate()
+            .map(|(i, p)| ((p.cast::<f64>() - q.cast::<f64>()).norm_squared(), i))
+            .collect();
+        d.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        d
+    }
+
+    /// f32 distances agree with f64 ones to this relative tolerance.
+    fn same_distance(a: f64, b: f64) -> bool {
+        (a - b).abs() <= 1e-5 * b.max(1e-6)
+    }
+
+    /// Checks `got` (closest first) against the brute-force ranking: same distances, same
+    /// indices except among equal distances.
+    fn check(points: &[Point3<f32>], q: &Point3<f32>, got: &[Neighbour], want: &[(f64, usize)]) {
+        assert_eq!(got.len(), want.len());
+        for (k, (g, &(d, i))) in got.iter().zip(want).enumerate() {
+            let true_d = (points[g.index].cast::<f64>() - q.cast::<f64>()).norm_squared();
+            assert!(
+                same_distance(g.distance_squared as f64, true_d),
+                "reported distance {} of index {} is really {true_d}",
+                g.distance_squared,
+                g.index
+            );
+            assert!(
+                same_distance(true_d, d),
+                "rank {k} for {q:?}: got index {} at {true_d}, brute force {i} at {d}",
+                g.index
+            );
+            if g.index != i {
+                // Only acceptable for a tie.
+                assert!(
+                    want.iter()
+                        .any(|&(dd, ii)| ii == g.index && same_distance(dd, d)),
+                    "rank {k}: index {} instead of {i} without a tie",
+                    g.index
+                );
+            }
+        }
+        for w in got.windows(2) {
+            assert!(
+                w[0].distance_squared <= w[1].distance_squared,
+                "not sorted: {got:?}"
+            );
+        }
+        let mut idx: Vec<usize> = got.iter().map(|n| n.index).collect();
+        idx.sort_unstable();
+        idx.dedup();
+        assert_eq!(idx.len(), got.len(), "repeated index in {got:?}");
+    }
+
+    #[test]
+    fn nearest_matches_brute_force() {
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(11);
+        let points = random_points(2000, 10.0, &mut rng);
+        let index = PointIndex::build(&points).unwrap();
+        assert_eq!(index.len(), 2000);
+        assert!(!index.is_empty());
+        let mut queries = random_points(190, 12.0, &mut rng);
+        // Queries on indexed points: distance 0, the point itself.
+        queries.extend(points.iter().step_by(200).copied());
+        for q in &queries {
+            let got = index.nearest(&[q.x, q.y, q.z]);
+            let want = brute_force(&points, q);
+            check(&points, q, &[got], &want[..1]);
+        }
+        for (k, p) in points.iter().enumerate().step_by(200) {
+            let got = index.nearest(&[p.x, p.y, p.z]);
+            assert_eq!(got.index, k);
+            assert_eq!(got.distance_squared, 0.0);
+        }
+    }
+
+    #[test]
+    fn nearest_k_matches_brute_force() {
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(12);
+        let points = random_points(2000, 10.0, &mut rng);
+        let index = PointIndex::build(&points).unwrap();
+        let queries = random_points(200, 12.0, &mut rng);
+        let mut out = vec![
+            Neighbour {
+                index: 7,
+                distance_squared: -1.0
+            };
+            50
+        ];
+        for (n, q) in queries.iter().enumerate() {
+            let k = [1, 2, 5, 20, 33][n % 5];
+            index.nearest_k(&[q.x, q.y, q.z], NonZeroUsize::new(k).unwrap(), &mut out);
+            let want = brute_force(&points, q);
+            check(&points, q, &out, &want[..k]);
+            // The first of k agrees with nearest().
+            let one = index.nearest(&[q.x, q.y, q.z]);
+            assert_eq!(out[0].distance_squared, one.distance_squared);
+        }
+    }
+
+    #[test]
+    fn nearest_k_beyond_the_point_count_returns_all() {
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(13);
+        let points = random_points(7, 1.0, &mut rng);
+        let index = PointIndex::build(&points).unwrap();
+        let q = Point3::new(0.1f32, -0.2, 0.3);
+        let mut out = Vec::new();
+        index.nearest_k(&[q.x, q.y, q.z], NonZeroUsize::new(20).unwrap(), &mut out);
+        check(&points, &q, &out, &brute_force(&points, &q));
+    }
+
+    #[test]
+    fn single_point_and_empty_slices() {
+        assert!(PointIndex::build(&[]).is_none());
+        let one = [Point3::new(1.0f32, 2.0, 3.0)];
+        let index = PointIndex::build(&one).unwrap();
+        let n = index.nearest(&[1.0, 2.0, 5.0]);
+        assert_eq!(n.index, 0);
+        assert_eq!(n.distance_squared, 4.0);
+        let mut out = Vec::new();
+        index.nearest_k(&[0.0, 0.0, 0.0], NonZeroUsize::new(3).unwrap(), &mut out);
+        assert_eq!(out.len(), 1);
+        assert_eq!(out[0].index, 0);
+        assert_eq!(out[0].distance_squared, 14.0);
+    }
+}

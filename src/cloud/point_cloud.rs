@@ -128,8 +128,12 @@ impl PointCloud {
         }
     }
 
-    /// Appends `other`; an attribute survives only if both clouds have it.
+    /// Appends `other`; an attribute survives only if both clouds have it (appending an empty
+    /// cloud changes nothing; appending to an empty cloud adopts `other`'s attributes).
     pub fn extend(&mut self, other: &PointCloud) {
+        if other.points.is_empty() {
+            return;
+        }
         if self.points.is_empty() {
             *self = other.clone();
             return;
@@ -165,5 +169,183 @@ fn check_len(attribute: &'static str, got: usize, points: usize) -> Result<(), L
             got,
             points,
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use nalgebra::{Point3, Vector3};
+
+    use super::{LengthMismatch, Normal, PointCloud};
+    use crate::geometry::{Se3, Tangent};
+
+    fn points(n: usize) -> Vec<Point3<f32>> {
+        (0..n)
+            .map(|i| Point3::new(i as f32, 2.0 * i as f32 - 3.0, 0.5 - i as f32))
+            .collect()
+    }
+
+    fn normals(n: usize) -> Vec<Normal> {
+        (0..n)
+            .map(|i| {
+                let a = i as f32 * 0.7;
+                Normal {
+                    direction: Vector3::new(a.cos(), a.sin(), 0.3).normalize(),
+                    planar: i % 3 != 0,
+                }
+            })
+            .collect()
+    }
+
+    /// Five points with intensity 10·i and normals.
+    fn full() -> PointCloud {
+        PointCloud::new(points(5))
+            .with_intensities((0..5).map(|i| 10.0 * i as f32).collect())
+            .unwrap()
+            .with_normals(normals(5))
+            .unwrap()
+    }
+
+    #[test]
+    fn attribute_length_mismatch_names_the_attribute() {
+        assert_eq!(
+            PointCloud::new(points(3)).with_intensities(vec![1.0; 2]),
+            Err(LengthMismatch {
+                attribute: "intensities",
+                got: 2,
+                points: 3
+            })
+        );
+        let err = PointCloud::new(points(3))
+            .with_normals(normals(4))
+            .unwrap_err();
+        assert_eq!(
+            err,
+            LengthMismatch {
+                attribute: "normals",
+                got: 4,
+                points: 3
+            }
+        );
+        assert_eq!(err.to_string(), "normals has 4 values for 3 points");
+        assert!(PointCloud::default().with_intensities(vec![1.0]).is_err());
+        assert!(PointCloud::default().with_intensities(vec![]).is_ok());
+        let ok = PointCloud::new(points(3)).with_normals(normals(3)).unwrap();
+        assert_eq!(ok.normals().unwrap(), &normals(3)[..]);
+        assert!(ok.intensities().is_none());
+    }
+
+    #[test]
+    fn select_keeps_attributes_aligned_with_repeats() {
+        let cloud = full();
+        let idx = [4, 1, 1, 3];
+        let out = cloud.select(&idx);
+        assert_eq!(out.len(), 4);
+        for (k, &i) in idx.iter().enumerate() {
+            assert_eq!(out.points()[k], cloud.points()[i]);
+            assert_eq!(
+                out.intensities().unwrap()[k],
+                cloud.intensities().unwrap()[i]
+            );
+            assert_eq!(out.normals().unwrap()[k], cloud.normals().unwrap()[i]);
+        }
+        let none = cloud.select(&[]);
+        assert!(none.is_empty());
+        assert_eq!(none.intensities(), Some(&[][..]));
+        // Absent attributes stay absent.
+        let bare = PointCloud::new(points(5)).select(&[0, 2]);
+        assert!(bare.intensities().is_none() && bare.normals().is_none());
+    }
+
+    #[test]
+    fn filter_indices_keeps_attributes_aligned_in_order() {
+        let cloud = full();
+        let out = cloud.filter_indices(|i| i % 2 == 0);
+        assert_eq!(out, cloud.select(&[0, 2, 4]));
+        assert_eq!(out.intensities().unwrap(), &[0.0, 20.0, 40.0]);
+        // finite_only goes through the same path.
+        let mut pts = points(5);
+        pts[1].y = f32::NAN;
+        pts[3].z = f32::INFINITY;
+        let dirty = PointCloud::new(pts)
+            .with_intensities((0..5).map(|i| i as f32).collect())
+            .unwrap();
+        let clean = dirty.finite_only();
+        assert_eq!(clean.intensities().unwrap(), &[0.0, 2.0, 4.0]);
+        assert_eq!(clean.points()[1], points(5)[2]);
+    }
+
+    #[test]
+    fn transformed_moves_points_and_rotates_normals() {
+        let t = Se3::exp(&Tangent::new(1.5, -2.0, 0.25, 0.3, -0.7, 1.1));
+        let cloud = full();
+        let out = cloud.transformed(&t);
+        assert_eq!(out.len(), cloud.len());
+        assert_eq!(out.intensities(), cloud.intensities());
+        for i in 0..cloud.len() {
+            let want = t.transform_point(&cloud.points()[i].cast::<f64>());
+            assert!(
+                (out.points()[i].cast::<f64>() - want).norm() < 1e-5,
+                "point {i}: {:?} vs {want:?}",
+                out.points()[i]
+            );
+            let n = &cloud.normals().unwrap()[i];
+            let m = &out.normals().unwrap()[i];
+            let want = t.transform_vector(&n.direction.cast::<f64>());
+            assert!(
+                (m.direction.cast::<f64>() - want).norm() < 1e-6,
+                "normal {i}"
+            );
+            assert_eq!(m.planar, n.planar);
+        }
+        // The inverse brings everything back.
+        let back = out.transformed(&t.inverse());
+        for (a, b) in back.points().iter().zip(cloud.points()) {
+            assert!((a - b).norm() < 1e-5);
+        }
+    }
+
+    #[test]
+    fn extend_onto_empty_adopts_attributes() {
+        let mut empty = PointCloud::default();
+        empty.extend(&full());
+        assert_eq!(empty, full());
+        // Also when the empty cloud itself had (empty) attributes of another kind.
+        let mut empty_with = PointCloud::default().with_intensities(vec![]).unwrap();
+        let other = PointCloud::new(points(2)).with_normals(normals(2)).unwrap();
+        empty_with.extend(&other);
+        assert_eq!(empty_with, other);
+    }
+
+    #[test]
+    fn extend_keeps_only_shared_attributes() {
+        let mut a = full();
+        a.extend(&full().select(&[2, 0]));
+        assert_eq!(a.len(), 7);
+        assert_eq!(
+            a.intensities().unwrap(),
+            &[0.0, 10.0, 20.0, 30.0, 40.0, 20.0, 0.0]
+        );
+        assert_eq!(a.normals().unwrap().len(), 7);
+        assert_eq!(a.normals().unwrap()[5], full().normals().unwrap()[2]);
+        assert_eq!(a.points()[6], points(5)[0]);
+
+        // Onto a cloud without intensities: the other's intensities are dropped.
+        let mut bare = PointCloud::new(points(2)).with_normals(normals(2)).unwrap();
+        bare.extend(&full());
+        assert_eq!(bare.len(), 7);
+        assert!(bare.intensities().is_none());
+        assert_eq!(bare.normals().unwrap().len(), 7);
+
+        // From a cloud without normals: ours are dropped.
+        let mut with = full();
+        with.extend(
+            &PointCloud::new(points(1))
+                .with_intensities(vec![99.0])
+                .unwrap(),
+        );
+        assert!(with.normals().is_none());
+        assert_eq!(with.intensities().unwrap().len(), 6);
+        assert_eq!(with.intensities().unwrap()[5], 99.0);
     }
 }

@@ -78,3 +78,122 @@ impl FromStr for RobustKernel {
         Ok(kernel)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use proptest::prelude::*;
+
+    use super::RobustKernel;
+
+    #[test]
+    fn none_weighs_everything_one() {
+        for r in [0.0, 1e-9, -0.5, 3.0, 1e6] {
+            assert_eq!(RobustKernel::None.weight(r), 1.0);
+        }
+    }
+
+    #[test]
+    fn huber_is_one_inside_and_delta_over_r_outside() {
+        let k = RobustKernel::Huber { delta: 0.1 };
+        for r in [0.0, 0.05, -0.05, 0.1, -0.1] {
+            assert_eq!(k.weight(r), 1.0, "r = {r}");
+        }
+        for r in [0.2, -0.2, 0.5, -4.0, 1e3] {
+            let want = 0.1 / f64::abs(r);
+            assert!((k.weight(r) - want).abs() < 1e-15, "r = {r}");
+        }
+        assert!((k.weight(0.4) - 0.25).abs() < 1e-15);
+        // Continuous at |r| = δ.
+        assert!((k.weight(0.1 + 1e-12) - 1.0).abs() < 1e-10);
+    }
+
+    #[test]
+    fn cauchy_follows_its_formula() {
+        let k = RobustKernel::Cauchy { c: 0.2 };
+        assert_eq!(k.weight(0.0), 1.0);
+        assert!((k.weight(0.2) - 0.5).abs() < 1e-15);
+        assert!((k.weight(-0.2) - 0.5).abs() < 1e-15);
+        assert!((k.weight(0.4) - 0.2).abs() < 1e-15);
+        for r in [0.01, -0.07, 0.3, 2.0, -10.0] {
+            let want = 1.0 / (1.0 + (r / 0.2) * (r / 0.2));
+            assert!((k.weight(r) - want).abs() < 1e-15, "r = {r}");
+        }
+        // Monotone decreasing in |r|.
+        assert!(k.weight(0.1) > k.weight(0.3) && k.weight(0.3) > k.weight(3.0));
+    }
+
+    #[test]
+    fn parses_the_documented_forms() {
+        assert_eq!("none".parse(), Ok(RobustKernel::None));
+        assert_eq!("huber:0.1".parse(), Ok(RobustKernel::Huber { delta: 0.1 }));
+        assert_eq!("cauchy:0.2".parse(), Ok(RobustKernel::Cauchy { c: 0.2 }));
+        assert_eq!(
+            "Huber:1e-2".parse(),
+            Ok(RobustKernel::Huber { delta: 0.01 })
+        );
+        assert_eq!("NONE".parse(), Ok(RobustKernel::None));
+    }
+
+    #[test]
+    fn rejects_malformed_kernels() {
+        for s in [
+            "huber",
+            "cauchy",
+            "huber:",
+            "huber:-1",
+            "huber:0",
+            "cauchy:-0.2",
+            "huber:x",
+            "cauchy:0.2m",
+            "huber:nan",
+            "huber:inf",
+            "tukey:1",
+            "tukey",
+            "none:1",
+            "",
+            "huber:0.1:2",
+        ] {
+            let got = s.parse::<RobustKernel>();
+            assert!(got.is_err(), "`{s}` parsed as {got:?}");
+        }
+        let msg = "huber".parse::<RobustKernel>().unwrap_err();
+        assert!(msg.contains("needs a scale"), "{msg}");
+        let msg = "huber:x".parse::<RobustKernel>().unwrap_err();
+        assert!(msg.contains("not a number"), "{msg}");
+        let msg = "tukey:1".parse::<RobustKernel>().unwrap_err();
+        assert!(msg.contains("unknown kernel"), "{msg}");
+    }
+
+    #[test]
+    fn validate_rejects_bad_scales() {
+        assert!(RobustKernel::None.validate().is_ok());
+        assert!(RobustKernel::Huber { delta: 0.1 }.validate().is_ok());
+        for bad in [0.0, -1.0, f64::NAN, f64::INFINITY] {
+            assert!(RobustKernel::Huber { delta: bad }.validate().is_err());
+            assert!(RobustKernel::Cauchy { c: bad }.validate().is_err());
+        }
+    }
+
+    #[test]
+    fn display_of_fixed_kernels() {
+        assert_eq!(RobustKernel::None.to_string(), "none");
+        assert_eq!(RobustKernel::Huber { delta: 0.1 }.to_string(), "huber:0.1");
+        assert_eq!(RobustKernel::Cauchy { c: 2.0 }.to_string(), "cauchy:2");
+    }
+
+    proptest! {
+        #[test]
+        fn display_round_trips_through_from_str(
+            scale in prop_oneof![1e-9f64..1e-3, 1e-3f64..10.0, 10.0f64..1e9],
+            which in 0..3usize,
+        ) {
+            let kernel = match which {
+                0 => RobustKernel::None,
+                1 => RobustKernel::Huber { delta: scale },
+                _ => RobustKernel::Cauchy { c: scale },
+            };
+            let text = kernel.to_string();
+            prop_assert_eq!(text.parse::<RobustKernel>(), Ok(kernel), "{}", text);
+        }
+    }
+}

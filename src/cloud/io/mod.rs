@@ -18,11 +18,10 @@ use super::PointCloud;
 /// A file could not be read or written, or its content is not what the format requires.
 #[derive(Debug, thiserror::Error)]
 pub enum FormatError {
-    #[error("{}: {source}", path.display())]
+    #[error("{}: {error}", path.display())]
     Io {
         path: PathBuf,
-        #[source]
-        source: std::io::Error,
+        error: std::io::Error,
     },
     #[error("{}: {reason}", path.display())]
     Malformed { path: PathBuf, reason: String },
@@ -31,10 +30,10 @@ pub enum FormatError {
 }
 
 impl FormatError {
-    pub fn io(path: &Path, source: std::io::Error) -> Self {
+    pub fn io(path: &Path, error: std::io::Error) -> Self {
         Self::Io {
             path: path.to_path_buf(),
-            source,
+            error,
         }
     }
 

@@ -1,0 +1,28 @@
+# scancov — the two commands of the README, and a few helpers.
+#   make run    the main job (for now: ICP on a demo pair the repository generates)
+#   make test   every check CI runs: formatting, clippy, all tests
+#   make bench  criterion benchmarks (set SCANCOV_REAL_DATA for the real-data figures)
+
+CARGO ?= cargo
+DEMO  ?= out/demo
+
+.PHONY: run test lint bench demo
+
+run: demo
+	$(CARGO) run --release --quiet -- icp \
+		--source $(DEMO)/source.ply --target $(DEMO)/target.ply \
+		--max-correspondence-distance 1.0 --json
+	@echo "reference transform ($(DEMO)/T_target_source.txt):" && cat $(DEMO)/T_target_source.txt
+
+demo:
+	$(CARGO) run --release --quiet --example demo_pair -- $(DEMO)
+
+lint:
+	$(CARGO) fmt --all -- --check
+	$(CARGO) clippy --all-targets --locked -- -D warnings
+
+test: lint
+	$(CARGO) test --all-targets --locked
+
+bench:
+	$(CARGO) bench --locked

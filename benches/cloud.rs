@@ -1,0 +1,91 @@
+//! Point-cloud preprocessing: voxel downsampling of 120k points and normals of a 50k-point map.
+//!
+//! Uses the real data under `$SCANCOV_REAL_DATA` (small_gicp pair, riverside02) when set, and
+//! synthetic room samples of the same sizes otherwise (said on stderr).
+
+use std::hint::black_box;
+use std::path::PathBuf;
+
+use criterion::{Criterion, criterion_group, criterion_main};
+use nalgebra::Point3;
+use scancov::cloud::PointCloud;
+use scancov::cloud::io::{read_cloud, sequence::Sequence};
+use scancov::cloud::normals::{NormalConfig, estimate_normals};
+use scancov::cloud::synthetic::{room, sample};
+use scancov::cloud::voxel::voxel_downsample;
+use scancov::geometry::Se3;
+
+fn real_data() -> Option<PathBuf> {
+    let dir = std::env::var_os("SCANCOV_REAL_DATA").map(PathBuf::from);
+    if dir.is_none() {
+        eprintln!("SCANCOV_REAL_DATA not set: benchmarking synthetic clouds instead");
+    }
+    dir
+}
+
+fn first_n(cloud: &PointCloud, n: usize) -> PointCloud {
+    cloud.select(&(0..n.min(cloud.len())).collect::<Vec<_>>())
+}
+
+/// 120k points: the real pair's two scans together, or a dense synthetic room.
+fn cloud_120k(real: &Option<PathBuf>) -> PointCloud {
+    let mut cloud = match real {
+        Some(dir) => {
+            let pair = dir.join("small_gicp_pair");
+            let mut c = read_cloud(&pair.join("source.ply")).expect("source.ply");
+            c.extend(&read_cloud(&pair.join("target.ply")).expect("target.ply"));
+            c
+        }
+        None => sample(&room(), 140.0, 0.01, &Se3::identity(), 1),
+    };
+    cloud = first_n(&cloud, 120_000);
+    assert_eq!(cloud.len(), 120_000);
+    cloud
+}
+
+/// A 50k-point map: riverside02 scans placed with their poses, or a synthetic room.
+fn map_50k(real: &Option<PathBuf>) -> PointCloud {
+    let map = match real {
+        Some(dir) => {
+            let seq = Sequence::open(&dir.join("riverside02")).expect("riverside02");
+            let mut map = PointCloud::default();
+            for (i, pose) in seq.poses.iter().enumerate().take(5) {
+                map.extend(&seq.load_scan(i).expect("scan").transformed(pose));
+            }
+            map
+        }
+        None => sample(&room(), 60.0, 0.01, &Se3::identity(), 2),
+    };
+    let map = first_n(&map, 50_000);
+    assert_eq!(map.len(), 50_000);
+    map
+}
+
+fn benches(c: &mut Criterion) {
+    let real = real_data();
+    let dense = cloud_120k(&real);
+    c.bench_function("voxel_downsample/120k_points/0.1m", |b| {
+        b.iter(|| voxel_downsample(black_box(&dense), 0.1).unwrap())
+    });
+    let map = map_50k(&real);
+    let config = NormalConfig::default();
+    for threads in [1, 0] {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        let name = format!("normals/50k_map/k20/threads_{}", pool.current_num_threads());
+        c.bench_function(&name, |b| {
+            b.iter(|| {
+                pool.install(|| estimate_normals(black_box(&map), &config, &Point3::origin()))
+            })
+        });
+    }
+}
+
+criterion_group! {
+    name = cloud;
+    config = Criterion::default().sample_size(30);
+    targets = benches
+}
+criterion_main!(cloud);
