@@ -2,6 +2,7 @@
 //! 0.25 m, normals k = 20, max correspondence distance 1.0 m, Huber δ = 0.1 m), on one thread and
 //! on all: to convergence from identity (default tolerances), and exactly 30 iterations.
 //! Preprocessing is outside the timed loop. Without `$SCANCOV_REAL_DATA`, a synthetic room pair.
+//! A last case keeps only target points with surface variation ≤ 0.03 (default 0.1).
 
 use std::hint::black_box;
 use std::path::PathBuf;
@@ -78,6 +79,23 @@ fn benches(c: &mut Criterion) {
             });
         }
     }
+    let strict = NormalConfig {
+        max_surface_variation: 0.03,
+        ..NormalConfig::default()
+    };
+    let tgt = prepare_target(&target, Some(0.25), &strict, &Point3::origin()).unwrap();
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .unwrap();
+    let r = pool.install(|| register(&src, &tgt, &Se3::identity(), &converge).unwrap());
+    eprintln!("icp/converge/planarity_0.03: {} iterations", r.iterations);
+    c.bench_function("icp/real_pair/converge/planarity_0.03/threads_1", |b| {
+        b.iter(|| {
+            pool.install(|| register(black_box(&src), &tgt, &Se3::identity(), &converge))
+                .unwrap()
+        })
+    });
 }
 
 criterion_group! {

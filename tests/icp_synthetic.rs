@@ -216,3 +216,33 @@ fn typed_errors_for_bad_input() {
         Err(IcpError::TargetWithoutNormals)
     ));
 }
+
+#[test]
+fn a_single_plane_moves_only_along_what_it_constrains() {
+    use scancov::cloud::synthetic::Rectangle;
+    // One flat floor: z, roll and pitch are observable; x, y and yaw are not at all.
+    let floor = [Rectangle {
+        origin: Point3::new(-20.0, -20.0, -1.5),
+        a: Vector3::x() * 40.0,
+        b: Vector3::y() * 40.0,
+    }];
+    let target = sample(&floor, 20.0, 0.0, &Se3::identity(), 7);
+    let source = sample(&floor, 20.0, 0.0, &Se3::identity(), 8);
+    let src = prepare_source(&source, Some(0.1)).unwrap();
+    let tgt = target_of(&target);
+    let start = Se3::exp(&Tangent::new(0.3, -0.2, 0.1, 0.0, 0.0, 0.05));
+    let r = register(&src, &tgt, &start, &IcpConfig::default()).unwrap();
+    assert!(r.degenerate, "condition {}", r.condition);
+    let t = r.target_from_source.translation;
+    assert!(t.z.abs() < 1e-3, "z not recovered: {t}");
+    // The unobservable directions stay where they started instead of drifting on noise.
+    assert!((t.x - start.translation.x).abs() < 1e-2 && (t.y - start.translation.y).abs() < 1e-2);
+    assert!(scancov::geometry::covariance::is_spd(&r.covariance));
+    assert!(
+        r.covariance[(0, 0)] > 1e6 * r.covariance[(2, 2)],
+        "{:.3e} vs {:.3e}, σ̂² {:.3e}",
+        r.covariance[(0, 0)],
+        r.covariance[(2, 2)],
+        r.residual_variance
+    );
+}

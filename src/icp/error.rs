@@ -24,3 +24,19 @@ pub enum IcpError {
         max_distance: f64,
     },
 }
+
+/// `NonFinite { what }` when any point has a non-finite coordinate.
+pub(crate) fn require_finite(
+    points: &[nalgebra::Point3<f32>],
+    what: &'static str,
+) -> Result<(), IcpError> {
+    let count = points
+        .iter()
+        .filter(|p| !p.iter().all(|c| c.is_finite()))
+        .count();
+    if count > 0 {
+        Err(IcpError::NonFinite { what, count })
+    } else {
+        Ok(())
+    }
+}

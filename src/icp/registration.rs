@@ -3,6 +3,7 @@
 use nalgebra::{Matrix6, Point3, Vector6};
 
 use super::correspondences::CorrespondenceCache;
+use super::error::require_finite;
 use super::linearize::{NormalEquations, linearize_cached};
 use super::{IcpConfig, IcpError, Target};
 use crate::geometry::covariance::{Cov6, floored_inverse};
@@ -12,6 +13,9 @@ use crate::geometry::{Se3, Tangent};
 /// H is inverted for the covariance: σ̂²H⁻¹ is then finite (and huge) along a direction the scene
 /// does not constrain, never Inf or NaN. Small enough not to touch any constrained direction.
 pub const COVARIANCE_FLOOR_RATIO: f64 = 1e-12;
+
+/// σ̂² is at least this (m², i.e. 1 µm): a noise-free fit still gets an SPD covariance.
+pub const MIN_RESIDUAL_VARIANCE: f64 = 1e-12;
 
 /// The outcome of one registration. Covariances are over the right perturbation of
 /// `target_from_source` (the source/sensor frame), translation first, SI units (DESIGN §3).
@@ -35,7 +39,7 @@ pub struct IcpResult {
     pub hessian: Matrix6<f64>,
     /// Censi-style σ̂² H⁻¹ at the returned pose, see [`hessian_covariance`].
     pub covariance: Cov6,
-    /// σ̂² = Σ w r² / (inliers − 6) (m²).
+    /// σ̂² = Σ w r² / (inliers − 6) (m²), at least [`MIN_RESIDUAL_VARIANCE`].
     pub residual_variance: f64,
     /// `condition < degeneracy_ratio`: some direction is (nearly) unconstrained — a corridor's axis.
     pub degenerate: bool,
@@ -63,7 +67,7 @@ pub struct HessianCovariance {
 pub fn hessian_covariance(eq: &NormalEquations) -> Option<HessianCovariance> {
     let inv = floored_inverse(&eq.hessian, COVARIANCE_FLOOR_RATIO)?;
     let dof = eq.inliers.saturating_sub(6).max(1) as f64;
-    let residual_variance = eq.weighted_sum_squared / dof;
+    let residual_variance = (eq.weighted_sum_squared / dof).max(MIN_RESIDUAL_VARIANCE);
     let lever = (eq.sum_range_squared / eq.inliers.max(1) as f64)
         .sqrt()
         .max(1e-3);
@@ -107,7 +111,10 @@ pub fn register(
         if iterations == config.max_iterations {
             break;
         }
-        let delta = solve(&eq);
+        let delta = solve(&eq).ok_or(IcpError::NonFinite {
+            what: "Gauss-Newton system",
+            count: 1,
+        })?;
         pose = pose * Se3::exp(&delta);
         iterations += 1;
         if delta.fixed_rows::<3>(0).norm() < config.translation_tolerance
@@ -141,16 +148,26 @@ pub fn register(
     })
 }
 
-/// δ = −H⁻¹g by Cholesky; where H is singular, through the floored inverse (which leaves
-/// unconstrained directions at a tiny step instead of an infinite one).
-fn solve(eq: &NormalEquations) -> Tangent {
-    match eq.hessian.cholesky() {
+/// δ = −H⁻¹g by Cholesky; where H is not positive definite, the truncated pseudo-inverse: no step
+/// along eigen-directions with λ < `COVARIANCE_FLOOR_RATIO · λ_max` (the scene does not constrain
+/// them, so any step there would be noise). `None` when H or g is not finite.
+fn solve(eq: &NormalEquations) -> Option<Tangent> {
+    let delta = match eq.hessian.cholesky() {
         Some(c) => -c.solve(&eq.gradient),
-        None => match floored_inverse(&eq.hessian, COVARIANCE_FLOOR_RATIO) {
-            Some(f) => -(f.inverse * eq.gradient),
-            None => Tangent::zeros(),
-        },
-    }
+        None => {
+            let f = floored_inverse(&eq.hessian, COVARIANCE_FLOOR_RATIO)?;
+            let floor = COVARIANCE_FLOOR_RATIO * f.eigenvalues[5];
+            let mut delta = Tangent::zeros();
+            for (k, &lambda) in f.eigenvalues.iter().enumerate() {
+                if lambda > floor {
+                    let v = f.eigenvectors.column(k);
+                    delta -= v * (v.dot(&eq.gradient) / lambda);
+                }
+            }
+            delta
+        }
+    };
+    delta.iter().all(|v| v.is_finite()).then_some(delta)
 }
 
 fn check_inputs(
@@ -171,16 +188,7 @@ fn check_inputs(
             min: config.min_correspondences,
         });
     }
-    let bad = source
-        .iter()
-        .filter(|p| !p.iter().all(|c| c.is_finite()))
-        .count();
-    if bad > 0 {
-        return Err(IcpError::NonFinite {
-            what: "source points",
-            count: bad,
-        });
-    }
+    require_finite(source, "source points")?;
     let m = initial.to_matrix();
     let bad = m.iter().filter(|v| !v.is_finite()).count();
     if bad > 0 {

@@ -4,6 +4,7 @@
 use nalgebra::{Point3, Vector3};
 
 use super::IcpError;
+use super::error::require_finite;
 use crate::cloud::PointCloud;
 use crate::cloud::knn::PointIndex;
 
@@ -19,17 +20,7 @@ impl Target {
     /// Builds the index over a cloud that already has normals. Points must be finite.
     pub fn new(cloud: &PointCloud) -> Result<Self, IcpError> {
         let normals = cloud.normals().ok_or(IcpError::TargetWithoutNormals)?;
-        let bad = cloud
-            .points()
-            .iter()
-            .filter(|p| !p.iter().all(|c| c.is_finite()))
-            .count();
-        if bad > 0 {
-            return Err(IcpError::NonFinite {
-                what: "target points",
-                count: bad,
-            });
-        }
+        require_finite(cloud.points(), "target points")?;
         let index = PointIndex::build(cloud.points()).ok_or(IcpError::TooFewTargetPoints {
             got: cloud.len(),
             min: 6,
