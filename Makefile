@@ -22,6 +22,7 @@ lint:
 	$(CARGO) clippy --all-targets --locked -- -D warnings
 
 test: lint
+	@[ -n "$$SCANCOV_REAL_DATA" ] || echo "note: SCANCOV_REAL_DATA is not set: the real-data tests pass without checking anything (see README)"
 	$(CARGO) test --all-targets --locked
 
 bench:

@@ -61,7 +61,7 @@ pub fn log(rotation: &Rotation3<f64>) -> Vector3<f64> {
     }
 }
 
-/// Left Jacobian J_l(φ) = I + (1−cosθ)/θ² [φ]× + (θ−sinθ)/θ³ [φ]×².
+/// Left Jacobian `J_l(φ) = I + (1−cosθ)/θ² [φ]× + (θ−sinθ)/θ³ [φ]×²`.
 /// `Exp(φ + δ) ≈ Exp(J_l(φ) δ) Exp(φ)`. It is also the V matrix of SE(3) Exp.
 pub fn left_jacobian(phi: &Vector3<f64>) -> Matrix3<f64> {
     let (_, b, c) = coefficients(phi.norm());
@@ -74,7 +74,7 @@ pub fn right_jacobian(phi: &Vector3<f64>) -> Matrix3<f64> {
     left_jacobian(&-phi)
 }
 
-/// J_l(φ)⁻¹ = I − ½[φ]× + (1/θ² − 1/(2θ·tan(θ/2))) [φ]×². Singular at θ = 2π only; at θ = π the
+/// `J_l(φ)⁻¹ = I − ½[φ]× + (1/θ² − 1/(2θ·tan(θ/2))) [φ]×²`. Singular at θ = 2π only; at θ = π the
 /// last coefficient is 1/π² (written with tan(θ/2), it has no 0/0 there).
 pub fn left_jacobian_inverse(phi: &Vector3<f64>) -> Matrix3<f64> {
     let theta = phi.norm();

@@ -2,7 +2,7 @@
 //!
 //! For a source point p, the current estimate T = target_from_source = (R, t), its nearest target
 //! point m with normal n: the scalar residual is r = nᵀ(R p + t − m). Under the right perturbation
-//! T·Exp(δ), δ = [δρ; δφ], R p + t moves by R δρ − R[p]× δφ, so
+//! `T·Exp(δ)`, `δ = [δρ; δφ]`, `R p + t` moves by `R δρ − R[p]× δφ`, so
 //!
 //!   ∂r/∂δ = J = [ Rᵀn ; p × Rᵀn ]      (1×6, translation first)
 //!

@@ -10,6 +10,7 @@ pub mod kitti_bin;
 pub mod pcd;
 pub mod ply;
 pub mod poses;
+mod record;
 pub mod sequence;
 pub mod transform;
 

@@ -7,7 +7,7 @@
 //! frame they were written in. Unknown header keys are ignored. Normals read from a file are
 //! marked planar when all three components are finite (the flag itself is not stored).
 //!
-//! This module also holds the scalar types and header splitting shared with the PLY reader.
+//! Header lines are split, and records decoded and written, by the sibling `record` module.
 
 use std::collections::HashMap;
 use std::fs;
@@ -15,10 +15,10 @@ use std::io::{BufWriter, Write};
 use std::path::Path;
 
 use super::FormatError;
-use super::ply::{Layout, write_records};
+use super::record::{Layout, Scalar, header_lines, write_records};
 use crate::cloud::PointCloud;
 
-/// How [`write`] encodes the point data.
+/// How [`write()`] encodes the point data.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum PcdEncoding {
     /// `DATA ascii`: one line of decimal values per point.
@@ -169,128 +169,11 @@ pub fn write(path: &Path, cloud: &PointCloud, encoding: PcdEncoding) -> Result<(
     out.flush().map_err(io)
 }
 
-/// Lines of a text header that may be followed by binary data: yields
-/// `(line number, trimmed text or None if not UTF-8, byte offset just past the line)`.
-pub(super) fn header_lines(bytes: &[u8]) -> impl Iterator<Item = (usize, Option<&str>, usize)> {
-    let (mut pos, mut line_no) = (0usize, 0usize);
-    std::iter::from_fn(move || {
-        let rest = bytes.get(pos..).filter(|r| !r.is_empty())?;
-        let len = rest.iter().position(|&b| b == b'\n').unwrap_or(rest.len());
-        line_no += 1;
-        pos += len + 1;
-        let text = rest.get(..len).and_then(|l| std::str::from_utf8(l).ok());
-        Some((line_no, text.map(str::trim), pos.min(bytes.len())))
-    })
-}
-
-/// A scalar type of a stored value (PCD `TYPE`/`SIZE` pairs, PLY property types).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub(super) struct Scalar {
-    kind: Kind,
-    size: usize,
-}
-
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-enum Kind {
-    Float,
-    Int,
-    Uint,
-}
-
-impl Scalar {
-    /// PCD `TYPE` and `SIZE`: F 4/8, I or U 1/2/4/8.
-    pub(super) fn from_pcd(ty: &str, size: &str) -> Option<Self> {
-        let size = size.parse().ok()?;
-        let kind = match (ty, size) {
-            ("F", 4 | 8) => Kind::Float,
-            ("I", 1 | 2 | 4 | 8) => Kind::Int,
-            ("U", 1 | 2 | 4 | 8) => Kind::Uint,
-            _ => return None,
-        };
-        Some(Self { kind, size })
-    }
-
-    /// PLY property type names, including the sized aliases (`float32`, `uint8`, ...).
-    pub(super) fn from_ply(name: &str) -> Option<Self> {
-        let (kind, size) = match name {
-            "char" | "int8" => (Kind::Int, 1),
-            "uchar" | "uint8" => (Kind::Uint, 1),
-            "short" | "int16" => (Kind::Int, 2),
-            "ushort" | "uint16" => (Kind::Uint, 2),
-            "int" | "int32" => (Kind::Int, 4),
-            "uint" | "uint32" => (Kind::Uint, 4),
-            "float" | "float32" => (Kind::Float, 4),
-            "double" | "float64" => (Kind::Float, 8),
-            _ => return None,
-        };
-        Some(Self { kind, size })
-    }
-
-    pub(super) fn size(self) -> usize {
-        self.size
-    }
-
-    /// The value at the start of `bytes`, little-endian; `None` if `bytes` is too short.
-    pub(super) fn decode_le(self, bytes: &[u8]) -> Option<f64> {
-        let mut buf = [0u8; 8];
-        buf.get_mut(..self.size)?
-            .copy_from_slice(bytes.get(..self.size)?);
-        let raw = u64::from_le_bytes(buf);
-        let shift = 64 - 8 * self.size as u32;
-        Some(match (self.kind, self.size) {
-            (Kind::Float, 4) => f32::from_bits(raw as u32).into(),
-            (Kind::Float, _) => f64::from_bits(raw),
-            (Kind::Int, _) => (((raw << shift) as i64) >> shift) as f64,
-            (Kind::Uint, _) => raw as f64,
-        })
-    }
-
-    /// Parses a text value; 4-byte floats are parsed as `f32` so that they round-trip exactly.
-    pub(super) fn parse_text(self, token: &str) -> Option<f64> {
-        match (self.kind, self.size) {
-            (Kind::Float, 4) => token.parse::<f32>().ok().map(f64::from),
-            _ => token.parse().ok(),
-        }
-    }
-}
-
 #[cfg(test)]
-pub(super) mod tests {
+mod tests {
+    use super::super::record::tests::{rich_cloud, same};
     use super::*;
-    use crate::cloud::Normal;
-    use nalgebra::{Point3, Vector3};
-
-    /// Two points with intensities and normals, one point non-finite.
-    pub(crate) fn rich_cloud() -> PointCloud {
-        let (p, q) = (
-            Point3::new(1.5, -2.0, 0.1),
-            Point3::new(f32::NAN, 3e-8, -4e5),
-        );
-        let n = |x, y, z| Normal {
-            direction: Vector3::new(x, y, z),
-            planar: true,
-        };
-        let cloud = PointCloud::new(vec![p, q]).with_intensities(vec![7.0, 0.25]);
-        let normals = vec![n(0.0, 0.0, 1.0), n(0.6, -0.8, 0.0)];
-        cloud.and_then(|c| c.with_normals(normals)).unwrap()
-    }
-
-    /// Bitwise equality of all values (NaN equals NaN), planar flags and presence of attributes.
-    pub(crate) fn same(a: &PointCloud, b: &PointCloud) -> bool {
-        let bits = |c: &PointCloud| -> Vec<u32> {
-            let p = c.points().iter().flat_map(|p| p.coords.iter().copied());
-            let i = c.intensities().into_iter().flatten().copied();
-            let n = c.normals().into_iter().flatten();
-            p.chain(i)
-                .chain(n.flat_map(|n| n.direction.iter().copied()))
-                .map(f32::to_bits)
-                .collect()
-        };
-        let flags = |c: &PointCloud| -> Option<Vec<bool>> {
-            c.normals().map(|v| v.iter().map(|n| n.planar).collect())
-        };
-        bits(a) == bits(b) && flags(a) == flags(b) && a.len() == b.len()
-    }
+    use nalgebra::Point3;
 
     /// A header from `"FIELDS|SIZE|TYPE|COUNT"`, `POINTS` and `DATA`.
     fn pcd(spec: &str, points: usize, data: &str) -> String {

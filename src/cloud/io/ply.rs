@@ -6,21 +6,17 @@
 //! before `vertex`, list properties inside it and big-endian data are unsupported. Normals read
 //! from a file are marked planar when all three components are finite.
 //!
-//! This module also holds the record layout and decoding shared with the PCD reader.
+//! Header lines are split, and records decoded and written, by the sibling `record` module.
 
-use std::collections::HashMap;
 use std::fs;
-use std::io::{self, BufWriter, Write};
+use std::io::{BufWriter, Write};
 use std::path::Path;
 
-use nalgebra::{Point3, Vector3};
-
 use super::FormatError;
-use super::pcd::{Scalar, header_lines};
-use crate::cloud::point_cloud::LengthMismatch;
-use crate::cloud::{Normal, PointCloud};
+use super::record::{Layout, Scalar, header_lines, write_records};
+use crate::cloud::PointCloud;
 
-/// How [`write`] encodes the vertex data.
+/// How [`write()`] encodes the vertex data.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum PlyEncoding {
     /// `format ascii 1.0`.
@@ -137,211 +133,12 @@ pub fn write(path: &Path, cloud: &PointCloud, encoding: PlyEncoding) -> Result<(
     out.flush().map_err(io)
 }
 
-/// Where a kept value lives: byte offset in a binary record, token index in an ascii line.
-#[derive(Clone, Copy, Debug)]
-struct Slot {
-    ty: Scalar,
-    offset: usize,
-    token: usize,
-}
-
-/// Which values of a record are kept, and the record's size; shared with the PCD reader.
-pub(super) struct Layout {
-    xyz: [Slot; 3],
-    intensity: Option<Slot>,
-    normal: Option<[Slot; 3]>,
-    record_bytes: usize,
-    tokens: usize,
-}
-
-impl Layout {
-    /// `fields` are `(name, type, count)` in record order (the first field of a name wins);
-    /// intensity comes from the first of `intensity` present, normals need all three names.
-    pub(super) fn new(
-        path: &Path,
-        fields: &[(&str, Scalar, usize)],
-        intensity: &[&str],
-        normal: [&str; 3],
-    ) -> Result<Self, FormatError> {
-        let mut found = HashMap::new();
-        let (mut offset, mut token) = (0usize, 0usize);
-        for &(name, ty, count) in fields {
-            found
-                .entry(name)
-                .or_insert((Slot { ty, offset, token }, count));
-            offset = count
-                .checked_mul(ty.size())
-                .and_then(|b| b.checked_add(offset))
-                .ok_or_else(|| FormatError::malformed(path, "record size overflows"))?;
-            token = token.saturating_add(count);
-        }
-        let slot = |name: &str| match found.get(name) {
-            None => Ok(None),
-            Some(&(s, 1)) => Ok(Some(s)),
-            Some(&(_, c)) => Err(FormatError::malformed(
-                path,
-                format!("field '{name}' has COUNT {c}; expected 1"),
-            )),
-        };
-        let (Some(x), Some(y), Some(z)) = (slot("x")?, slot("y")?, slot("z")?) else {
-            let names: Vec<&str> = fields.iter().map(|f| f.0).collect();
-            let r = format!(
-                "x, y and z are required; the fields are: {}",
-                names.join(" ")
-            );
-            return Err(FormatError::malformed(path, r));
-        };
-        let mut kept = None;
-        for name in intensity {
-            kept = kept.or(slot(name)?);
-        }
-        let normal = match (slot(normal[0])?, slot(normal[1])?, slot(normal[2])?) {
-            (Some(a), Some(b), Some(c)) => Some([a, b, c]),
-            _ => None,
-        };
-        Ok(Self {
-            xyz: [x, y, z],
-            intensity: kept,
-            normal,
-            record_bytes: offset,
-            tokens: token,
-        })
-    }
-
-    /// Decodes `n` little-endian records from the start of `data` (bytes after them are ignored).
-    pub(super) fn decode_binary(
-        &self,
-        path: &Path,
-        data: &[u8],
-        n: usize,
-    ) -> Result<PointCloud, FormatError> {
-        let size = self.record_bytes.max(1);
-        let needed = n.saturating_mul(size);
-        if data.len() < needed {
-            let r = format!(
-                "header declares {n} points of {size} bytes, which need {needed} bytes of data, \
-                 but {} bytes follow the header (truncated file?)",
-                data.len()
-            );
-            return Err(FormatError::malformed(path, r));
-        }
-        let rows = data.chunks_exact(size).take(n).map(Ok);
-        self.collect(path, n, rows, |record, s| {
-            let value = s.ty.decode_le(record.get(s.offset..).unwrap_or_default());
-            value.ok_or_else(|| FormatError::malformed(path, "record cut short"))
-        })
-    }
-
-    /// Decodes `n` whitespace-separated lines of `data`, whose first line is line `first_line`
-    /// of the file; blank lines are skipped. With `exact`, further lines are an error too.
-    pub(super) fn decode_ascii(
-        &self,
-        path: &Path,
-        data: &[u8],
-        first_line: usize,
-        n: usize,
-        exact: bool,
-    ) -> Result<PointCloud, FormatError> {
-        let text = std::str::from_utf8(data)
-            .map_err(|_| FormatError::malformed(path, "ascii data is not UTF-8 text"))?;
-        let bad = |no: usize, r: String| FormatError::malformed(path, format!("line {no}: {r}"));
-        let lines_instead = |found: usize| {
-            let r = format!("header declares {n} points but the ascii data has {found} lines");
-            FormatError::malformed(path, r)
-        };
-        let mut lines = (first_line..)
-            .zip(text.lines().map(str::trim))
-            .filter(|(_, l)| !l.is_empty());
-        let rows = (0..n).map(|k| {
-            let (no, line) = lines.next().ok_or_else(|| lines_instead(k))?;
-            let tokens: Vec<&str> = line.split_whitespace().collect();
-            if tokens.len() != self.tokens {
-                return Err(bad(
-                    no,
-                    format!("expected {} values, found {}", self.tokens, tokens.len()),
-                ));
-            }
-            Ok((no, tokens))
-        });
-        let cloud = self.collect(path, 0, rows, |(no, tokens), s| {
-            let value = tokens.get(s.token).and_then(|t| s.ty.parse_text(t));
-            value.ok_or_else(|| bad(*no, "a value is not a number".into()))
-        })?;
-        let extra = lines.count();
-        if exact && extra > 0 {
-            return Err(lines_instead(n.saturating_add(extra)));
-        }
-        Ok(cloud)
-    }
-
-    /// Builds the cloud from records, `get` reading one slot of a record.
-    fn collect<R>(
-        &self,
-        path: &Path,
-        capacity: usize,
-        rows: impl Iterator<Item = Result<R, FormatError>>,
-        get: impl Fn(&R, Slot) -> Result<f64, FormatError>,
-    ) -> Result<PointCloud, FormatError> {
-        let mut points = Vec::with_capacity(capacity);
-        let (mut intensities, mut normals) = (Vec::new(), Vec::new());
-        for row in rows {
-            let row = row?;
-            let vec3 = |s: [Slot; 3]| -> Result<Vector3<f32>, FormatError> {
-                Ok(Vector3::new(get(&row, s[0])?, get(&row, s[1])?, get(&row, s[2])?).cast())
-            };
-            points.push(Point3::from(vec3(self.xyz)?));
-            if let Some(s) = self.intensity {
-                intensities.push(get(&row, s)? as f32);
-            }
-            if let Some(s) = self.normal {
-                let direction = vec3(s)?;
-                let planar = direction.iter().all(|c| c.is_finite());
-                normals.push(Normal { direction, planar });
-            }
-        }
-        let err = |e: LengthMismatch| FormatError::malformed(path, e.to_string());
-        let mut cloud = PointCloud::new(points);
-        if self.intensity.is_some() {
-            cloud = cloud.with_intensities(intensities).map_err(err)?;
-        }
-        if self.normal.is_some() {
-            cloud = cloud.with_normals(normals).map_err(err)?;
-        }
-        Ok(cloud)
-    }
-}
-
-/// Writes each point as `x y z [intensity] [n_x n_y n_z]` f32 values: space-separated lines
-/// (shortest round-trip decimal) or little-endian bytes.
-pub(super) fn write_records(
-    out: &mut impl Write,
-    cloud: &PointCloud,
-    ascii: bool,
-) -> io::Result<()> {
-    let mut values = Vec::with_capacity(7);
-    for (k, p) in cloud.points().iter().enumerate() {
-        values.clear();
-        values.extend([p.x, p.y, p.z]);
-        values.extend(cloud.intensities().and_then(|v| v.get(k)));
-        if let Some(n) = cloud.normals().and_then(|v| v.get(k)) {
-            values.extend(n.direction.iter());
-        }
-        if ascii {
-            let line: Vec<String> = values.iter().map(ToString::to_string).collect();
-            writeln!(out, "{}", line.join(" "))?;
-        } else {
-            for v in &values {
-                out.write_all(&v.to_le_bytes())?;
-            }
-        }
-    }
-    Ok(())
-}
-
 #[cfg(test)]
 mod tests {
-    use super::super::pcd::tests::{rich_cloud, same};
+    use super::super::record::tests::{rich_cloud, same};
     use super::*;
+    use crate::cloud::Normal;
+    use nalgebra::{Point3, Vector3};
 
     fn parse_bytes(header: &str, data: &[u8]) -> Result<PointCloud, FormatError> {
         parse(Path::new("t.ply"), &[header.as_bytes(), data].concat())
