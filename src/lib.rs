@@ -7,3 +7,4 @@
 pub mod cloud;
 pub mod geometry;
 pub mod icp;
+pub mod sim;

@@ -1,6 +1,7 @@
 //! Argument parsing and dispatch for every subcommand.
 
 mod icp;
+mod simulate;
 
 use clap::{Parser, Subcommand};
 
@@ -17,11 +18,19 @@ pub struct Cli {
 enum Command {
     /// Register a source cloud to a target cloud with point-to-plane ICP.
     Icp(icp::IcpArgs),
+    /// Generate a synthetic LiDAR sequence in the KITTI layout.
+    ///
+    /// Writes OUT/velodyne/NNNNNN.bin (scans in the sensor frame), poses.txt (camera-frame poses
+    /// as in KITTI, with calib.txt's Tr), calib.txt, times.txt and world.json (the world, seed and
+    /// sensor). The same arguments give byte-identical output for any thread count. OUT must not
+    /// exist or must be empty: nothing is ever overwritten.
+    Simulate(simulate::SimulateArgs),
 }
 
 pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Icp(args) => icp::run(args),
+        Command::Simulate(args) => simulate::run(args),
     }
 }
 

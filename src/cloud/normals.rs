@@ -4,7 +4,8 @@
 //! eigenvalues λ₀ ≤ λ₁ ≤ λ₂; the normal is the eigenvector of λ₀, turned toward the viewpoint.
 //! The fit is flagged non-planar when the surface variation λ₀/(λ₀+λ₁+λ₂) exceeds
 //! `max_surface_variation` (not flat), when λ₁ < `min_spread_ratio`·λ₂ (the neighbours lie on a
-//! line, e.g. a single scan ring, so the normal is undetermined), or with fewer than 3 neighbours.
+//! line, e.g. a single scan ring, so the normal is undetermined), with fewer than 3 neighbours, or
+//! when the k-th neighbour is beyond `max_radius`.
 
 use std::num::NonZeroUsize;
 
@@ -23,6 +24,11 @@ pub struct NormalConfig {
     pub max_surface_variation: f64,
     /// Smallest λ₁/λ₂ for which the neighbourhood is not a line.
     pub min_spread_ratio: f64,
+    /// Neighbourhoods reaching farther than this from the point (m) are not planar fits. Off
+    /// (∞) by default. Far from a spinning LiDAR, k neighbours span sparse rings and their
+    /// "normal" tilts along the ring spacing; in a simulated tunnel such fits pin the axis that
+    /// the walls leave free (`tests/sim_physics.rs` uses 1 m for a 0.25 m voxel).
+    pub max_radius: f64,
 }
 
 impl Default for NormalConfig {
@@ -31,6 +37,7 @@ impl Default for NormalConfig {
             neighbours: 20,
             max_surface_variation: 0.1,
             min_spread_ratio: 0.01,
+            max_radius: f64::INFINITY,
         }
     }
 }
@@ -69,7 +76,10 @@ pub fn estimate_with_index(
             |neighbours, p| {
                 index.nearest_k(&[p.x, p.y, p.z], k, neighbours);
                 let members = neighbours.iter().map(|n| &points[n.index]);
-                fit_normal(members, neighbours.len(), p, config, viewpoint)
+                let mut normal = fit_normal(members, neighbours.len(), p, config, viewpoint);
+                let reach = neighbours.last().map_or(0.0, |n| n.distance_squared as f64);
+                normal.planar &= reach <= config.max_radius * config.max_radius;
+                normal
             },
         )
         .collect()
@@ -303,6 +313,26 @@ mod tests {
             "{planar} of {} planar",
             normals.len()
         );
+    }
+
+    #[test]
+    fn neighbourhoods_beyond_max_radius_are_not_planar() {
+        // 2000 points on 16 m² (≈ 2.2 cm apart): 20 neighbours lie within ~0.25 m.
+        let dense = tilted_plane(Point3::origin(), 2000, 0.0, 3);
+        // 40 points on the same 16 m²: the 20th neighbour is ~1.5 m away.
+        let sparse = tilted_plane(Point3::origin(), 40, 0.0, 4);
+        let limited = NormalConfig {
+            max_radius: 0.5,
+            ..NormalConfig::default()
+        };
+        let view = Point3::new(0.0f32, 0.0, 10.0);
+        let planar = |c: &PointCloud, config: &NormalConfig| {
+            let out = estimate_normals(c, config, &view);
+            out.normals().unwrap().iter().filter(|n| n.planar).count()
+        };
+        assert_eq!(planar(&dense, &limited), dense.len());
+        assert_eq!(planar(&sparse, &limited), 0);
+        assert_eq!(planar(&sparse, &NormalConfig::default()), sparse.len());
     }
 
     #[test]

@@ -1,0 +1,153 @@
+//! `scancov simulate`: a synthetic world driven by a simulated LiDAR, written as a KITTI
+//! odometry sequence (and optionally a top-down preview of the first scan).
+
+use std::path::{Path, PathBuf};
+
+use anyhow::Context;
+use clap::Args;
+use indicatif::{ProgressBar, ProgressStyle};
+
+use scancov::cloud::io::kitti_bin;
+use scancov::sim::output::{SequenceSummary, frame_time, write_sequence};
+use scancov::sim::preview::write_preview;
+use scancov::sim::sensor::SensorConfig;
+use scancov::sim::worlds::{self, WorldKind, WorldOptions};
+
+/// The `--help` line listing the sensor defaults (from `SensorConfig::default()`).
+fn sensor_defaults_help() -> String {
+    let d = SensorConfig::default();
+    let signed = |v: f64| {
+        if v < 0.0 {
+            format!("−{:.1}", -v)
+        } else {
+            format!("+{v:.1}")
+        }
+    };
+    format!(
+        "sensor defaults: {} beams, {}°..{}°, {} steps, {} Hz, {} m, σ {} cm, {}% dropout \
+         (min range {} m).\n--sensor FILE.json may set any of: beams, fov_up_deg, fov_down_deg, \
+         azimuth_steps, rate_hz, max_range, min_range, range_noise (m), dropout (0..1); \
+         missing fields keep the defaults, unknown fields are errors.",
+        d.beams,
+        signed(d.fov_up_deg),
+        signed(d.fov_down_deg),
+        d.azimuth_steps,
+        d.rate_hz,
+        d.max_range,
+        d.range_noise * 100.0,
+        d.dropout * 100.0,
+        d.min_range,
+    )
+}
+
+fn parse_world(s: &str) -> Result<WorldKind, String> {
+    s.parse::<WorldKind>().map_err(|e| e.to_string())
+}
+
+/// Arguments of `scancov simulate` (its help text is the `Simulate` variant's doc comment).
+#[derive(Args, Debug)]
+#[command(after_help = sensor_defaults_help())]
+pub struct SimulateArgs {
+    /// World to build: urban, tunnel, highway, open or mixed.
+    #[arg(long, value_parser = parse_world)]
+    world: WorldKind,
+    /// Number of frames (scans), one every 1/rate_hz s along the route.
+    #[arg(long)]
+    frames: usize,
+    /// Seed of the world and of the sensor noise.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Output directory (created; refused if it exists and is not empty).
+    #[arg(long)]
+    out: PathBuf,
+    /// Sensor model as JSON (fields of SensorConfig; see below for the defaults).
+    #[arg(long)]
+    sensor: Option<PathBuf>,
+    /// Add moving objects (cars driving) to the world.
+    #[arg(long)]
+    moving_objects: bool,
+    /// Also write a top-down PNG of the first frame's scan over the world.
+    #[arg(long)]
+    preview: Option<PathBuf>,
+    /// Side of the preview image (px).
+    #[arg(long, default_value_t = 1024)]
+    preview_size: u32,
+    /// Worker threads (0: one per core). Output is identical for any count.
+    #[arg(long, default_value_t = 0)]
+    threads: usize,
+}
+
+/// Reads a sensor JSON file; errors name the file (and serde names the field).
+pub fn read_sensor(path: &Path) -> anyhow::Result<SensorConfig> {
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("reading sensor config {}", path.display()))?;
+    let config: SensorConfig = serde_json::from_str(&text)
+        .with_context(|| format!("{}: not a valid sensor config", path.display()))?;
+    config
+        .validate()
+        .map_err(|e| anyhow::anyhow!("{}: invalid sensor config: {e}", path.display()))?;
+    Ok(config)
+}
+
+pub fn run(args: SimulateArgs) -> anyhow::Result<()> {
+    let sensor = match &args.sensor {
+        Some(path) => read_sensor(path)?,
+        None => SensorConfig::default(),
+    };
+    let options = WorldOptions {
+        moving_objects: args.moving_objects,
+    };
+    let world = worlds::build(args.world, args.seed, &options);
+
+    let bar = ProgressBar::new(args.frames as u64);
+    bar.set_style(
+        ProgressStyle::with_template(
+            "{spinner} simulating {bar:40} {pos}/{len} frames  {per_sec}  ETA {eta}",
+        )
+        .expect("valid template"),
+    );
+    let summary = super::with_threads(args.threads, || {
+        write_sequence(&world, &sensor, args.frames, args.seed, &args.out, |done| {
+            bar.set_position(done as u64)
+        })
+    })?;
+    bar.finish_and_clear();
+    let summary = summary?;
+
+    if let Some(png) = &args.preview {
+        let first = args.out.join("velodyne/000000.bin");
+        let scan = kitti_bin::read(&first)?;
+        let world_from_sensor = world.route.sensor_pose_at_time(frame_time(&sensor, 0));
+        write_preview(
+            png,
+            &world,
+            &scan.transformed(&world_from_sensor),
+            args.preview_size,
+        )?;
+    }
+    eprintln!("{}", summary_line(&args, &summary));
+    Ok(())
+}
+
+fn summary_line(args: &SimulateArgs, s: &SequenceSummary) -> String {
+    let preview = args
+        .preview
+        .as_ref()
+        .map(|p| format!("; preview {}", p.display()))
+        .unwrap_or_default();
+    format!(
+        "wrote {} frames ({} world, seed {}) to {}: {:.0} points/frame (min {}, max {}), \
+         {:.1} m of a {:.1} m route in {:.1} s simulated; {:.2} s{preview}",
+        s.frames,
+        args.world,
+        args.seed,
+        s.out.display(),
+        s.points_per_frame_mean,
+        s.points_per_frame_min,
+        s.points_per_frame_max,
+        s.distance,
+        s.route_length,
+        s.duration,
+        s.elapsed.as_secs_f64(),
+    )
+}

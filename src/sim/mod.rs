@@ -1,0 +1,15 @@
+//! A LiDAR simulator: deterministic synthetic worlds, a spinning multi-beam sensor ray-cast
+//! against them (parry3d), and sequences written in the KITTI odometry layout.
+//!
+//! [`world`] (primitives, scene), [`route`] (the vehicle's path), [`sensor`] (the beams),
+//! [`output`] (KITTI sequence writer), [`preview`] (top-down PNG), [`error`].
+
+pub mod error;
+pub mod output;
+pub mod preview;
+pub mod route;
+pub mod sensor;
+pub mod world;
+pub mod worlds;
+
+pub use error::SimError;
