@@ -2,11 +2,12 @@
 #   make run    the main job (for now: ICP on a demo pair the repository generates)
 #   make test   every check CI runs: formatting, clippy, all tests
 #   make bench  criterion benchmarks (set SCANCOV_REAL_DATA for the real-data figures)
+#   make simulate  a 100-frame mixed-world sequence in out/sim-mixed, with a preview PNG
 
 CARGO ?= cargo
 DEMO  ?= out/demo
 
-.PHONY: run test lint bench demo
+.PHONY: run test lint bench demo simulate
 
 run: demo
 	$(CARGO) run --release --quiet -- icp \
@@ -27,3 +28,8 @@ test: lint
 
 bench:
 	$(CARGO) bench --locked
+
+simulate:
+	rm -rf out/sim-mixed
+	$(CARGO) run --release --quiet -- simulate --world mixed --frames 100 --seed 1 \
+		--moving-objects --out out/sim-mixed --preview out/sim-mixed.png

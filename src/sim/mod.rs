@@ -7,6 +7,7 @@
 pub mod error;
 pub mod output;
 pub mod preview;
+mod raster;
 pub mod route;
 pub mod sensor;
 pub mod world;
