@@ -7,4 +7,5 @@
 pub mod cloud;
 pub mod geometry;
 pub mod icp;
+pub mod labelling;
 pub mod sim;

@@ -3,7 +3,8 @@
 use super::kernel::RobustKernel;
 
 /// Parameters of one point-to-plane registration. `Default` gives DESIGN §4's labelling values.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct IcpConfig {
     /// Source points farther than this from their nearest target point are outliers (m). 2.0.
     pub max_correspondence_distance: f64,
@@ -23,6 +24,8 @@ pub struct IcpConfig {
     /// Ignore target points whose normal is flagged non-planar. true.
     pub skip_nonplanar_targets: bool,
     /// Find correspondences on the current rayon pool (results are identical either way). true.
+    /// An execution choice, not a parameter of the result: never stored.
+    #[serde(skip, default = "parallel_default")]
     pub parallel: bool,
 }
 
@@ -40,6 +43,10 @@ impl Default for IcpConfig {
             parallel: true,
         }
     }
+}
+
+fn parallel_default() -> bool {
+    true
 }
 
 impl IcpConfig {

@@ -51,6 +51,20 @@ impl fmt::Display for RobustKernel {
     }
 }
 
+/// Stored as its text form (`none`, `huber:0.1`), as in the CLI.
+impl serde::Serialize for RobustKernel {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.collect_str(self)
+    }
+}
+
+impl<'de> serde::Deserialize<'de> for RobustKernel {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        let text = String::deserialize(d)?;
+        text.parse().map_err(serde::de::Error::custom)
+    }
+}
+
 /// Parses `none`, `huber:DELTA` or `cauchy:C` (scales in metres).
 impl FromStr for RobustKernel {
     type Err = String;

@@ -1,0 +1,195 @@
+//! Every parameter of Algorithm 1 in one value, stored with each label (DESIGN §4).
+
+use std::fmt;
+use std::str::FromStr;
+
+use serde::{Deserialize, Serialize};
+
+use crate::icp::IcpConfig;
+
+/// Which scans build the map of frame k (paper §III-B).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Scenario {
+    /// A prior map exists: scans k−10 … k+20 (excluding k).
+    Localization,
+    /// Only the past is mapped: scans k−10 … k−1.
+    Slam,
+}
+
+impl Scenario {
+    /// `(previous, next)` scans of the map window: (10, 20) or (10, 0).
+    pub fn window(self) -> (usize, usize) {
+        match self {
+            Scenario::Localization => (10, 20),
+            Scenario::Slam => (10, 0),
+        }
+    }
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Scenario::Localization => "localization",
+            Scenario::Slam => "slam",
+        }
+    }
+}
+
+impl fmt::Display for Scenario {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+impl FromStr for Scenario {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "localization" => Ok(Scenario::Localization),
+            "slam" => Ok(Scenario::Slam),
+            _ => Err(format!(
+                "unknown scenario `{s}` (expected `localization` or `slam`)"
+            )),
+        }
+    }
+}
+
+/// Default start spread σ of ξ_o = (ρ; φ): 1 m, 1 m, 0.2 m, 5°, 5°, 10° (paper Table I).
+pub const DEFAULT_SIGMA: [f64; 6] = [
+    1.0,
+    1.0,
+    0.2,
+    5.0 * std::f64::consts::PI / 180.0,
+    5.0 * std::f64::consts::PI / 180.0,
+    10.0 * std::f64::consts::PI / 180.0,
+];
+
+/// Parameters of Monte Carlo labelling. [`LabelSpec::new`] gives DESIGN §4's defaults for a
+/// scenario; the stored JSON always holds every field, so a label can be recomputed from it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LabelSpec {
+    pub scenario: Scenario,
+    /// x: scans before k in the map.
+    pub previous_scans: usize,
+    /// y: scans after k in the map.
+    pub next_scans: usize,
+    /// Map voxel (m). 1.0.
+    pub map_voxel: f64,
+    /// Scan voxel (m). 0.1.
+    pub scan_voxel: f64,
+    /// Neighbours for the map normals (PCA). 20.
+    pub normal_neighbours: usize,
+    /// n: perturbed ICP runs per frame. 100.
+    pub samples: usize,
+    /// σ of the start perturbation ξ_o, translation first (m, m, m, rad, rad, rad). Applied on
+    /// the right, in the sensor frame: T_init = T̄·Exp(ξ_o) (DESIGN §3; the paper writes
+    /// Exp(ξ_o)·T̄, which about a distant world origin would turn a 10° yaw into metres).
+    pub sigma: [f64; 6],
+    /// Point-to-plane ICP of each run (DESIGN §4 labelling defaults).
+    pub icp: IcpConfig,
+    /// A run counts as converged when it ends within this ‖ρ‖ of the reference (m). 0.5.
+    pub converged_translation: f64,
+    /// … and within this ‖φ‖ (rad). 2°.
+    pub converged_rotation: f64,
+    /// Seed of the RNG streams: one per (seed, frame, sample).
+    pub seed: u64,
+}
+
+impl LabelSpec {
+    pub fn new(scenario: Scenario) -> Self {
+        let (previous_scans, next_scans) = scenario.window();
+        Self {
+            scenario,
+            previous_scans,
+            next_scans,
+            map_voxel: 1.0,
+            scan_voxel: 0.1,
+            normal_neighbours: 20,
+            samples: 100,
+            sigma: DEFAULT_SIGMA,
+            icp: IcpConfig::default(),
+            converged_translation: 0.5,
+            converged_rotation: 2.0_f64.to_radians(),
+            seed: 0,
+        }
+    }
+
+    /// Rejects a spec no labelling can run with, naming the field.
+    pub fn validate(&self) -> Result<(), String> {
+        if self.samples < 2 {
+            return Err(format!(
+                "samples must be ≥ 2 (Y divides by n − 1), got {}",
+                self.samples
+            ));
+        }
+        if self.previous_scans + self.next_scans == 0 {
+            return Err("the map window is empty: previous_scans + next_scans must be ≥ 1".into());
+        }
+        for (name, v) in [
+            ("map_voxel", self.map_voxel),
+            ("scan_voxel", self.scan_voxel),
+            ("converged_translation", self.converged_translation),
+            ("converged_rotation", self.converged_rotation),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(format!("{name} must be finite and > 0, got {v}"));
+            }
+        }
+        const AXES: [&str; 6] = ["x", "y", "z", "roll", "pitch", "yaw"];
+        for (axis, s) in AXES.iter().zip(self.sigma) {
+            if !(s.is_finite() && s >= 0.0) {
+                return Err(format!(
+                    "sigma.{axis} must be finite and ≥ 0, got {s} (units: m, rad)"
+                ));
+            }
+        }
+        if self.normal_neighbours < 3 {
+            return Err(format!(
+                "normal_neighbours must be ≥ 3, got {}",
+                self.normal_neighbours
+            ));
+        }
+        self.icp.validate().map_err(|e| format!("icp: {e}"))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_are_design_values() {
+        let s = LabelSpec::new(Scenario::Localization);
+        assert_eq!((s.previous_scans, s.next_scans), (10, 20));
+        assert_eq!(LabelSpec::new(Scenario::Slam).next_scans, 0);
+        assert_eq!((s.map_voxel, s.scan_voxel, s.samples), (1.0, 0.1, 100));
+        assert!((s.sigma[5].to_degrees() - 10.0).abs() < 1e-12);
+        assert_eq!(s.icp.max_correspondence_distance, 2.0);
+        assert_eq!(s.icp.max_iterations, 50);
+        s.validate().unwrap();
+    }
+
+    #[test]
+    fn json_round_trip_keeps_every_field() {
+        let mut s = LabelSpec::new(Scenario::Slam);
+        s.icp.kernel = "huber:0.1".parse().unwrap();
+        s.seed = 7;
+        let text = serde_json::to_string(&s).unwrap();
+        assert!(text.contains("\"kernel\":\"huber:0.1\""), "{text}");
+        let back: LabelSpec = serde_json::from_str(&text).unwrap();
+        assert_eq!(back, s);
+        let missing = text.replace("\"seed\":7,", "").replace(",\"seed\":7", "");
+        assert!(serde_json::from_str::<LabelSpec>(&missing).is_err());
+    }
+
+    #[test]
+    fn bad_values_are_named() {
+        let mut s = LabelSpec::new(Scenario::Slam);
+        s.samples = 1;
+        assert!(s.validate().unwrap_err().contains("samples"));
+        let mut s = LabelSpec::new(Scenario::Slam);
+        s.sigma[3] = -0.1;
+        assert!(s.validate().unwrap_err().contains("sigma.roll"));
+        assert!("tunnel".parse::<Scenario>().unwrap_err().contains("tunnel"));
+    }
+}
