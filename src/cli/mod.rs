@@ -1,6 +1,9 @@
 //! Argument parsing and dispatch for every subcommand.
 
+mod export;
 mod icp;
+mod label;
+mod serve;
 mod simulate;
 
 use clap::{Parser, Subcommand};
@@ -25,12 +28,33 @@ enum Command {
     /// sensor). The same arguments give byte-identical output for any thread count. OUT must not
     /// exist or must be empty: nothing is ever overwritten.
     Simulate(simulate::SimulateArgs),
+    /// Run the server: gRPC (LabellingService, health, reflection) and REST, with job workers.
+    ///
+    /// Settings come from built-in defaults, then --config FILE (TOML), then SCANCOV_* variables
+    /// (SCANCOV_GRPC_ADDR, SCANCOV_DB, …), then these flags. Logs the addresses it bound and
+    /// prints `scancov serving grpc=ADDR http=ADDR`. Ctrl-C or SIGTERM stops claiming work, hands
+    /// running frames back to the queue and exits.
+    Serve(serve::ServeArgs),
+    /// Monte Carlo ICP labelling (Algorithm 1) of a sequence, in-process, into a SQLite file.
+    ///
+    /// Writes the same jobs, work items and labels tables as the server's workers and prints the
+    /// job id (or, with --json, {"job_id", "frames": [{frame, covariance, converged_fraction,
+    /// seconds}]}). Defaults (DESIGN §4): map voxel 1.0 m, scan voxel 0.1 m, normals k = 20,
+    /// start σ = (1 m, 1 m, 0.2 m, 5°, 5°, 10°) applied in the sensor frame, ICP 2.0 m / 50
+    /// iterations / 1e-4 m / 1e-5 rad, no kernel. Labels are bit-identical for any --threads.
+    Label(label::LabelArgs),
+    /// Write the training dataset (points.npy, covariance.npy, hessian_covariance.npy,
+    /// index.json, manifest.json) from labelling jobs.
+    Export(export::ExportArgs),
 }
 
 pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Icp(args) => icp::run(args),
         Command::Simulate(args) => simulate::run(args),
+        Command::Serve(args) => serve::run(args),
+        Command::Label(args) => label::run(args),
+        Command::Export(args) => export::run(args),
     }
 }
 

@@ -1,0 +1,12 @@
+//! The service layer: gRPC ([`grpc`]) and REST ([`http`]) adapters over the same service
+//! functions ([`labelling`]), errors mapped in one place ([`error`]), and the server process
+//! ([`server`]).
+
+pub mod data_root;
+pub mod error;
+pub mod grpc;
+pub mod http;
+pub mod labelling;
+pub mod server;
+
+pub use error::ApiError;

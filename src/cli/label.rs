@@ -1,0 +1,148 @@
+//! `scancov label`: Monte Carlo labelling of a sequence in-process, into the same tables the
+//! server's workers write.
+
+use std::ops::Range;
+use std::path::PathBuf;
+
+use anyhow::Context;
+use clap::Args;
+use indicatif::{ProgressBar, ProgressStyle};
+use tokio::sync::watch;
+
+use scancov::api::labelling::{LabellingRequest, rows};
+use scancov::jobs::JobState;
+use scancov::jobs::queue::{self, InFlight};
+use scancov::jobs::spec::JobSpec;
+use scancov::jobs::worker::{WorkerConfig, run_claim};
+use scancov::store::Store;
+
+/// Arguments of `scancov label`.
+#[derive(Args, Debug)]
+pub struct LabelArgs {
+    /// Sequence directory (velodyne/*.bin or scans/*.pcd|ply, poses.txt [, calib.txt, times.txt])
+    #[arg(long, value_name = "DIR")]
+    sequence: PathBuf,
+    /// `localization` (map of scans k−10…k+20) or `slam` (k−10…k−1)
+    #[arg(long)]
+    scenario: String,
+    /// Label every STRIDE-th frame
+    #[arg(long, default_value_t = 50)]
+    stride: u64,
+    /// Perturbed ICP runs per frame (n ≥ 2)
+    #[arg(long, default_value_t = 100)]
+    samples: u64,
+    /// Frames A..B, half-open as a Rust range [default: the whole sequence]
+    #[arg(long, value_name = "A..B", value_parser = parse_range)]
+    frames: Option<Range<u64>>,
+    /// Seed of the per-(frame, sample) RNG streams
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// SQLite database to write (created and migrated if needed)
+    #[arg(long, value_name = "FILE")]
+    db: PathBuf,
+    /// Print one JSON object (job_id, frames) instead of the job id
+    #[arg(long)]
+    json: bool,
+    /// Worker threads (0: one per core); labels are identical for any value
+    #[arg(long, default_value_t = 0)]
+    threads: usize,
+}
+
+fn parse_range(s: &str) -> Result<Range<u64>, String> {
+    let (a, b) = s
+        .split_once("..")
+        .ok_or_else(|| format!("`{s}` is not a range A..B"))?;
+    let a = a.trim().parse().map_err(|_| format!("`{a}` is not a frame number"))?;
+    let b = b.trim().parse().map_err(|_| format!("`{b}` is not a frame number"))?;
+    Ok(a..b)
+}
+
+pub fn run(args: LabelArgs) -> anyhow::Result<()> {
+    let dir = args
+        .sequence
+        .canonicalize()
+        .with_context(|| format!("sequence {}", args.sequence.display()))?;
+    let request = LabellingRequest {
+        sequence: args.sequence.display().to_string(),
+        scenario: args.scenario.clone(),
+        frame_start: args.frames.as_ref().map(|r| r.start),
+        frame_end: args.frames.as_ref().map(|r| r.end),
+        stride: Some(args.stride),
+        samples: Some(args.samples),
+        seed: Some(args.seed),
+        sigma: None,
+    };
+    let job = request.resolve(&dir).map_err(anyhow::Error::msg)?;
+    let spec = JobSpec::Labelling(job);
+    let total = spec.items().len() as u64;
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(args.threads).build_global();
+    pool.context("starting the worker threads")?;
+    let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
+    runtime.block_on(async move {
+        let store = Store::open(&args.db).await?;
+        let job = queue::submit(&store, &spec, None).await?.job().clone();
+        let bar = ProgressBar::new(total);
+        bar.set_style(
+            ProgressStyle::with_template(
+                "{spinner} frames {pos}/{len} [{elapsed_precise} / eta {eta}] {msg}",
+            )
+            .expect("valid template"),
+        );
+        if args.json {
+            bar.set_draw_target(indicatif::ProgressDrawTarget::stderr());
+        }
+        let (stop_tx, mut stop_rx) = watch::channel(false);
+        tokio::spawn(async move {
+            if tokio::signal::ctrl_c().await.is_ok() {
+                let _ = stop_tx.send(true);
+            }
+        });
+        let owner = format!("cli-{}", std::process::id());
+        let config = WorkerConfig { max_attempts: 1, ..WorkerConfig::default() };
+        let in_flight = InFlight::default();
+        let mut frames = Vec::new();
+        while !*stop_rx.borrow() {
+            let claim = match store.claim(&owner, config.lease.as_millis() as i64, 1, Some(job.id)).await? {
+                Some(c) => c,
+                None => break,
+            };
+            if let Some(label) =
+                run_claim(&store, &owner, &config, &in_flight, &claim, Some(&mut stop_rx)).await?
+            {
+                let t = label.stats.timings;
+                bar.set_message(format!("frame {}: {:.0}% converged", label.frame, label.converged_fraction * 100.0));
+                frames.push(serde_json::json!({
+                    "frame": label.frame,
+                    "covariance": rows(&label.covariance),
+                    "converged_fraction": label.converged_fraction,
+                    "seconds": t.load + t.map_build + t.normals + t.icp,
+                }));
+            }
+            bar.inc(1);
+        }
+        bar.finish_and_clear();
+        let job = store.get_job(job.id).await?.context("the job vanished")?;
+        if *stop_rx.borrow() {
+            anyhow::bail!(
+                "interrupted: job {} keeps its {} labelled frame(s); its remaining frames are \
+                 queued for a server on this database",
+                job.id,
+                job.done_items
+            );
+        }
+        if job.state == JobState::Failed {
+            anyhow::bail!(
+                "job {}: {} frame(s) failed: {}",
+                job.id,
+                job.failed_items,
+                job.error.unwrap_or_default()
+            );
+        }
+        if args.json {
+            println!("{}", serde_json::json!({ "job_id": job.id, "frames": frames }));
+        } else {
+            println!("{}", job.id);
+        }
+        Ok(())
+    })
+}

@@ -1,0 +1,69 @@
+//! `scancov serve`: the gRPC + REST server with its job workers.
+
+use std::path::PathBuf;
+
+use clap::Args;
+
+use scancov::config::Settings;
+
+/// Arguments of `scancov serve`; each flag overrides the config file and `SCANCOV_*` variables.
+#[derive(Args, Debug)]
+pub struct ServeArgs {
+    /// TOML config file with any of the settings below (keys as the flags, `_` for `-`).
+    #[arg(long, value_name = "FILE")]
+    config: Option<PathBuf>,
+    /// gRPC address [default: 127.0.0.1:50051; port 0 picks a free port]
+    #[arg(long, value_name = "ADDR")]
+    grpc_addr: Option<String>,
+    /// REST address [default: 127.0.0.1:8080; port 0 picks a free port]
+    #[arg(long, value_name = "ADDR")]
+    http_addr: Option<String>,
+    /// SQLite database, created and migrated on start [default: scancov.db]
+    #[arg(long, value_name = "FILE")]
+    db: Option<String>,
+    /// Job specs name sequences relative to this directory; paths outside it are refused
+    /// [default: data]
+    #[arg(long, value_name = "DIR")]
+    data_root: Option<String>,
+    /// Model repository, models/<name>/<version>/model.onnx [default: models]
+    #[arg(long, value_name = "DIR")]
+    models: Option<String>,
+    /// Work items labelled at once; each already uses every core [default: 1]
+    #[arg(long, value_name = "N")]
+    workers: Option<String>,
+    /// Seconds after which a silent worker's items are taken over [default: 30]
+    #[arg(long, value_name = "S")]
+    lease_seconds: Option<String>,
+    /// Attempts per work item before it fails for good [default: 3]
+    #[arg(long, value_name = "N")]
+    max_attempts: Option<String>,
+}
+
+pub fn run(args: ServeArgs) -> anyhow::Result<()> {
+    let flags: Vec<(&str, String)> = [
+        ("grpc_addr", args.grpc_addr),
+        ("http_addr", args.http_addr),
+        ("db", args.db),
+        ("data_root", args.data_root),
+        ("models", args.models),
+        ("workers", args.workers),
+        ("lease_seconds", args.lease_seconds),
+        ("max_attempts", args.max_attempts),
+    ]
+    .into_iter()
+    .filter_map(|(k, v)| v.map(|v| (k, v)))
+    .collect();
+    let settings =
+        Settings::load(args.config.as_deref(), std::env::vars(), &flags).map_err(anyhow::Error::msg)?;
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()?
+        .block_on(scancov::api::server::serve(settings))
+}

@@ -1,0 +1,165 @@
+//! Submitting jobs and reporting on them; the bookkeeping shared by the server and the CLI.
+
+use std::collections::HashMap;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+
+use serde::Serialize;
+
+use super::spec::JobSpec;
+use crate::store::jobs::Inserted;
+use crate::store::{JobRow, Store, StoreError, now_ms};
+
+#[derive(Debug, thiserror::Error)]
+pub enum QueueError {
+    #[error(
+        "idempotency key `{key}` is already used by job {job_id} with a different spec"
+    )]
+    KeyConflict { key: String, job_id: i64 },
+    #[error("job {job_id} holds an unreadable spec: {reason}")]
+    BadStoredSpec { job_id: i64, reason: String },
+    #[error(transparent)]
+    Store(#[from] StoreError),
+}
+
+/// Frames done out of total, with the rate since the job started and the time left at it.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Progress {
+    pub total: u64,
+    pub done: u64,
+    pub failed: u64,
+    /// Items per second since the job started (0 before the first is done).
+    pub rate: f64,
+    /// Seconds left at `rate`; `None` until it is known, 0 once finished.
+    pub eta_seconds: Option<f64>,
+}
+
+impl Progress {
+    pub fn of(job: &JobRow) -> Progress {
+        let total = job.total_items.max(0) as u64;
+        let done = job.done_items.max(0) as u64;
+        let failed = job.failed_items.max(0) as u64;
+        let end = job.finished_at.unwrap_or_else(now_ms);
+        let rate = match job.started_at {
+            Some(start) if done > 0 && end > start => done as f64 / ((end - start) as f64 / 1e3),
+            _ => 0.0,
+        };
+        let left = total.saturating_sub(done + failed);
+        let eta_seconds = if job.state.is_finished() {
+            Some(0.0)
+        } else if rate > 0.0 {
+            Some(left as f64 / rate)
+        } else {
+            None
+        };
+        Progress { total, done, failed, rate, eta_seconds }
+    }
+}
+
+/// Whether a submission created a job or found the one its idempotency key names.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Submitted {
+    Created(JobRow),
+    Existing(JobRow),
+}
+
+impl Submitted {
+    pub fn job(&self) -> &JobRow {
+        match self {
+            Submitted::Created(j) | Submitted::Existing(j) => j,
+        }
+    }
+}
+
+/// Queues `spec`. With a key already in use, the same spec returns that job and a different one
+/// is refused with [`QueueError::KeyConflict`].
+pub async fn submit(
+    store: &Store,
+    spec: &JobSpec,
+    idempotency_key: Option<&str>,
+) -> Result<Submitted, QueueError> {
+    let text = serde_json::to_string(spec).expect("a job spec serialises");
+    let items = spec.items();
+    match store
+        .insert_job(spec.kind().as_str(), &text, idempotency_key, &items)
+        .await?
+    {
+        Inserted::Created(job) => Ok(Submitted::Created(job)),
+        Inserted::Existing(job) => {
+            if parse_spec(&job)? == *spec {
+                Ok(Submitted::Existing(job))
+            } else {
+                Err(QueueError::KeyConflict {
+                    key: idempotency_key.unwrap_or_default().to_string(),
+                    job_id: job.id,
+                })
+            }
+        }
+    }
+}
+
+/// The spec a job row holds.
+pub fn parse_spec(job: &JobRow) -> Result<JobSpec, QueueError> {
+    serde_json::from_str(&job.spec).map_err(|e| QueueError::BadStoredSpec {
+        job_id: job.id,
+        reason: e.to_string(),
+    })
+}
+
+/// Cancel flags of the work items running in this process, by job, so that cancelling or
+/// deleting a job stops its work at once rather than at the next heartbeat.
+#[derive(Debug, Clone, Default)]
+pub struct InFlight {
+    flags: Arc<Mutex<HashMap<i64, Vec<Arc<AtomicBool>>>>>,
+}
+
+impl InFlight {
+    /// Registers a running item of `job_id`; dropping the guard deregisters it.
+    pub fn register(&self, job_id: i64) -> InFlightGuard {
+        let flag = Arc::new(AtomicBool::new(false));
+        self.lock().entry(job_id).or_default().push(flag.clone());
+        InFlightGuard { owner: self.clone(), job_id, flag }
+    }
+
+    /// Raises the cancel flag of every running item of `job_id`.
+    pub fn cancel_job(&self, job_id: i64) {
+        if let Some(flags) = self.lock().get(&job_id) {
+            flags.iter().for_each(|f| f.store(true, Ordering::Relaxed));
+        }
+    }
+
+    /// Raises every flag (shutdown).
+    pub fn cancel_all(&self) {
+        for flags in self.lock().values() {
+            flags.iter().for_each(|f| f.store(true, Ordering::Relaxed));
+        }
+    }
+
+    fn lock(&self) -> std::sync::MutexGuard<'_, HashMap<i64, Vec<Arc<AtomicBool>>>> {
+        self.flags.lock().unwrap_or_else(|p| p.into_inner())
+    }
+}
+
+pub struct InFlightGuard {
+    owner: InFlight,
+    job_id: i64,
+    flag: Arc<AtomicBool>,
+}
+
+impl InFlightGuard {
+    pub fn flag(&self) -> Arc<AtomicBool> {
+        self.flag.clone()
+    }
+}
+
+impl Drop for InFlightGuard {
+    fn drop(&mut self) {
+        let mut map = self.owner.lock();
+        if let Some(flags) = map.get_mut(&self.job_id) {
+            flags.retain(|f| !Arc::ptr_eq(f, &self.flag));
+            if flags.is_empty() {
+                map.remove(&self.job_id);
+            }
+        }
+    }
+}

@@ -1,0 +1,130 @@
+//! What a job asks for. One queue serves every batch workload; `kind` says which.
+
+use std::fmt;
+use std::path::PathBuf;
+use std::str::FromStr;
+
+use serde::{Deserialize, Serialize};
+
+use crate::labelling::LabelSpec;
+
+/// Default frame stride of a labelling job (paper: every 50th scan).
+pub const DEFAULT_STRIDE: usize = 50;
+
+/// A labelling job over one sequence: frames `frame_start, frame_start + stride, … < frame_end`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LabellingJob {
+    /// The sequence as the client named it (relative to the data root for the server).
+    pub sequence: String,
+    /// The directory it resolved to.
+    pub sequence_dir: PathBuf,
+    pub frame_start: usize,
+    pub frame_end: usize,
+    pub stride: usize,
+    /// Frames of the range left out because their map window holds no other scan (frame 0 in
+    /// the `slam` scenario).
+    #[serde(default)]
+    pub skipped: Vec<usize>,
+    pub label: LabelSpec,
+}
+
+impl LabellingJob {
+    /// The frames to label: the strided range without [`LabellingJob::skipped`].
+    pub fn frames(&self) -> impl Iterator<Item = usize> + '_ {
+        (self.frame_start..self.frame_end)
+            .step_by(self.stride.max(1))
+            .filter(|f| !self.skipped.contains(f))
+    }
+}
+
+/// The spec stored with a job, tagged by kind.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "lowercase")]
+pub enum JobSpec {
+    Labelling(LabellingJob),
+}
+
+impl JobSpec {
+    pub fn kind(&self) -> JobKind {
+        match self {
+            JobSpec::Labelling(_) => JobKind::Labelling,
+        }
+    }
+
+    /// The work items: one per frame for labelling.
+    pub fn items(&self) -> Vec<i64> {
+        match self {
+            JobSpec::Labelling(job) => job.frames().map(|f| f as i64).collect(),
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum JobKind {
+    Labelling,
+}
+
+impl JobKind {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            JobKind::Labelling => "labelling",
+        }
+    }
+}
+
+impl fmt::Display for JobKind {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+/// Where a job is in its life: queued → running → succeeded | failed | cancelled.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum JobState {
+    Queued,
+    Running,
+    Succeeded,
+    Failed,
+    Cancelled,
+}
+
+impl JobState {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            JobState::Queued => "queued",
+            JobState::Running => "running",
+            JobState::Succeeded => "succeeded",
+            JobState::Failed => "failed",
+            JobState::Cancelled => "cancelled",
+        }
+    }
+
+    pub fn is_finished(self) -> bool {
+        matches!(
+            self,
+            JobState::Succeeded | JobState::Failed | JobState::Cancelled
+        )
+    }
+}
+
+impl fmt::Display for JobState {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+impl FromStr for JobState {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        Ok(match s {
+            "queued" => JobState::Queued,
+            "running" => JobState::Running,
+            "succeeded" => JobState::Succeeded,
+            "failed" => JobState::Failed,
+            "cancelled" => JobState::Cancelled,
+            _ => return Err(format!("unknown job state `{s}`")),
+        })
+    }
+}

@@ -1,0 +1,271 @@
+//! Workers: claim a work item with a lease, keep the lease alive while it runs, record the
+//! outcome. A killed worker's items are taken over once their lease expires.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+use tokio::sync::{Notify, watch};
+use tokio::task::JoinHandle;
+
+use super::queue::{InFlight, parse_spec};
+use super::spec::JobSpec;
+use crate::cloud::io::sequence::Sequence;
+use crate::labelling::{LabelError, label_frame};
+use crate::store::{Claim, LabelRow, Store};
+
+/// How workers run. Defaults: one worker, 30 s leases, 3 attempts, idle poll every 500 ms.
+#[derive(Debug, Clone)]
+pub struct WorkerConfig {
+    /// Items worked on at once in this process (each labelling item already uses every core).
+    pub workers: usize,
+    /// A claimed item not heartbeated for this long is taken over by another worker.
+    pub lease: Duration,
+    /// Attempts per item before it fails for good.
+    pub max_attempts: u32,
+    /// How often an idle worker looks for work (it is also woken by submissions).
+    pub poll: Duration,
+}
+
+impl Default for WorkerConfig {
+    fn default() -> Self {
+        Self {
+            workers: 1,
+            lease: Duration::from_secs(30),
+            max_attempts: 3,
+            poll: Duration::from_millis(500),
+        }
+    }
+}
+
+impl WorkerConfig {
+    fn lease_ms(&self) -> i64 {
+        self.lease.as_millis() as i64
+    }
+}
+
+/// Why an item did not produce a result.
+#[derive(Debug)]
+pub enum ItemError {
+    /// The cancel flag was raised (job cancelled or deleted, lease lost, shutdown).
+    Cancelled,
+    /// Worth another attempt (a file that could not be read, say).
+    Failed(String),
+    /// Fails the same way every time (an invalid spec, a frame out of range): not retried.
+    Permanent(String),
+}
+
+/// Runs one work item to completion on the calling (blocking) thread.
+pub fn execute(
+    job_id: i64,
+    spec: &JobSpec,
+    item: i64,
+    cancel: &AtomicBool,
+) -> Result<Option<LabelRow>, ItemError> {
+    match spec {
+        JobSpec::Labelling(job) => {
+            let sequence = Sequence::open(&job.sequence_dir)
+                .map_err(|e| ItemError::Failed(e.to_string()))?;
+            let frame = usize::try_from(item)
+                .map_err(|_| ItemError::Permanent(format!("frame {item} is negative")))?;
+            let label = label_frame(&sequence, frame, &job.label, cancel).map_err(|e| match e {
+                LabelError::Cancelled => ItemError::Cancelled,
+                LabelError::Format(_) => ItemError::Failed(e.to_string()),
+                other => ItemError::Permanent(other.to_string()),
+            })?;
+            let label_spec = serde_json::to_string(&job.label).expect("a label spec serialises");
+            Ok(Some(LabelRow::from_label(
+                job_id,
+                &job.sequence,
+                job.label.scenario.as_str(),
+                &label_spec,
+                &label,
+            )))
+        }
+    }
+}
+
+/// The running workers of a server.
+pub struct WorkerPool {
+    shutdown: watch::Sender<bool>,
+    in_flight: InFlight,
+    handles: Vec<JoinHandle<()>>,
+}
+
+impl WorkerPool {
+    /// Starts `config.workers` workers. `wake` is notified on submission so idle workers start
+    /// at once.
+    pub fn start(store: Store, config: WorkerConfig, in_flight: InFlight, wake: Arc<Notify>) -> Self {
+        let (shutdown, watch_rx) = watch::channel(false);
+        let base = format!("{}-{}", hostname(), std::process::id());
+        let handles = (0..config.workers.max(1))
+            .map(|i| {
+                let worker = Worker {
+                    owner: format!("{base}-{i}-{:x}", crate::store::now_ms()),
+                    store: store.clone(),
+                    config: config.clone(),
+                    in_flight: in_flight.clone(),
+                    wake: wake.clone(),
+                    shutdown: watch_rx.clone(),
+                };
+                tokio::spawn(worker.run())
+            })
+            .collect();
+        WorkerPool { shutdown, in_flight, handles }
+    }
+
+    /// Graceful shutdown: stop claiming, stop in-flight items and hand them back to the queue
+    /// (a later start picks them up), then wait for every worker to exit.
+    pub async fn shutdown(self) {
+        let _ = self.shutdown.send(true);
+        self.in_flight.cancel_all();
+        for handle in self.handles {
+            let _ = handle.await;
+        }
+    }
+}
+
+struct Worker {
+    owner: String,
+    store: Store,
+    config: WorkerConfig,
+    in_flight: InFlight,
+    wake: Arc<Notify>,
+    shutdown: watch::Receiver<bool>,
+}
+
+impl Worker {
+    async fn run(mut self) {
+        while !*self.shutdown.borrow() {
+            let claimed = self
+                .store
+                .claim(&self.owner, self.config.lease_ms(), self.config.max_attempts as i64, None)
+                .await;
+            match claimed {
+                Ok(Some(claim)) => self.work(claim).await,
+                Ok(None) => self.idle().await,
+                Err(e) => {
+                    tracing::error!(worker = %self.owner, error = %e, "claiming work failed");
+                    self.idle().await;
+                }
+            }
+        }
+        tracing::debug!(worker = %self.owner, "worker stopped");
+    }
+
+    async fn idle(&mut self) {
+        tokio::select! {
+            _ = tokio::time::sleep(self.config.poll) => {}
+            _ = self.wake.notified() => {}
+            _ = self.shutdown.changed() => {}
+        }
+    }
+
+    async fn work(&mut self, claim: Claim) {
+        let outcome = run_claim(
+            &self.store,
+            &self.owner,
+            &self.config,
+            &self.in_flight,
+            &claim,
+            Some(&mut self.shutdown),
+        )
+        .await;
+        if let Err(e) = outcome {
+            tracing::error!(worker = %self.owner, job = claim.job_id, item = claim.item,
+                            error = %e, "recording a work item failed");
+        }
+    }
+}
+
+/// Runs a claimed item on a blocking thread while heartbeating its lease, then records the
+/// outcome: label stored and item done, a failed attempt (retried up to the maximum), or — when
+/// cancelled by shutdown — the item handed back. Shared by the server's workers and `scancov
+/// label`.
+pub async fn run_claim(
+    store: &Store,
+    owner: &str,
+    config: &WorkerConfig,
+    in_flight: &InFlight,
+    claim: &Claim,
+    mut shutdown: Option<&mut watch::Receiver<bool>>,
+) -> Result<Option<LabelRow>, crate::store::StoreError> {
+    let max_attempts = config.max_attempts as i64;
+    let job = match store.get_job(claim.job_id).await? {
+        Some(job) => job,
+        None => return Ok(None), // deleted meanwhile
+    };
+    let spec = match parse_spec(&job) {
+        Ok(spec) => spec,
+        Err(e) => {
+            store.fail(claim, owner, &e.to_string(), false).await?;
+            return Ok(None);
+        }
+    };
+    let guard = in_flight.register(claim.job_id);
+    let flag = guard.flag();
+    let (job_id, item) = (claim.job_id, claim.item);
+    let task_flag = flag.clone();
+    let mut task = tokio::task::spawn_blocking(move || execute(job_id, &spec, item, &task_flag));
+    let beat = config.lease / 3;
+    let mut shutting_down = false;
+    let result = loop {
+        tokio::select! {
+            joined = &mut task => break joined,
+            _ = tokio::time::sleep(beat) => {
+                match store.heartbeat(claim, owner, config.lease_ms()).await {
+                    Ok(true) => {}
+                    Ok(false) => flag.store(true, Ordering::Relaxed),
+                    Err(e) => tracing::warn!(error = %e, "heartbeat failed; retrying"),
+                }
+            }
+            _ = async {
+                match shutdown.as_deref_mut() {
+                    Some(rx) => { let _ = rx.wait_for(|stop| *stop).await; }
+                    None => std::future::pending::<()>().await,
+                }
+            }, if !shutting_down => {
+                shutting_down = true;
+                flag.store(true, Ordering::Relaxed);
+            }
+        }
+    };
+    drop(guard);
+    match result {
+        Ok(Ok(label)) => {
+            let stored = store.complete(claim, owner, label.as_ref()).await?;
+            Ok(if stored { label } else { None })
+        }
+        Ok(Err(ItemError::Cancelled)) => {
+            // Cancelled or deleted jobs have no leased items left, so this only hands back work
+            // stopped by shutdown or by a lost lease that is still ours.
+            store.release(claim, owner).await?;
+            Ok(None)
+        }
+        Ok(Err(ItemError::Failed(error))) => {
+            let retry = claim.attempt < max_attempts;
+            tracing::warn!(job = job_id, item, %error, attempt = claim.attempt, retry,
+                           "work item failed");
+            store.fail(claim, owner, &error, retry).await?;
+            Ok(None)
+        }
+        Ok(Err(ItemError::Permanent(error))) => {
+            tracing::warn!(job = job_id, item, %error, "work item failed (not retried)");
+            store.fail(claim, owner, &error, false).await?;
+            Ok(None)
+        }
+        Err(panic) => {
+            let error = format!("worker panicked: {panic}");
+            store.fail(claim, owner, &error, claim.attempt < max_attempts).await?;
+            Ok(None)
+        }
+    }
+}
+
+fn hostname() -> String {
+    std::fs::read_to_string("/proc/sys/kernel/hostname")
+        .map(|h| h.trim().to_string())
+        .ok()
+        .filter(|h| !h.is_empty())
+        .unwrap_or_else(|| "host".into())
+}

@@ -1,0 +1,182 @@
+//! The `jobs` table.
+
+use sqlx::Row;
+use sqlx::sqlite::SqliteRow;
+
+use super::{Store, StoreError, now_ms};
+use crate::jobs::spec::JobState;
+
+/// One row of `jobs`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct JobRow {
+    pub id: i64,
+    pub kind: String,
+    /// JSON of the resolved [`crate::jobs::spec::JobSpec`].
+    pub spec: String,
+    pub state: JobState,
+    pub idempotency_key: Option<String>,
+    pub total_items: i64,
+    pub done_items: i64,
+    pub failed_items: i64,
+    pub attempts: i64,
+    pub error: Option<String>,
+    pub created_at: i64,
+    pub started_at: Option<i64>,
+    pub finished_at: Option<i64>,
+    pub updated_at: i64,
+}
+
+const COLUMNS: &str = "id, kind, spec, state, idempotency_key, total_items, done_items, \
+                       failed_items, attempts, error, created_at, started_at, finished_at, updated_at";
+
+fn from_row(row: &SqliteRow) -> Result<JobRow, StoreError> {
+    let state: String = row.try_get("state")?;
+    Ok(JobRow {
+        id: row.try_get("id")?,
+        kind: row.try_get("kind")?,
+        spec: row.try_get("spec")?,
+        state: state.parse().map_err(StoreError::Corrupt)?,
+        idempotency_key: row.try_get("idempotency_key")?,
+        total_items: row.try_get("total_items")?,
+        done_items: row.try_get("done_items")?,
+        failed_items: row.try_get("failed_items")?,
+        attempts: row.try_get("attempts")?,
+        error: row.try_get("error")?,
+        created_at: row.try_get("created_at")?,
+        started_at: row.try_get("started_at")?,
+        finished_at: row.try_get("finished_at")?,
+        updated_at: row.try_get("updated_at")?,
+    })
+}
+
+/// What [`Store::insert_job`] did.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Inserted {
+    Created(JobRow),
+    /// The idempotency key was taken; this is the job that holds it (its spec may differ).
+    Existing(JobRow),
+}
+
+impl Store {
+    /// Creates a job and its work items in one transaction. With a key that is already taken,
+    /// nothing is written and the existing job is returned.
+    pub async fn insert_job(
+        &self,
+        kind: &str,
+        spec: &str,
+        idempotency_key: Option<&str>,
+        items: &[i64],
+    ) -> Result<Inserted, StoreError> {
+        let mut tx = self.begin_write().await?;
+        if let Some(key) = idempotency_key {
+            let sql = format!("SELECT {COLUMNS} FROM jobs WHERE idempotency_key = ?1");
+            if let Some(row) = sqlx::query(&sql).bind(key).fetch_optional(&mut *tx).await? {
+                return Ok(Inserted::Existing(from_row(&row)?));
+            }
+        }
+        let now = now_ms();
+        let id: i64 = sqlx::query(
+            "INSERT INTO jobs (kind, spec, state, idempotency_key, total_items, created_at, \
+             updated_at) VALUES (?1, ?2, 'queued', ?3, ?4, ?5, ?5) RETURNING id",
+        )
+        .bind(kind)
+        .bind(spec)
+        .bind(idempotency_key)
+        .bind(items.len() as i64)
+        .bind(now)
+        .fetch_one(&mut *tx)
+        .await?
+        .try_get("id")?;
+        for item in items {
+            sqlx::query("INSERT INTO work_items (job_id, item) VALUES (?1, ?2)")
+                .bind(id)
+                .bind(item)
+                .execute(&mut *tx)
+                .await?;
+        }
+        if items.is_empty() {
+            sqlx::query(
+                "UPDATE jobs SET state = 'succeeded', started_at = ?2, finished_at = ?2 \
+                 WHERE id = ?1",
+            )
+            .bind(id)
+            .bind(now)
+            .execute(&mut *tx)
+            .await?;
+        }
+        let sql = format!("SELECT {COLUMNS} FROM jobs WHERE id = ?1");
+        let row = from_row(&sqlx::query(&sql).bind(id).fetch_one(&mut *tx).await?)?;
+        tx.commit().await?;
+        Ok(Inserted::Created(row))
+    }
+
+    pub async fn get_job(&self, id: i64) -> Result<Option<JobRow>, StoreError> {
+        let sql = format!("SELECT {COLUMNS} FROM jobs WHERE id = ?1");
+        let row = sqlx::query(&sql).bind(id).fetch_optional(&self.pool).await?;
+        row.as_ref().map(from_row).transpose()
+    }
+
+    /// Jobs newest first, with ids below `before` when given.
+    pub async fn list_jobs(
+        &self,
+        before: Option<i64>,
+        limit: u32,
+    ) -> Result<Vec<JobRow>, StoreError> {
+        let sql = format!("SELECT {COLUMNS} FROM jobs WHERE id < ?1 ORDER BY id DESC LIMIT ?2");
+        let rows = sqlx::query(&sql)
+            .bind(before.unwrap_or(i64::MAX))
+            .bind(limit as i64)
+            .fetch_all(&self.pool)
+            .await?;
+        rows.iter().map(from_row).collect()
+    }
+
+    /// Marks a queued or running job cancelled and every unfinished item with it. Returns the
+    /// job as it now is (unchanged if it had already finished), `None` if there is none.
+    pub async fn cancel_job(&self, id: i64) -> Result<Option<JobRow>, StoreError> {
+        let mut tx = self.begin_write().await?;
+        let now = now_ms();
+        let changed = sqlx::query(
+            "UPDATE jobs SET state = 'cancelled', finished_at = ?2, updated_at = ?2 \
+             WHERE id = ?1 AND state IN ('queued', 'running')",
+        )
+        .bind(id)
+        .bind(now)
+        .execute(&mut *tx)
+        .await?
+        .rows_affected();
+        if changed > 0 {
+            sqlx::query(
+                "UPDATE work_items SET state = 'cancelled', lease_owner = NULL, \
+                 lease_expires_at = NULL, finished_at = ?2 \
+                 WHERE job_id = ?1 AND state IN ('pending', 'leased')",
+            )
+            .bind(id)
+            .bind(now)
+            .execute(&mut *tx)
+            .await?;
+        }
+        let sql = format!("SELECT {COLUMNS} FROM jobs WHERE id = ?1");
+        let row = sqlx::query(&sql).bind(id).fetch_optional(&mut *tx).await?;
+        tx.commit().await?;
+        row.as_ref().map(from_row).transpose()
+    }
+
+    /// Deletes a job with its work items and labels; returns how many labels went with it, or
+    /// `None` if there was no such job.
+    pub async fn delete_job(&self, id: i64) -> Result<Option<u64>, StoreError> {
+        let mut tx = self.begin_write().await?;
+        let labels: i64 = sqlx::query("SELECT COUNT(*) AS n FROM labels WHERE job_id = ?1")
+            .bind(id)
+            .fetch_one(&mut *tx)
+            .await?
+            .try_get("n")?;
+        let deleted = sqlx::query("DELETE FROM jobs WHERE id = ?1")
+            .bind(id)
+            .execute(&mut *tx)
+            .await?
+            .rows_affected();
+        tx.commit().await?;
+        Ok((deleted > 0).then_some(labels as u64))
+    }
+}

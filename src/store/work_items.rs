@@ -1,0 +1,275 @@
+//! The `work_items` table: claiming with a lease, heartbeats, completion, retries, release.
+//!
+//! Claiming is the one statement that differs per backend (PostgreSQL will select the row with
+//! `FOR UPDATE SKIP LOCKED`); here SQLite's single writer (`BEGIN IMMEDIATE`) makes it atomic.
+
+use sqlx::{Row, SqliteConnection};
+
+use super::labels::insert_label;
+use super::{LabelRow, Store, StoreError, now_ms};
+
+/// A work item leased to one worker.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Claim {
+    pub item_id: i64,
+    pub job_id: i64,
+    /// The frame, for labelling.
+    pub item: i64,
+    /// This attempt's number, from 1.
+    pub attempt: i64,
+}
+
+impl Store {
+    /// Leases the next item (oldest job first, then item order) of a queued or running job to
+    /// `owner` for `lease_ms`. Items whose lease has expired are taken over (their worker died);
+    /// those that have used all `max_attempts` are failed instead.
+    ///
+    /// With `only_job`, only that job's items are considered (the CLI labelling in-process).
+    pub async fn claim(
+        &self,
+        owner: &str,
+        lease_ms: i64,
+        max_attempts: i64,
+        only_job: Option<i64>,
+    ) -> Result<Option<Claim>, StoreError> {
+        let mut tx = self.begin_write().await?;
+        let now = now_ms();
+        let exhausted = sqlx::query(
+            "SELECT id, job_id, attempts FROM work_items \
+             WHERE state = 'leased' AND lease_expires_at < ?1 AND attempts >= ?2",
+        )
+        .bind(now)
+        .bind(max_attempts)
+        .fetch_all(&mut *tx)
+        .await?;
+        for row in exhausted {
+            let (id, job_id, attempts): (i64, i64, i64) =
+                (row.try_get(0)?, row.try_get(1)?, row.try_get(2)?);
+            let error = format!("lease expired on all {attempts} attempts (worker died?)");
+            fail_item(&mut tx, id, job_id, &error, now).await?;
+        }
+        let claimed = sqlx::query(
+            "UPDATE work_items SET state = 'leased', lease_owner = ?1, lease_expires_at = ?2, \
+             attempts = attempts + 1 \
+             WHERE id = (SELECT w.id FROM work_items w JOIN jobs j ON j.id = w.job_id \
+                         WHERE j.state IN ('queued', 'running') \
+                           AND (?4 IS NULL OR j.id = ?4) \
+                           AND (w.state = 'pending' \
+                                OR (w.state = 'leased' AND w.lease_expires_at < ?3)) \
+                         ORDER BY w.job_id, w.item LIMIT 1) \
+             RETURNING id, job_id, item, attempts",
+        )
+        .bind(owner)
+        .bind(now + lease_ms)
+        .bind(now)
+        .bind(only_job)
+        .fetch_optional(&mut *tx)
+        .await?;
+        let claim = match claimed {
+            Some(row) => Claim {
+                item_id: row.try_get(0)?,
+                job_id: row.try_get(1)?,
+                item: row.try_get(2)?,
+                attempt: row.try_get(3)?,
+            },
+            None => {
+                tx.commit().await?;
+                return Ok(None);
+            }
+        };
+        sqlx::query(
+            "UPDATE jobs SET state = 'running', started_at = COALESCE(started_at, ?2), \
+             attempts = attempts + 1, updated_at = ?2 WHERE id = ?1",
+        )
+        .bind(claim.job_id)
+        .bind(now)
+        .execute(&mut *tx)
+        .await?;
+        tx.commit().await?;
+        Ok(Some(claim))
+    }
+
+    /// Extends the lease; `false` when it is no longer `owner`'s (cancelled, deleted, or taken
+    /// over after expiring) and the work should stop.
+    pub async fn heartbeat(
+        &self,
+        claim: &Claim,
+        owner: &str,
+        lease_ms: i64,
+    ) -> Result<bool, StoreError> {
+        let held = sqlx::query(
+            "UPDATE work_items SET lease_expires_at = ?3 \
+             WHERE id = ?1 AND lease_owner = ?2 AND state = 'leased'",
+        )
+        .bind(claim.item_id)
+        .bind(owner)
+        .bind(now_ms() + lease_ms)
+        .execute(&self.pool)
+        .await?
+        .rows_affected();
+        Ok(held > 0)
+    }
+
+    /// Stores the item's label and marks it done, in one transaction. `false` (nothing written)
+    /// when the lease is no longer `owner`'s; the label table's unique key makes a frame's label
+    /// land at most once per job either way.
+    pub async fn complete(
+        &self,
+        claim: &Claim,
+        owner: &str,
+        label: Option<&LabelRow>,
+    ) -> Result<bool, StoreError> {
+        let mut tx = self.begin_write().await?;
+        let now = now_ms();
+        let held = sqlx::query(
+            "UPDATE work_items SET state = 'done', lease_owner = NULL, lease_expires_at = NULL, \
+             error = NULL, finished_at = ?3 \
+             WHERE id = ?1 AND lease_owner = ?2 AND state = 'leased'",
+        )
+        .bind(claim.item_id)
+        .bind(owner)
+        .bind(now)
+        .execute(&mut *tx)
+        .await?
+        .rows_affected();
+        if held == 0 {
+            tx.rollback().await?;
+            return Ok(false);
+        }
+        if let Some(label) = label {
+            insert_label(&mut tx, label, now).await?;
+        }
+        sqlx::query("UPDATE jobs SET done_items = done_items + 1, updated_at = ?2 WHERE id = ?1")
+            .bind(claim.job_id)
+            .bind(now)
+            .execute(&mut *tx)
+            .await?;
+        finish_job_if_complete(&mut tx, claim.job_id, now).await?;
+        tx.commit().await?;
+        Ok(true)
+    }
+
+    /// Records a failed attempt: with `retry` the item goes back to the queue, else it fails
+    /// for good (and the job with it, once every item has ended). The error is kept.
+    pub async fn fail(
+        &self,
+        claim: &Claim,
+        owner: &str,
+        error: &str,
+        retry: bool,
+    ) -> Result<(), StoreError> {
+        let mut tx = self.begin_write().await?;
+        let now = now_ms();
+        if retry {
+            sqlx::query(
+                "UPDATE work_items SET state = 'pending', lease_owner = NULL, \
+                 lease_expires_at = NULL, error = ?3 \
+                 WHERE id = ?1 AND lease_owner = ?2 AND state = 'leased'",
+            )
+            .bind(claim.item_id)
+            .bind(owner)
+            .bind(error)
+            .execute(&mut *tx)
+            .await?;
+        } else {
+            let held: Option<i64> = sqlx::query_scalar(
+                "SELECT id FROM work_items WHERE id = ?1 AND lease_owner = ?2 AND state = 'leased'",
+            )
+            .bind(claim.item_id)
+            .bind(owner)
+            .fetch_optional(&mut *tx)
+            .await?;
+            if held.is_some() {
+                let error = format!("{error} (attempt {})", claim.attempt);
+                fail_item(&mut tx, claim.item_id, claim.job_id, &error, now).await?;
+            }
+        }
+        tx.commit().await?;
+        Ok(())
+    }
+
+    /// Hands an unfinished item back to the queue without counting the attempt (shutdown).
+    pub async fn release(&self, claim: &Claim, owner: &str) -> Result<(), StoreError> {
+        sqlx::query(
+            "UPDATE work_items SET state = 'pending', lease_owner = NULL, lease_expires_at = NULL, \
+             attempts = MAX(attempts - 1, 0) \
+             WHERE id = ?1 AND lease_owner = ?2 AND state = 'leased'",
+        )
+        .bind(claim.item_id)
+        .bind(owner)
+        .execute(&self.pool)
+        .await?;
+        Ok(())
+    }
+
+    /// Item counts of a job by state: (pending, leased, done, failed, cancelled).
+    pub async fn item_counts(&self, job_id: i64) -> Result<[i64; 5], StoreError> {
+        let rows = sqlx::query(
+            "SELECT state, COUNT(*) AS n FROM work_items WHERE job_id = ?1 GROUP BY state",
+        )
+        .bind(job_id)
+        .fetch_all(&self.pool)
+        .await?;
+        let mut counts = [0; 5];
+        for row in rows {
+            let state: String = row.try_get("state")?;
+            let n: i64 = row.try_get("n")?;
+            let slot = ["pending", "leased", "done", "failed", "cancelled"]
+                .iter()
+                .position(|s| *s == state)
+                .ok_or_else(|| StoreError::Corrupt(format!("work item state `{state}`")))?;
+            counts[slot] = n;
+        }
+        Ok(counts)
+    }
+}
+
+async fn fail_item(
+    tx: &mut SqliteConnection,
+    item_id: i64,
+    job_id: i64,
+    error: &str,
+    now: i64,
+) -> Result<(), StoreError> {
+    sqlx::query(
+        "UPDATE work_items SET state = 'failed', lease_owner = NULL, lease_expires_at = NULL, \
+         error = ?2, finished_at = ?3 WHERE id = ?1",
+    )
+    .bind(item_id)
+    .bind(error)
+    .bind(now)
+    .execute(&mut *tx)
+    .await?;
+    let item: i64 = sqlx::query_scalar("SELECT item FROM work_items WHERE id = ?1")
+        .bind(item_id)
+        .fetch_one(&mut *tx)
+        .await?;
+    sqlx::query(
+        "UPDATE jobs SET failed_items = failed_items + 1, updated_at = ?3, \
+         error = COALESCE(error, ?2) WHERE id = ?1",
+    )
+    .bind(job_id)
+    .bind(format!("item {item}: {error}"))
+    .bind(now)
+    .execute(&mut *tx)
+    .await?;
+    finish_job_if_complete(tx, job_id, now).await
+}
+
+async fn finish_job_if_complete(
+    tx: &mut SqliteConnection,
+    job_id: i64,
+    now: i64,
+) -> Result<(), StoreError> {
+    sqlx::query(
+        "UPDATE jobs SET state = CASE WHEN failed_items > 0 THEN 'failed' ELSE 'succeeded' END, \
+         finished_at = ?2, updated_at = ?2 \
+         WHERE id = ?1 AND state IN ('queued', 'running') \
+           AND done_items + failed_items >= total_items",
+    )
+    .bind(job_id)
+    .bind(now)
+    .execute(&mut *tx)
+    .await?;
+    Ok(())
+}
