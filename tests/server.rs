@@ -1,0 +1,452 @@
+//! A real `scancov serve` process on free ports with a real SQLite file: labelling end to end over
+//! gRPC and REST, bad input, idempotency, cancel, kill -9 and graceful shutdown.
+
+mod support;
+
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+use reqwest::StatusCode;
+use serde_json::{Value, json};
+use tokio_stream::StreamExt;
+
+use scancov::api::grpc::pb;
+use scancov::api::grpc::pb::labelling_service_client::LabellingServiceClient;
+use scancov::store::Store;
+use support::{Server, room_sequence, wait_for};
+
+const FRAMES: usize = 12;
+
+fn setup() -> (tempfile::TempDir, std::path::PathBuf, std::path::PathBuf) {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("data");
+    room_sequence(&root.join("room"), FRAMES);
+    let db = dir.path().join("jobs.db");
+    (dir, root, db)
+}
+
+async fn post(client: &reqwest::Client, url: String, body: Value) -> (StatusCode, Value) {
+    let r = client.post(url).json(&body).send().await.unwrap();
+    let status = r.status();
+    (status, r.json().await.unwrap())
+}
+
+async fn get(client: &reqwest::Client, url: String) -> (StatusCode, Value) {
+    let r = client.get(url).send().await.unwrap();
+    let status = r.status();
+    (status, r.json().await.unwrap_or(Value::Null))
+}
+
+async fn job_state(client: &reqwest::Client, server: &Server, id: i64) -> Value {
+    get(client, server.url(&format!("/v1/jobs/{id}"))).await.1
+}
+
+fn labelling(extra: Value) -> Value {
+    let mut body = json!({ "sequence": "room", "scenario": "slam", "stride": 1, "samples": 6 });
+    for (k, v) in extra.as_object().unwrap() {
+        body[k] = v.clone();
+    }
+    body
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn grpc_and_rest_label_a_sequence_end_to_end() {
+    let (_dir, root, db) = setup();
+    let server = Server::start(&db, &root, &[]);
+    let mut grpc = LabellingServiceClient::connect(server.grpc_url()).await.unwrap();
+    let spec = pb::LabellingSpec {
+        sequence: "room".into(),
+        scenario: "localization".into(),
+        frame_start: Some(2),
+        frame_end: Some(9),
+        stride: Some(3),
+        samples: Some(6),
+        seed: Some(3),
+        sigma: vec![],
+    };
+    let job = grpc
+        .submit_job(pb::SubmitJobRequest {
+            idempotency_key: String::new(),
+            spec: Some(pb::submit_job_request::Spec::Labelling(spec)),
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    assert_eq!(job.progress.as_ref().unwrap().total, 3, "frames 2, 5, 8");
+    let mut watch = grpc
+        .watch_job(pb::WatchJobRequest { id: job.id })
+        .await
+        .unwrap()
+        .into_inner();
+    let mut seen = Vec::new();
+    while let Some(update) = watch.next().await {
+        let update = update.unwrap();
+        seen.push((update.state.clone(), update.progress.unwrap().done));
+    }
+    assert_eq!(seen.last().unwrap(), &("succeeded".to_string(), 3), "{seen:?}");
+    assert!(seen.windows(2).all(|w| w[0].1 <= w[1].1), "progress went back: {seen:?}");
+
+    let labels = grpc
+        .list_labels(pb::ListLabelsRequest {
+            job_id: job.id,
+            page_size: 2,
+            page_token: String::new(),
+            include_samples: true,
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    assert_eq!(labels.labels.len(), 2);
+    assert!(!labels.next_page_token.is_empty());
+    let first = &labels.labels[0];
+    assert_eq!((first.frame, first.samples, first.covariance.len()), (2, 6, 36));
+    for i in 0..6 {
+        assert!(first.covariance[i * 7] > 0.0, "Y diagonal {i} not positive");
+    }
+    let stats: Value = serde_json::from_str(&first.stats_json).unwrap();
+    assert_eq!(stats["samples"].as_array().unwrap().len(), 6);
+
+    // The same labels over REST, paged with the gRPC token.
+    let client = reqwest::Client::new();
+    let url = server.url(&format!(
+        "/v1/jobs/{}/labels?page_token={}",
+        job.id, labels.next_page_token
+    ));
+    let (status, page) = get(&client, url).await;
+    assert_eq!(status, StatusCode::OK);
+    let rest = page["labels"].as_array().unwrap();
+    assert_eq!(rest.len(), 1);
+    assert_eq!(rest[0]["frame"], 8);
+    assert_eq!(rest[0]["covariance"].as_array().unwrap().len(), 6);
+    let (status, all) = get(&client, server.url(&format!("/v1/jobs/{}/labels", job.id))).await;
+    assert_eq!(status, StatusCode::OK);
+    let y = &all["labels"][0]["covariance"];
+    for r in 0..6 {
+        for c in 0..6 {
+            assert_eq!(y[r][c].as_f64().unwrap(), first.covariance[r * 6 + c], "({r},{c})");
+        }
+    }
+
+    // Health and reflection.
+    let mut health = tonic_health::pb::health_client::HealthClient::new(channel(&server).await);
+    let status = health
+        .check(tonic_health::pb::HealthCheckRequest {
+            service: "scancov.v1.LabellingService".into(),
+        })
+        .await
+        .unwrap()
+        .into_inner()
+        .status;
+    assert_eq!(status, tonic_health::pb::health_check_response::ServingStatus::Serving as i32);
+    let (status, _) = get(&client, server.url("/healthz")).await;
+    assert_eq!(status, StatusCode::OK);
+    let r = client.get(server.url("/readyz")).send().await.unwrap();
+    assert_eq!(r.status(), StatusCode::OK);
+    let services = reflection_services(&server).await;
+    assert!(services.contains(&"scancov.v1.LabellingService".to_string()), "{services:?}");
+    assert!(services.contains(&"grpc.health.v1.Health".to_string()), "{services:?}");
+}
+
+async fn channel(server: &Server) -> tonic::transport::Channel {
+    tonic::transport::Endpoint::from_shared(server.grpc_url()).unwrap().connect().await.unwrap()
+}
+
+async fn reflection_services(server: &Server) -> Vec<String> {
+    use tonic_reflection::pb::v1::server_reflection_client::ServerReflectionClient;
+    use tonic_reflection::pb::v1::server_reflection_request::MessageRequest;
+    use tonic_reflection::pb::v1::server_reflection_response::MessageResponse;
+    use tonic_reflection::pb::v1::ServerReflectionRequest;
+    let mut client = ServerReflectionClient::new(channel(server).await);
+    let request = ServerReflectionRequest {
+        host: String::new(),
+        message_request: Some(MessageRequest::ListServices(String::new())),
+    };
+    let mut responses = client
+        .server_reflection_info(tokio_stream::iter([request]))
+        .await
+        .unwrap()
+        .into_inner();
+    let response = responses.next().await.unwrap().unwrap();
+    match response.message_response {
+        Some(MessageResponse::ListServicesResponse(list)) => {
+            list.service.into_iter().map(|s| s.name).collect()
+        }
+        other => panic!("unexpected reflection response {other:?}"),
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn bad_input_gets_a_clear_error_and_writes_nothing() {
+    let (dir, root, db) = setup();
+    // A sequence with one pose too few, and one without scans.
+    let short = root.join("short");
+    room_sequence(&short, 3);
+    let poses = std::fs::read_to_string(short.join("poses.txt")).unwrap();
+    let two: Vec<&str> = poses.lines().take(2).collect();
+    std::fs::write(short.join("poses.txt"), two.join("\n") + "\n").unwrap();
+    std::fs::create_dir_all(root.join("empty")).unwrap();
+    std::fs::create_dir_all(dir.path().join("outside")).unwrap();
+    let server = Server::start(&db, &root, &[]);
+    let client = reqwest::Client::new();
+    let cases: Vec<(Value, StatusCode, &str)> = vec![
+        (labelling(json!({"scenario": "tunnel"})), StatusCode::BAD_REQUEST, "unknown scenario `tunnel`"),
+        (labelling(json!({"samples": 1})), StatusCode::BAD_REQUEST, "samples must be ≥ 2"),
+        (labelling(json!({"sigma": [1, 1, 0.2, -0.1, 0.1, 0.1]})), StatusCode::BAD_REQUEST, "sigma.roll"),
+        (labelling(json!({"sigma": [1, 1]})), StatusCode::BAD_REQUEST, "sigma needs 6 values"),
+        (labelling(json!({"sequence": "missing"})), StatusCode::NOT_FOUND, "not found"),
+        (labelling(json!({"sequence": "empty"})), StatusCode::BAD_REQUEST, "no scan directory"),
+        (labelling(json!({"sequence": "short"})), StatusCode::BAD_REQUEST, "poses"),
+        (labelling(json!({"sequence": "../outside"})), StatusCode::BAD_REQUEST, "outside the data root"),
+        (labelling(json!({"sequence": root.join("room").display().to_string()})), StatusCode::BAD_REQUEST, "outside the data root"),
+        (labelling(json!({"frame_start": 5, "frame_end": 99})), StatusCode::BAD_REQUEST, "run past"),
+        (labelling(json!({"stride": 0})), StatusCode::BAD_REQUEST, "stride"),
+        (labelling(json!({"speed": 3})), StatusCode::BAD_REQUEST, "unknown field `speed`"),
+    ];
+    for (body, status, needle) in &cases {
+        let (got, answer) = post(&client, server.url("/v1/jobs"), json!({ "labelling": body })).await;
+        let message = answer["error"]["message"].as_str().unwrap_or_default();
+        assert_eq!(got, *status, "{body}: {answer}");
+        assert!(message.contains(needle), "{body}: `{message}` lacks `{needle}`");
+    }
+    let r = client
+        .post(server.url("/v1/jobs"))
+        .header("content-type", "application/json")
+        .body("{\"labelling\": {")
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), StatusCode::BAD_REQUEST);
+    let body: Value = r.json().await.unwrap();
+    assert!(body["error"]["message"].as_str().unwrap().contains("malformed JSON"), "{body}");
+    let too_big = "x".repeat(2 << 20);
+    let r = client
+        .post(server.url("/v1/jobs"))
+        .header("content-type", "application/json")
+        .body(too_big)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), StatusCode::PAYLOAD_TOO_LARGE);
+    for path in ["/v1/jobs/41", "/v1/jobs/41/labels"] {
+        let (status, body) = get(&client, server.url(path)).await;
+        assert_eq!(status, StatusCode::NOT_FOUND, "{path}: {body}");
+        assert!(body["error"]["message"].as_str().unwrap().contains("no job with id 41"));
+    }
+    let (status, _) = get(&client, server.url("/v1/jobs/abc")).await;
+    assert_eq!(status, StatusCode::BAD_REQUEST);
+    let r = client.delete(server.url("/v1/jobs/41")).send().await.unwrap();
+    assert_eq!(r.status(), StatusCode::NOT_FOUND);
+    let (status, _) = post(&client, server.url("/v1/jobs/41/cancel"), json!({})).await;
+    assert_eq!(status, StatusCode::NOT_FOUND);
+
+    // The same over gRPC.
+    let mut grpc = LabellingServiceClient::connect(server.grpc_url()).await.unwrap();
+    let submit = |spec: pb::LabellingSpec| pb::SubmitJobRequest {
+        idempotency_key: String::new(),
+        spec: Some(pb::submit_job_request::Spec::Labelling(spec)),
+    };
+    let base = pb::LabellingSpec {
+        sequence: "room".into(),
+        scenario: "slam".into(),
+        ..Default::default()
+    };
+    let cases = [
+        (pb::LabellingSpec { scenario: "tunnel".into(), ..base.clone() }, tonic::Code::InvalidArgument),
+        (pb::LabellingSpec { samples: Some(1), ..base.clone() }, tonic::Code::InvalidArgument),
+        (pb::LabellingSpec { sigma: vec![1.0, 1.0, 0.2, 0.1, -1.0, 0.1], ..base.clone() }, tonic::Code::InvalidArgument),
+        (pb::LabellingSpec { sequence: "missing".into(), ..base.clone() }, tonic::Code::NotFound),
+        (pb::LabellingSpec { sequence: "short".into(), ..base.clone() }, tonic::Code::InvalidArgument),
+        (pb::LabellingSpec { sequence: "../outside".into(), ..base.clone() }, tonic::Code::InvalidArgument),
+    ];
+    for (spec, code) in cases {
+        let e = grpc.submit_job(submit(spec.clone())).await.unwrap_err();
+        assert_eq!(e.code(), code, "{spec:?}: {}", e.message());
+        assert!(!e.message().is_empty());
+    }
+    let e = grpc
+        .submit_job(pb::SubmitJobRequest { idempotency_key: String::new(), spec: None })
+        .await
+        .unwrap_err();
+    assert_eq!(e.code(), tonic::Code::InvalidArgument);
+    let e = grpc.get_job(pb::GetJobRequest { id: 41 }).await.unwrap_err();
+    assert_eq!(e.code(), tonic::Code::NotFound);
+    let e = grpc.watch_job(pb::WatchJobRequest { id: 41 }).await.unwrap_err();
+    assert_eq!(e.code(), tonic::Code::NotFound);
+    let e = grpc.delete_job(pb::DeleteJobRequest { id: 41 }).await.unwrap_err();
+    assert_eq!(e.code(), tonic::Code::NotFound);
+
+    // Nothing was written.
+    let (_, jobs) = get(&client, server.url("/v1/jobs")).await;
+    assert_eq!(jobs["jobs"].as_array().unwrap().len(), 0, "{jobs}");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn resubmitting_with_the_same_key_returns_the_same_job() {
+    let (_dir, root, db) = setup();
+    let server = Server::start(&db, &root, &[]);
+    let client = reqwest::Client::new();
+    let body = json!({ "idempotency_key": "batch-7", "labelling": labelling(json!({"frame_end": 4})) });
+    let (status, first) = post(&client, server.url("/v1/jobs"), body.clone()).await;
+    assert_eq!(status, StatusCode::CREATED, "{first}");
+    let (status, again) = post(&client, server.url("/v1/jobs"), body).await;
+    assert_eq!(status, StatusCode::OK, "{again}");
+    assert_eq!(first["id"], again["id"]);
+    let other = json!({ "idempotency_key": "batch-7", "labelling": labelling(json!({"frame_end": 5})) });
+    let (status, conflict) = post(&client, server.url("/v1/jobs"), other).await;
+    assert_eq!(status, StatusCode::CONFLICT, "{conflict}");
+    assert_eq!(conflict["error"]["code"], "ALREADY_EXISTS");
+    // And over gRPC, the same key gives the same job.
+    let mut grpc = LabellingServiceClient::connect(server.grpc_url()).await.unwrap();
+    let spec = pb::LabellingSpec {
+        sequence: "room".into(),
+        scenario: "slam".into(),
+        frame_end: Some(4),
+        stride: Some(1),
+        samples: Some(6),
+        ..Default::default()
+    };
+    let job = grpc
+        .submit_job(pb::SubmitJobRequest {
+            idempotency_key: "batch-7".into(),
+            spec: Some(pb::submit_job_request::Spec::Labelling(spec)),
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    assert_eq!(Value::from(job.id), first["id"]);
+    let (_, jobs) = get(&client, server.url("/v1/jobs")).await;
+    assert_eq!(jobs["jobs"].as_array().unwrap().len(), 1);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn cancel_stops_work_within_a_second_and_delete_removes_the_labels() {
+    let (_dir, root, db) = setup();
+    let server = Server::start(&db, &root, &[]);
+    let client = reqwest::Client::new();
+    // Many slow samples so a frame takes well over a second.
+    let big = json!({ "labelling": labelling(json!({"samples": 3000, "scenario": "localization"})) });
+    let (status, job) = post(&client, server.url("/v1/jobs"), big).await;
+    assert_eq!(status, StatusCode::CREATED, "{job}");
+    let id = job["id"].as_i64().unwrap();
+    wait_for(Duration::from_secs(30), "the job to start", || async {
+        (job_state(&client, &server, id).await["state"] == "running").then_some(())
+    })
+    .await;
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let (status, cancelled) = post(&client, server.url(&format!("/v1/jobs/{id}/cancel")), json!({})).await;
+    assert_eq!(status, StatusCode::OK, "{cancelled}");
+    assert_eq!(cancelled["state"], "cancelled");
+    let cancelled_at = Instant::now();
+    // With one worker, the next job can only start once the cancelled frame has stopped.
+    let small = json!({ "labelling": labelling(json!({"frame_start": 1, "frame_end": 2})) });
+    let (_, next) = post(&client, server.url("/v1/jobs"), small).await;
+    let next_id = next["id"].as_i64().unwrap();
+    wait_for(Duration::from_secs(1), "the worker to leave the cancelled frame", || async {
+        (job_state(&client, &server, next_id).await["state"] != "queued").then_some(())
+    })
+    .await;
+    assert!(cancelled_at.elapsed() < Duration::from_secs(1));
+    let after = job_state(&client, &server, id).await;
+    assert_eq!(after["state"], "cancelled");
+    assert_eq!(after["progress"]["done"], 0, "{after}");
+    let (status, again) = post(&client, server.url(&format!("/v1/jobs/{id}/cancel")), json!({})).await;
+    assert_eq!((status, &again["state"]), (StatusCode::OK, &json!("cancelled")));
+
+    wait_for(Duration::from_secs(60), "the small job", || async {
+        (job_state(&client, &server, next_id).await["state"] == "succeeded").then_some(())
+    })
+    .await;
+    let (status, _) =
+        post(&client, server.url(&format!("/v1/jobs/{next_id}/cancel")), json!({})).await;
+    assert_eq!(status, StatusCode::CONFLICT, "a finished job cannot be cancelled");
+    let r = client.delete(server.url(&format!("/v1/jobs/{next_id}"))).send().await.unwrap();
+    assert_eq!(r.status(), StatusCode::OK);
+    let body: Value = r.json().await.unwrap();
+    assert_eq!(body["labels_deleted"], 1);
+    let (status, _) = get(&client, server.url(&format!("/v1/jobs/{next_id}/labels"))).await;
+    assert_eq!(status, StatusCode::NOT_FOUND);
+}
+
+async fn labels_in_db(db: &Path, job: i64) -> Vec<i64> {
+    let store = Store::open(db).await.unwrap();
+    let frames = store.job_labels(job).await.unwrap().iter().map(|l| l.frame).collect();
+    store.close().await;
+    frames
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_killed_server_restarts_and_labels_every_frame_exactly_once() {
+    let (_dir, root, db) = setup();
+    let lease = ["--lease-seconds", "1"];
+    let server = Server::start(&db, &root, &lease);
+    let client = reqwest::Client::new();
+    let body = json!({ "labelling": labelling(json!({"samples": 40})) });
+    let (_, job) = post(&client, server.url("/v1/jobs"), body).await;
+    let id = job["id"].as_i64().unwrap();
+    let total = job["progress"]["total"].as_u64().unwrap();
+    assert_eq!(total as usize, FRAMES - 1, "frame 0 has no slam map");
+    wait_for(Duration::from_secs(60), "two frames", || async {
+        let done = job_state(&client, &server, id).await["progress"]["done"].as_u64().unwrap();
+        (done >= 2).then_some(())
+    })
+    .await;
+    server.kill9();
+    let before = labels_in_db(&db, id).await;
+    assert!(before.len() >= 2 && before.len() < total as usize, "{before:?}");
+
+    let server = Server::start(&db, &root, &lease);
+    let finished = wait_for(Duration::from_secs(120), "the job to finish", || async {
+        let j = job_state(&client, &server, id).await;
+        (j["state"] != "running" && j["state"] != "queued").then_some(j)
+    })
+    .await;
+    assert_eq!(finished["state"], "succeeded", "{finished}");
+    assert_eq!(finished["progress"]["done"].as_u64(), Some(total));
+    let mut frames = labels_in_db(&db, id).await;
+    let n = frames.len();
+    frames.sort();
+    frames.dedup();
+    assert_eq!(frames.len(), n, "a frame was labelled twice");
+    assert_eq!(frames, (1..FRAMES as i64).collect::<Vec<_>>());
+    // The frame in flight at the kill was taken over after its lease expired.
+    let store = Store::open(&db).await.unwrap();
+    let retried: i64 =
+        sqlx::query_scalar("SELECT COUNT(*) FROM work_items WHERE job_id = ?1 AND attempts > 1")
+            .bind(id)
+            .fetch_one(store.pool())
+            .await
+            .unwrap();
+    assert!(retried >= 1, "no item was rescued");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn sigterm_hands_running_work_back_and_a_restart_finishes_it() {
+    let (_dir, root, db) = setup();
+    let server = Server::start(&db, &root, &[]);
+    let client = reqwest::Client::new();
+    let body = json!({ "labelling": labelling(json!({"samples": 150, "frame_end": 3})) });
+    let (_, job) = post(&client, server.url("/v1/jobs"), body).await;
+    let id = job["id"].as_i64().unwrap();
+    wait_for(Duration::from_secs(30), "the job to start", || async {
+        (job_state(&client, &server, id).await["state"] == "running").then_some(())
+    })
+    .await;
+    let log = server.log.clone();
+    let status = server.terminate(Duration::from_secs(10));
+    assert!(status.success(), "exit status {status:?}: {}", support::read(&log));
+    let store = Store::open(&db).await.unwrap();
+    let leased: i64 =
+        sqlx::query_scalar("SELECT COUNT(*) FROM work_items WHERE state = 'leased'")
+            .fetch_one(store.pool())
+            .await
+            .unwrap();
+    assert_eq!(leased, 0, "an item was left leased");
+    store.close().await;
+    let server = Server::start(&db, &root, &[]);
+    let finished = wait_for(Duration::from_secs(120), "the job to finish", || async {
+        let j = job_state(&client, &server, id).await;
+        (j["state"] == "succeeded").then_some(j)
+    })
+    .await;
+    assert_eq!(finished["progress"]["done"], 2);
+}
