@@ -101,14 +101,20 @@ impl Settings {
             None => Settings::default(),
         };
         for (name, value) in env {
-            let Some(key) = name.strip_prefix("SCANCOV_") else { continue };
+            let Some(key) = name.strip_prefix("SCANCOV_") else {
+                continue;
+            };
             let key = key.to_ascii_lowercase();
             if KEYS.contains(&key.as_str()) {
-                settings.set(&key, &value).map_err(|e| format!("environment {name}: {e}"))?;
+                settings
+                    .set(&key, &value)
+                    .map_err(|e| format!("environment {name}: {e}"))?;
             }
         }
         for (key, value) in flags {
-            settings.set(key, value).map_err(|e| format!("flag --{}: {e}", key.replace('_', "-")))?;
+            settings
+                .set(key, value)
+                .map_err(|e| format!("flag --{}: {e}", key.replace('_', "-")))?;
         }
         settings.validate()?;
         Ok(settings)
@@ -149,13 +155,20 @@ mod tests {
     fn layers_apply_in_order_and_name_the_culprit() {
         let dir = tempfile::tempdir().unwrap();
         let file = dir.path().join("scancov.toml");
-        std::fs::write(&file, "db = \"from-file.db\"\nworkers = 2\nlease_seconds = 5.0\n").unwrap();
+        std::fs::write(
+            &file,
+            "db = \"from-file.db\"\nworkers = 2\nlease_seconds = 5.0\n",
+        )
+        .unwrap();
         let env = vec![
             ("SCANCOV_WORKERS".to_string(), "3".to_string()),
             ("SCANCOV_REAL_DATA".to_string(), "/ignored".to_string()),
             ("PATH".to_string(), "/bin".to_string()),
         ];
-        let flags = [("workers", "4".to_string()), ("grpc_addr", "127.0.0.1:0".to_string())];
+        let flags = [
+            ("workers", "4".to_string()),
+            ("grpc_addr", "127.0.0.1:0".to_string()),
+        ];
         let s = Settings::load(Some(&file), env.clone(), &flags).unwrap();
         assert_eq!(s.db, PathBuf::from("from-file.db"));
         assert_eq!(s.workers, 4);

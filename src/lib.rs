@@ -1,17 +1,21 @@
 //! scancov: predicts, from one LiDAR scan and before ICP runs, the 6×6 covariance of the ICP
 //! registration error (Dolatabadi et al., arXiv 2509.18954).
 //!
-//! The synchronous core lives here: [`geometry`] (SE(3), covariances), [`cloud`] (point clouds,
-//! formats, voxel grids, normals) and [`icp`] (point-to-plane ICP).
+//! The synchronous core: [`geometry`] (SE(3), covariances), [`cloud`] (point clouds, formats,
+//! voxel grids, normals), [`icp`] (point-to-plane ICP), [`labelling`] (Monte Carlo labels,
+//! Algorithm 1), [`model`] (preprocessing shared by export and inference), [`dataset`] (the
+//! training export) and [`sim`] (synthetic LiDAR). Around it, async and thin: [`store`] (SQLite),
+//! [`jobs`] (the durable queue and its workers), [`api`] (gRPC, REST, the server) and
+//! [`config`] (layered settings).
 
+pub mod api;
 pub mod cloud;
+pub mod config;
+pub mod dataset;
 pub mod geometry;
 pub mod icp;
+pub mod jobs;
 pub mod labelling;
-pub mod dataset;
 pub mod model;
 pub mod sim;
-pub mod jobs;
 pub mod store;
-pub mod api;
-pub mod config;

@@ -25,7 +25,13 @@ fn spec(frames: usize, seed: u64) -> JobSpec {
 }
 
 fn label(job_id: i64, frame: i64) -> LabelRow {
-    let y = Matrix6::from_fn(|r, c| if r == c { 0.01 * (frame + 1) as f64 } else { 1e-4 });
+    let y = Matrix6::from_fn(|r, c| {
+        if r == c {
+            0.01 * (frame + 1) as f64
+        } else {
+            1e-4
+        }
+    });
     LabelRow {
         id: 0,
         job_id,
@@ -46,7 +52,12 @@ fn label(job_id: i64, frame: i64) -> LabelRow {
                 condition: 0.3,
                 degenerate: false,
             },
-            window: MapWindow { first: 0, last: 2, scans: 2, complete: true },
+            window: MapWindow {
+                first: 0,
+                last: 2,
+                scans: 2,
+                complete: true,
+            },
             map_points: 100,
             scan_points: 50,
             timings: Timings::default(),
@@ -65,14 +76,26 @@ async fn store() -> (tempfile::TempDir, Store) {
 #[tokio::test]
 async fn items_are_claimed_once_and_labels_round_trip_exactly() {
     let (_dir, store) = store().await;
-    let job = submit(&store, &spec(3, 0), None).await.unwrap().job().clone();
+    let job = submit(&store, &spec(3, 0), None)
+        .await
+        .unwrap()
+        .job()
+        .clone();
     assert_eq!((job.state, job.total_items), (JobState::Queued, 3));
     let a = store.claim("a", 60_000, 3, None).await.unwrap().unwrap();
     let b = store.claim("b", 60_000, 3, None).await.unwrap().unwrap();
     assert_ne!(a.item, b.item, "two workers got the same item");
-    assert_eq!(store.get_job(job.id).await.unwrap().unwrap().state, JobState::Running);
+    assert_eq!(
+        store.get_job(job.id).await.unwrap().unwrap().state,
+        JobState::Running
+    );
     // Someone else's lease cannot complete the item.
-    assert!(!store.complete(&a, "b", Some(&label(job.id, a.item))).await.unwrap());
+    assert!(
+        !store
+            .complete(&a, "b", Some(&label(job.id, a.item)))
+            .await
+            .unwrap()
+    );
     let row = label(job.id, a.item);
     assert!(store.complete(&a, "a", Some(&row)).await.unwrap());
     // A second completion (e.g. after a retry) is refused and stores nothing twice.
@@ -85,52 +108,103 @@ async fn items_are_claimed_once_and_labels_round_trip_exactly() {
     assert_eq!(back.samples, row.samples);
     assert_eq!(back.mean, row.mean);
     assert_eq!(back.stats, row.stats);
-    assert!(store.complete(&b, "b", Some(&label(job.id, b.item))).await.unwrap());
+    assert!(
+        store
+            .complete(&b, "b", Some(&label(job.id, b.item)))
+            .await
+            .unwrap()
+    );
     let c = store.claim("a", 60_000, 3, None).await.unwrap().unwrap();
     assert!(store.claim("b", 60_000, 3, None).await.unwrap().is_none());
-    assert!(store.complete(&c, "a", Some(&label(job.id, c.item))).await.unwrap());
+    assert!(
+        store
+            .complete(&c, "a", Some(&label(job.id, c.item)))
+            .await
+            .unwrap()
+    );
     let done = store.get_job(job.id).await.unwrap().unwrap();
     assert_eq!((done.state, done.done_items), (JobState::Succeeded, 3));
     let p = Progress::of(&done);
     assert_eq!((p.total, p.done, p.eta_seconds), (3, 3, Some(0.0)));
     // Paging by token.
     let first = store.list_labels(job.id, None, 2).await.unwrap();
-    let rest = store.list_labels(job.id, Some(first[1].id), 2).await.unwrap();
+    let rest = store
+        .list_labels(job.id, Some(first[1].id), 2)
+        .await
+        .unwrap();
     assert_eq!((first.len(), rest.len()), (2, 1));
 }
 
 #[tokio::test]
 async fn an_expired_lease_is_taken_over_and_the_dead_worker_cannot_complete() {
     let (_dir, store) = store().await;
-    let job = submit(&store, &spec(1, 0), None).await.unwrap().job().clone();
+    let job = submit(&store, &spec(1, 0), None)
+        .await
+        .unwrap()
+        .job()
+        .clone();
     let dead = store.claim("dead", 50, 3, None).await.unwrap().unwrap();
-    assert!(store.claim("live", 60_000, 3, None).await.unwrap().is_none(), "lease still valid");
+    assert!(
+        store
+            .claim("live", 60_000, 3, None)
+            .await
+            .unwrap()
+            .is_none(),
+        "lease still valid"
+    );
     tokio::time::sleep(std::time::Duration::from_millis(80)).await;
     assert!(!store.heartbeat(&dead, "live", 1000).await.unwrap());
     let live = store.claim("live", 60_000, 3, None).await.unwrap().unwrap();
     assert_eq!((live.item, live.attempt), (dead.item, 2));
-    assert!(!store.heartbeat(&dead, "dead", 1000).await.unwrap(), "the dead lease was renewed");
-    assert!(!store.complete(&dead, "dead", Some(&label(job.id, 0))).await.unwrap());
-    assert!(store.complete(&live, "live", Some(&label(job.id, 0))).await.unwrap());
+    assert!(
+        !store.heartbeat(&dead, "dead", 1000).await.unwrap(),
+        "the dead lease was renewed"
+    );
+    assert!(
+        !store
+            .complete(&dead, "dead", Some(&label(job.id, 0)))
+            .await
+            .unwrap()
+    );
+    assert!(
+        store
+            .complete(&live, "live", Some(&label(job.id, 0)))
+            .await
+            .unwrap()
+    );
     assert_eq!(store.list_labels(job.id, None, 10).await.unwrap().len(), 1);
 }
 
 #[tokio::test]
 async fn failures_are_retried_up_to_the_limit_and_the_error_is_kept() {
     let (_dir, store) = store().await;
-    let job = submit(&store, &spec(1, 0), None).await.unwrap().job().clone();
+    let job = submit(&store, &spec(1, 0), None)
+        .await
+        .unwrap()
+        .job()
+        .clone();
     for attempt in 1..=3 {
         let c = store.claim("w", 60_000, 3, None).await.unwrap().unwrap();
         assert_eq!(c.attempt, attempt);
-        store.fail(&c, "w", "disk on fire", attempt < 3).await.unwrap();
+        store
+            .fail(&c, "w", "disk on fire", attempt < 3)
+            .await
+            .unwrap();
     }
     assert!(store.claim("w", 60_000, 3, None).await.unwrap().is_none());
     let j = store.get_job(job.id).await.unwrap().unwrap();
-    assert_eq!((j.state, j.failed_items, j.attempts), (JobState::Failed, 1, 3));
+    assert_eq!(
+        (j.state, j.failed_items, j.attempts),
+        (JobState::Failed, 1, 3)
+    );
     assert!(j.error.unwrap().contains("disk on fire"));
 
     // An item whose worker keeps dying fails once its attempts are used up.
-    let job = submit(&store, &spec(1, 1), None).await.unwrap().job().clone();
+    let job = submit(&store, &spec(1, 1), None)
+        .await
+        .unwrap()
+        .job()
+        .clone();
     for _ in 0..2 {
         store.claim("w", 1, 2, None).await.unwrap().unwrap();
         tokio::time::sleep(std::time::Duration::from_millis(5)).await;
@@ -144,12 +218,28 @@ async fn failures_are_retried_up_to_the_limit_and_the_error_is_kept() {
 #[tokio::test]
 async fn release_hands_back_without_counting_and_claims_can_be_scoped_to_a_job() {
     let (_dir, store) = store().await;
-    let first = submit(&store, &spec(1, 0), None).await.unwrap().job().clone();
-    let second = submit(&store, &spec(1, 1), None).await.unwrap().job().clone();
-    let c = store.claim("w", 60_000, 3, Some(second.id)).await.unwrap().unwrap();
+    let first = submit(&store, &spec(1, 0), None)
+        .await
+        .unwrap()
+        .job()
+        .clone();
+    let second = submit(&store, &spec(1, 1), None)
+        .await
+        .unwrap()
+        .job()
+        .clone();
+    let c = store
+        .claim("w", 60_000, 3, Some(second.id))
+        .await
+        .unwrap()
+        .unwrap();
     assert_eq!(c.job_id, second.id);
     store.release(&c, "w").await.unwrap();
-    let again = store.claim("w", 60_000, 3, Some(second.id)).await.unwrap().unwrap();
+    let again = store
+        .claim("w", 60_000, 3, Some(second.id))
+        .await
+        .unwrap()
+        .unwrap();
     assert_eq!(again.attempt, 1, "a released attempt was counted");
     let other = store.claim("w", 60_000, 3, None).await.unwrap().unwrap();
     assert_eq!(other.job_id, first.id);
@@ -158,21 +248,51 @@ async fn release_hands_back_without_counting_and_claims_can_be_scoped_to_a_job()
 #[tokio::test]
 async fn cancel_and_delete() {
     let (_dir, store) = store().await;
-    let job = submit(&store, &spec(4, 0), None).await.unwrap().job().clone();
+    let job = submit(&store, &spec(4, 0), None)
+        .await
+        .unwrap()
+        .job()
+        .clone();
     let c = store.claim("w", 60_000, 3, None).await.unwrap().unwrap();
-    assert!(store.complete(&c, "w", Some(&label(job.id, c.item))).await.unwrap());
+    assert!(
+        store
+            .complete(&c, "w", Some(&label(job.id, c.item)))
+            .await
+            .unwrap()
+    );
     let running = store.claim("w", 60_000, 3, None).await.unwrap().unwrap();
     let cancelled = store.cancel_job(job.id).await.unwrap().unwrap();
     assert_eq!(cancelled.state, JobState::Cancelled);
-    assert!(store.claim("w", 60_000, 3, None).await.unwrap().is_none(), "claimed after cancel");
-    assert!(!store.heartbeat(&running, "w", 1000).await.unwrap(), "lease survived cancel");
-    assert!(!store.complete(&running, "w", Some(&label(job.id, running.item))).await.unwrap());
+    assert!(
+        store.claim("w", 60_000, 3, None).await.unwrap().is_none(),
+        "claimed after cancel"
+    );
+    assert!(
+        !store.heartbeat(&running, "w", 1000).await.unwrap(),
+        "lease survived cancel"
+    );
+    assert!(
+        !store
+            .complete(&running, "w", Some(&label(job.id, running.item)))
+            .await
+            .unwrap()
+    );
     assert_eq!(store.item_counts(job.id).await.unwrap(), [0, 0, 1, 0, 3]);
-    assert_eq!(store.list_labels(job.id, None, 10).await.unwrap().len(), 1, "labels kept");
+    assert_eq!(
+        store.list_labels(job.id, None, 10).await.unwrap().len(),
+        1,
+        "labels kept"
+    );
 
     assert_eq!(store.delete_job(job.id).await.unwrap(), Some(1));
     assert!(store.get_job(job.id).await.unwrap().is_none());
-    assert!(store.list_labels(job.id, None, 10).await.unwrap().is_empty());
+    assert!(
+        store
+            .list_labels(job.id, None, 10)
+            .await
+            .unwrap()
+            .is_empty()
+    );
     assert_eq!(store.item_counts(job.id).await.unwrap(), [0; 5]);
     assert_eq!(store.delete_job(job.id).await.unwrap(), None);
     assert!(store.cancel_job(job.id).await.unwrap().is_none());
@@ -182,14 +302,20 @@ async fn cancel_and_delete() {
 async fn idempotent_submission() {
     let (_dir, store) = store().await;
     let a = submit(&store, &spec(2, 0), Some("k")).await.unwrap();
-    let Submitted::Created(job) = a else { panic!("not created") };
+    let Submitted::Created(job) = a else {
+        panic!("not created")
+    };
     let b = submit(&store, &spec(2, 0), Some("k")).await.unwrap();
     assert_eq!(b, Submitted::Existing(job.clone()));
     match submit(&store, &spec(2, 9), Some("k")).await {
         Err(QueueError::KeyConflict { job_id, .. }) => assert_eq!(job_id, job.id),
         other => panic!("expected a key conflict, got {other:?}"),
     }
-    assert_eq!(store.list_jobs(None, 10).await.unwrap().len(), 1, "a second job was written");
+    assert_eq!(
+        store.list_jobs(None, 10).await.unwrap().len(),
+        1,
+        "a second job was written"
+    );
 }
 
 #[tokio::test]
@@ -205,8 +331,14 @@ async fn reopening_keeps_everything_and_migrations_are_idempotent() {
     let store = Store::open(&path).await.unwrap();
     let job = store.get_job(id).await.unwrap().unwrap();
     assert_eq!(job.total_items, 2);
-    let mode: String = sqlx::query_scalar("PRAGMA journal_mode").fetch_one(store.pool()).await.unwrap();
+    let mode: String = sqlx::query_scalar("PRAGMA journal_mode")
+        .fetch_one(store.pool())
+        .await
+        .unwrap();
     assert_eq!(mode, "wal");
-    let fk: i64 = sqlx::query_scalar("PRAGMA foreign_keys").fetch_one(store.pool()).await.unwrap();
+    let fk: i64 = sqlx::query_scalar("PRAGMA foreign_keys")
+        .fetch_one(store.pool())
+        .await
+        .unwrap();
     assert_eq!(fk, 1);
 }

@@ -53,7 +53,9 @@ fn labelling(extra: Value) -> Value {
 async fn grpc_and_rest_label_a_sequence_end_to_end() {
     let (_dir, root, db) = setup();
     let server = Server::start(&db, &root, &[]);
-    let mut grpc = LabellingServiceClient::connect(server.grpc_url()).await.unwrap();
+    let mut grpc = LabellingServiceClient::connect(server.grpc_url())
+        .await
+        .unwrap();
     let spec = pb::LabellingSpec {
         sequence: "room".into(),
         scenario: "localization".into(),
@@ -83,8 +85,15 @@ async fn grpc_and_rest_label_a_sequence_end_to_end() {
         let update = update.unwrap();
         seen.push((update.state.clone(), update.progress.unwrap().done));
     }
-    assert_eq!(seen.last().unwrap(), &("succeeded".to_string(), 3), "{seen:?}");
-    assert!(seen.windows(2).all(|w| w[0].1 <= w[1].1), "progress went back: {seen:?}");
+    assert_eq!(
+        seen.last().unwrap(),
+        &("succeeded".to_string(), 3),
+        "{seen:?}"
+    );
+    assert!(
+        seen.windows(2).all(|w| w[0].1 <= w[1].1),
+        "progress went back: {seen:?}"
+    );
 
     let labels = grpc
         .list_labels(pb::ListLabelsRequest {
@@ -99,7 +108,10 @@ async fn grpc_and_rest_label_a_sequence_end_to_end() {
     assert_eq!(labels.labels.len(), 2);
     assert!(!labels.next_page_token.is_empty());
     let first = &labels.labels[0];
-    assert_eq!((first.frame, first.samples, first.covariance.len()), (2, 6, 36));
+    assert_eq!(
+        (first.frame, first.samples, first.covariance.len()),
+        (2, 6, 36)
+    );
     for i in 0..6 {
         assert!(first.covariance[i * 7] > 0.0, "Y diagonal {i} not positive");
     }
@@ -123,7 +135,11 @@ async fn grpc_and_rest_label_a_sequence_end_to_end() {
     let y = &all["labels"][0]["covariance"];
     for r in 0..6 {
         for c in 0..6 {
-            assert_eq!(y[r][c].as_f64().unwrap(), first.covariance[r * 6 + c], "({r},{c})");
+            assert_eq!(
+                y[r][c].as_f64().unwrap(),
+                first.covariance[r * 6 + c],
+                "({r},{c})"
+            );
         }
     }
 
@@ -137,25 +153,38 @@ async fn grpc_and_rest_label_a_sequence_end_to_end() {
         .unwrap()
         .into_inner()
         .status;
-    assert_eq!(status, tonic_health::pb::health_check_response::ServingStatus::Serving as i32);
+    assert_eq!(
+        status,
+        tonic_health::pb::health_check_response::ServingStatus::Serving as i32
+    );
     let (status, _) = get(&client, server.url("/healthz")).await;
     assert_eq!(status, StatusCode::OK);
     let r = client.get(server.url("/readyz")).send().await.unwrap();
     assert_eq!(r.status(), StatusCode::OK);
     let services = reflection_services(&server).await;
-    assert!(services.contains(&"scancov.v1.LabellingService".to_string()), "{services:?}");
-    assert!(services.contains(&"grpc.health.v1.Health".to_string()), "{services:?}");
+    assert!(
+        services.contains(&"scancov.v1.LabellingService".to_string()),
+        "{services:?}"
+    );
+    assert!(
+        services.contains(&"grpc.health.v1.Health".to_string()),
+        "{services:?}"
+    );
 }
 
 async fn channel(server: &Server) -> tonic::transport::Channel {
-    tonic::transport::Endpoint::from_shared(server.grpc_url()).unwrap().connect().await.unwrap()
+    tonic::transport::Endpoint::from_shared(server.grpc_url())
+        .unwrap()
+        .connect()
+        .await
+        .unwrap()
 }
 
 async fn reflection_services(server: &Server) -> Vec<String> {
+    use tonic_reflection::pb::v1::ServerReflectionRequest;
     use tonic_reflection::pb::v1::server_reflection_client::ServerReflectionClient;
     use tonic_reflection::pb::v1::server_reflection_request::MessageRequest;
     use tonic_reflection::pb::v1::server_reflection_response::MessageResponse;
-    use tonic_reflection::pb::v1::ServerReflectionRequest;
     let mut client = ServerReflectionClient::new(channel(server).await);
     let request = ServerReflectionRequest {
         host: String::new(),
@@ -189,24 +218,80 @@ async fn bad_input_gets_a_clear_error_and_writes_nothing() {
     let server = Server::start(&db, &root, &[]);
     let client = reqwest::Client::new();
     let cases: Vec<(Value, StatusCode, &str)> = vec![
-        (labelling(json!({"scenario": "tunnel"})), StatusCode::BAD_REQUEST, "unknown scenario `tunnel`"),
-        (labelling(json!({"samples": 1})), StatusCode::BAD_REQUEST, "samples must be ≥ 2"),
-        (labelling(json!({"sigma": [1, 1, 0.2, -0.1, 0.1, 0.1]})), StatusCode::BAD_REQUEST, "sigma.roll"),
-        (labelling(json!({"sigma": [1, 1]})), StatusCode::BAD_REQUEST, "sigma needs 6 values"),
-        (labelling(json!({"sequence": "missing"})), StatusCode::NOT_FOUND, "not found"),
-        (labelling(json!({"sequence": "empty"})), StatusCode::BAD_REQUEST, "no scan directory"),
-        (labelling(json!({"sequence": "short"})), StatusCode::BAD_REQUEST, "poses"),
-        (labelling(json!({"sequence": "../outside"})), StatusCode::BAD_REQUEST, "outside the data root"),
-        (labelling(json!({"sequence": root.join("room").display().to_string()})), StatusCode::BAD_REQUEST, "outside the data root"),
-        (labelling(json!({"frame_start": 5, "frame_end": 99})), StatusCode::BAD_REQUEST, "run past"),
-        (labelling(json!({"stride": 0})), StatusCode::BAD_REQUEST, "stride"),
-        (labelling(json!({"speed": 3})), StatusCode::BAD_REQUEST, "unknown field `speed`"),
+        (
+            labelling(json!({"scenario": "tunnel"})),
+            StatusCode::BAD_REQUEST,
+            "unknown scenario `tunnel`",
+        ),
+        (
+            labelling(json!({"samples": 1})),
+            StatusCode::BAD_REQUEST,
+            "samples must be ≥ 2",
+        ),
+        (
+            labelling(json!({"sigma": [1, 1, 0.2, -0.1, 0.1, 0.1]})),
+            StatusCode::BAD_REQUEST,
+            "sigma.roll",
+        ),
+        (
+            labelling(json!({"sigma": [1, 1]})),
+            StatusCode::BAD_REQUEST,
+            "sigma needs 6 values",
+        ),
+        (
+            labelling(json!({"sequence": "missing"})),
+            StatusCode::NOT_FOUND,
+            "not found",
+        ),
+        (
+            labelling(json!({"sequence": "empty"})),
+            StatusCode::BAD_REQUEST,
+            "no scan directory",
+        ),
+        (
+            labelling(json!({"sequence": "short"})),
+            StatusCode::BAD_REQUEST,
+            "poses",
+        ),
+        (
+            labelling(json!({"sequence": "../outside"})),
+            StatusCode::BAD_REQUEST,
+            "outside the data root",
+        ),
+        (
+            labelling(json!({"sequence": root.join("room").display().to_string()})),
+            StatusCode::BAD_REQUEST,
+            "outside the data root",
+        ),
+        (
+            labelling(json!({"frame_start": 5, "frame_end": 99})),
+            StatusCode::BAD_REQUEST,
+            "run past",
+        ),
+        (
+            labelling(json!({"stride": 0})),
+            StatusCode::BAD_REQUEST,
+            "stride",
+        ),
+        (
+            labelling(json!({"speed": 3})),
+            StatusCode::BAD_REQUEST,
+            "unknown field `speed`",
+        ),
     ];
     for (body, status, needle) in &cases {
-        let (got, answer) = post(&client, server.url("/v1/jobs"), json!({ "labelling": body })).await;
+        let (got, answer) = post(
+            &client,
+            server.url("/v1/jobs"),
+            json!({ "labelling": body }),
+        )
+        .await;
         let message = answer["error"]["message"].as_str().unwrap_or_default();
         assert_eq!(got, *status, "{body}: {answer}");
-        assert!(message.contains(needle), "{body}: `{message}` lacks `{needle}`");
+        assert!(
+            message.contains(needle),
+            "{body}: `{message}` lacks `{needle}`"
+        );
     }
     let r = client
         .post(server.url("/v1/jobs"))
@@ -217,7 +302,13 @@ async fn bad_input_gets_a_clear_error_and_writes_nothing() {
         .unwrap();
     assert_eq!(r.status(), StatusCode::BAD_REQUEST);
     let body: Value = r.json().await.unwrap();
-    assert!(body["error"]["message"].as_str().unwrap().contains("malformed JSON"), "{body}");
+    assert!(
+        body["error"]["message"]
+            .as_str()
+            .unwrap()
+            .contains("malformed JSON"),
+        "{body}"
+    );
     let too_big = "x".repeat(2 << 20);
     let r = client
         .post(server.url("/v1/jobs"))
@@ -230,17 +321,28 @@ async fn bad_input_gets_a_clear_error_and_writes_nothing() {
     for path in ["/v1/jobs/41", "/v1/jobs/41/labels"] {
         let (status, body) = get(&client, server.url(path)).await;
         assert_eq!(status, StatusCode::NOT_FOUND, "{path}: {body}");
-        assert!(body["error"]["message"].as_str().unwrap().contains("no job with id 41"));
+        assert!(
+            body["error"]["message"]
+                .as_str()
+                .unwrap()
+                .contains("no job with id 41")
+        );
     }
     let (status, _) = get(&client, server.url("/v1/jobs/abc")).await;
     assert_eq!(status, StatusCode::BAD_REQUEST);
-    let r = client.delete(server.url("/v1/jobs/41")).send().await.unwrap();
+    let r = client
+        .delete(server.url("/v1/jobs/41"))
+        .send()
+        .await
+        .unwrap();
     assert_eq!(r.status(), StatusCode::NOT_FOUND);
     let (status, _) = post(&client, server.url("/v1/jobs/41/cancel"), json!({})).await;
     assert_eq!(status, StatusCode::NOT_FOUND);
 
     // The same over gRPC.
-    let mut grpc = LabellingServiceClient::connect(server.grpc_url()).await.unwrap();
+    let mut grpc = LabellingServiceClient::connect(server.grpc_url())
+        .await
+        .unwrap();
     let submit = |spec: pb::LabellingSpec| pb::SubmitJobRequest {
         idempotency_key: String::new(),
         spec: Some(pb::submit_job_request::Spec::Labelling(spec)),
@@ -251,12 +353,48 @@ async fn bad_input_gets_a_clear_error_and_writes_nothing() {
         ..Default::default()
     };
     let cases = [
-        (pb::LabellingSpec { scenario: "tunnel".into(), ..base.clone() }, tonic::Code::InvalidArgument),
-        (pb::LabellingSpec { samples: Some(1), ..base.clone() }, tonic::Code::InvalidArgument),
-        (pb::LabellingSpec { sigma: vec![1.0, 1.0, 0.2, 0.1, -1.0, 0.1], ..base.clone() }, tonic::Code::InvalidArgument),
-        (pb::LabellingSpec { sequence: "missing".into(), ..base.clone() }, tonic::Code::NotFound),
-        (pb::LabellingSpec { sequence: "short".into(), ..base.clone() }, tonic::Code::InvalidArgument),
-        (pb::LabellingSpec { sequence: "../outside".into(), ..base.clone() }, tonic::Code::InvalidArgument),
+        (
+            pb::LabellingSpec {
+                scenario: "tunnel".into(),
+                ..base.clone()
+            },
+            tonic::Code::InvalidArgument,
+        ),
+        (
+            pb::LabellingSpec {
+                samples: Some(1),
+                ..base.clone()
+            },
+            tonic::Code::InvalidArgument,
+        ),
+        (
+            pb::LabellingSpec {
+                sigma: vec![1.0, 1.0, 0.2, 0.1, -1.0, 0.1],
+                ..base.clone()
+            },
+            tonic::Code::InvalidArgument,
+        ),
+        (
+            pb::LabellingSpec {
+                sequence: "missing".into(),
+                ..base.clone()
+            },
+            tonic::Code::NotFound,
+        ),
+        (
+            pb::LabellingSpec {
+                sequence: "short".into(),
+                ..base.clone()
+            },
+            tonic::Code::InvalidArgument,
+        ),
+        (
+            pb::LabellingSpec {
+                sequence: "../outside".into(),
+                ..base.clone()
+            },
+            tonic::Code::InvalidArgument,
+        ),
     ];
     for (spec, code) in cases {
         let e = grpc.submit_job(submit(spec.clone())).await.unwrap_err();
@@ -264,15 +402,27 @@ async fn bad_input_gets_a_clear_error_and_writes_nothing() {
         assert!(!e.message().is_empty());
     }
     let e = grpc
-        .submit_job(pb::SubmitJobRequest { idempotency_key: String::new(), spec: None })
+        .submit_job(pb::SubmitJobRequest {
+            idempotency_key: String::new(),
+            spec: None,
+        })
         .await
         .unwrap_err();
     assert_eq!(e.code(), tonic::Code::InvalidArgument);
-    let e = grpc.get_job(pb::GetJobRequest { id: 41 }).await.unwrap_err();
+    let e = grpc
+        .get_job(pb::GetJobRequest { id: 41 })
+        .await
+        .unwrap_err();
     assert_eq!(e.code(), tonic::Code::NotFound);
-    let e = grpc.watch_job(pb::WatchJobRequest { id: 41 }).await.unwrap_err();
+    let e = grpc
+        .watch_job(pb::WatchJobRequest { id: 41 })
+        .await
+        .unwrap_err();
     assert_eq!(e.code(), tonic::Code::NotFound);
-    let e = grpc.delete_job(pb::DeleteJobRequest { id: 41 }).await.unwrap_err();
+    let e = grpc
+        .delete_job(pb::DeleteJobRequest { id: 41 })
+        .await
+        .unwrap_err();
     assert_eq!(e.code(), tonic::Code::NotFound);
 
     // Nothing was written.
@@ -285,18 +435,22 @@ async fn resubmitting_with_the_same_key_returns_the_same_job() {
     let (_dir, root, db) = setup();
     let server = Server::start(&db, &root, &[]);
     let client = reqwest::Client::new();
-    let body = json!({ "idempotency_key": "batch-7", "labelling": labelling(json!({"frame_end": 4})) });
+    let body =
+        json!({ "idempotency_key": "batch-7", "labelling": labelling(json!({"frame_end": 4})) });
     let (status, first) = post(&client, server.url("/v1/jobs"), body.clone()).await;
     assert_eq!(status, StatusCode::CREATED, "{first}");
     let (status, again) = post(&client, server.url("/v1/jobs"), body).await;
     assert_eq!(status, StatusCode::OK, "{again}");
     assert_eq!(first["id"], again["id"]);
-    let other = json!({ "idempotency_key": "batch-7", "labelling": labelling(json!({"frame_end": 5})) });
+    let other =
+        json!({ "idempotency_key": "batch-7", "labelling": labelling(json!({"frame_end": 5})) });
     let (status, conflict) = post(&client, server.url("/v1/jobs"), other).await;
     assert_eq!(status, StatusCode::CONFLICT, "{conflict}");
     assert_eq!(conflict["error"]["code"], "ALREADY_EXISTS");
     // And over gRPC, the same key gives the same job.
-    let mut grpc = LabellingServiceClient::connect(server.grpc_url()).await.unwrap();
+    let mut grpc = LabellingServiceClient::connect(server.grpc_url())
+        .await
+        .unwrap();
     let spec = pb::LabellingSpec {
         sequence: "room".into(),
         scenario: "slam".into(),
@@ -324,7 +478,8 @@ async fn cancel_stops_work_within_a_second_and_delete_removes_the_labels() {
     let server = Server::start(&db, &root, &[]);
     let client = reqwest::Client::new();
     // Many slow samples so a frame takes well over a second.
-    let big = json!({ "labelling": labelling(json!({"samples": 3000, "scenario": "localization"})) });
+    let big =
+        json!({ "labelling": labelling(json!({"samples": 3000, "scenario": "localization"})) });
     let (status, job) = post(&client, server.url("/v1/jobs"), big).await;
     assert_eq!(status, StatusCode::CREATED, "{job}");
     let id = job["id"].as_i64().unwrap();
@@ -333,7 +488,12 @@ async fn cancel_stops_work_within_a_second_and_delete_removes_the_labels() {
     })
     .await;
     tokio::time::sleep(Duration::from_millis(300)).await;
-    let (status, cancelled) = post(&client, server.url(&format!("/v1/jobs/{id}/cancel")), json!({})).await;
+    let (status, cancelled) = post(
+        &client,
+        server.url(&format!("/v1/jobs/{id}/cancel")),
+        json!({}),
+    )
+    .await;
     assert_eq!(status, StatusCode::OK, "{cancelled}");
     assert_eq!(cancelled["state"], "cancelled");
     let cancelled_at = Instant::now();
@@ -341,25 +501,49 @@ async fn cancel_stops_work_within_a_second_and_delete_removes_the_labels() {
     let small = json!({ "labelling": labelling(json!({"frame_start": 1, "frame_end": 2})) });
     let (_, next) = post(&client, server.url("/v1/jobs"), small).await;
     let next_id = next["id"].as_i64().unwrap();
-    wait_for(Duration::from_secs(1), "the worker to leave the cancelled frame", || async {
-        (job_state(&client, &server, next_id).await["state"] != "queued").then_some(())
-    })
+    wait_for(
+        Duration::from_secs(1),
+        "the worker to leave the cancelled frame",
+        || async {
+            (job_state(&client, &server, next_id).await["state"] != "queued").then_some(())
+        },
+    )
     .await;
     assert!(cancelled_at.elapsed() < Duration::from_secs(1));
     let after = job_state(&client, &server, id).await;
     assert_eq!(after["state"], "cancelled");
     assert_eq!(after["progress"]["done"], 0, "{after}");
-    let (status, again) = post(&client, server.url(&format!("/v1/jobs/{id}/cancel")), json!({})).await;
-    assert_eq!((status, &again["state"]), (StatusCode::OK, &json!("cancelled")));
+    let (status, again) = post(
+        &client,
+        server.url(&format!("/v1/jobs/{id}/cancel")),
+        json!({}),
+    )
+    .await;
+    assert_eq!(
+        (status, &again["state"]),
+        (StatusCode::OK, &json!("cancelled"))
+    );
 
     wait_for(Duration::from_secs(60), "the small job", || async {
         (job_state(&client, &server, next_id).await["state"] == "succeeded").then_some(())
     })
     .await;
-    let (status, _) =
-        post(&client, server.url(&format!("/v1/jobs/{next_id}/cancel")), json!({})).await;
-    assert_eq!(status, StatusCode::CONFLICT, "a finished job cannot be cancelled");
-    let r = client.delete(server.url(&format!("/v1/jobs/{next_id}"))).send().await.unwrap();
+    let (status, _) = post(
+        &client,
+        server.url(&format!("/v1/jobs/{next_id}/cancel")),
+        json!({}),
+    )
+    .await;
+    assert_eq!(
+        status,
+        StatusCode::CONFLICT,
+        "a finished job cannot be cancelled"
+    );
+    let r = client
+        .delete(server.url(&format!("/v1/jobs/{next_id}")))
+        .send()
+        .await
+        .unwrap();
     assert_eq!(r.status(), StatusCode::OK);
     let body: Value = r.json().await.unwrap();
     assert_eq!(body["labels_deleted"], 1);
@@ -369,7 +553,13 @@ async fn cancel_stops_work_within_a_second_and_delete_removes_the_labels() {
 
 async fn labels_in_db(db: &Path, job: i64) -> Vec<i64> {
     let store = Store::open(db).await.unwrap();
-    let frames = store.job_labels(job).await.unwrap().iter().map(|l| l.frame).collect();
+    let frames = store
+        .job_labels(job)
+        .await
+        .unwrap()
+        .iter()
+        .map(|l| l.frame)
+        .collect();
     store.close().await;
     frames
 }
@@ -386,13 +576,18 @@ async fn a_killed_server_restarts_and_labels_every_frame_exactly_once() {
     let total = job["progress"]["total"].as_u64().unwrap();
     assert_eq!(total as usize, FRAMES - 1, "frame 0 has no slam map");
     wait_for(Duration::from_secs(60), "two frames", || async {
-        let done = job_state(&client, &server, id).await["progress"]["done"].as_u64().unwrap();
+        let done = job_state(&client, &server, id).await["progress"]["done"]
+            .as_u64()
+            .unwrap();
         (done >= 2).then_some(())
     })
     .await;
     server.kill9();
     let before = labels_in_db(&db, id).await;
-    assert!(before.len() >= 2 && before.len() < total as usize, "{before:?}");
+    assert!(
+        before.len() >= 2 && before.len() < total as usize,
+        "{before:?}"
+    );
 
     let server = Server::start(&db, &root, &lease);
     let finished = wait_for(Duration::from_secs(120), "the job to finish", || async {
@@ -433,13 +628,16 @@ async fn sigterm_hands_running_work_back_and_a_restart_finishes_it() {
     .await;
     let log = server.log.clone();
     let status = server.terminate(Duration::from_secs(10));
-    assert!(status.success(), "exit status {status:?}: {}", support::read(&log));
+    assert!(
+        status.success(),
+        "exit status {status:?}: {}",
+        support::read(&log)
+    );
     let store = Store::open(&db).await.unwrap();
-    let leased: i64 =
-        sqlx::query_scalar("SELECT COUNT(*) FROM work_items WHERE state = 'leased'")
-            .fetch_one(store.pool())
-            .await
-            .unwrap();
+    let leased: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM work_items WHERE state = 'leased'")
+        .fetch_one(store.pool())
+        .await
+        .unwrap();
     assert_eq!(leased, 0, "an item was left leased");
     store.close().await;
     let server = Server::start(&db, &root, &[]);

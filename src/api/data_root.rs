@@ -9,7 +9,9 @@ use super::error::ApiError;
 /// climbs out, and symbolic links that lead outside; a path that does not exist is NOT_FOUND.
 pub fn resolve(root: &Path, relative: &str) -> Result<PathBuf, ApiError> {
     if relative.trim().is_empty() {
-        return Err(ApiError::InvalidArgument("sequence must not be empty".into()));
+        return Err(ApiError::InvalidArgument(
+            "sequence must not be empty".into(),
+        ));
     }
     let rel = Path::new(relative);
     let outside = || {
@@ -32,7 +34,9 @@ pub fn resolve(root: &Path, relative: &str) -> Result<PathBuf, ApiError> {
     })?;
     let joined = root.join(rel);
     let resolved = joined.canonicalize().map_err(|_| {
-        ApiError::NotFound(format!("sequence `{relative}` not found under the data root"))
+        ApiError::NotFound(format!(
+            "sequence `{relative}` not found under the data root"
+        ))
     })?;
     if !resolved.starts_with(&root) {
         return Err(outside());
@@ -62,9 +66,15 @@ mod tests {
         for bad in ["../secret", "/etc", "seq/../../secret", "link"] {
             let e = resolve(&root, bad).unwrap_err();
             assert!(matches!(e, ApiError::InvalidArgument(_)), "{bad}: {e:?}");
-            assert!(e.to_string().contains("outside the data root"), "{bad}: {e}");
+            assert!(
+                e.to_string().contains("outside the data root"),
+                "{bad}: {e}"
+            );
         }
         assert!(matches!(resolve(&root, "nope"), Err(ApiError::NotFound(_))));
-        assert!(matches!(resolve(&root, ""), Err(ApiError::InvalidArgument(_))));
+        assert!(matches!(
+            resolve(&root, ""),
+            Err(ApiError::InvalidArgument(_))
+        ));
     }
 }

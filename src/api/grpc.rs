@@ -73,7 +73,11 @@ impl Grpc for LabellingService {
         let r = request.into_inner();
         let spec = match r.spec {
             Some(pb::submit_job_request::Spec::Labelling(s)) => s,
-            None => return Err(Status::invalid_argument("the job needs a spec: set `labelling`")),
+            None => {
+                return Err(Status::invalid_argument(
+                    "the job needs a spec: set `labelling`",
+                ));
+            }
         };
         let request = LabellingRequest {
             sequence: spec.sequence,
@@ -99,7 +103,9 @@ impl Grpc for LabellingService {
         r: Request<pb::ListJobsRequest>,
     ) -> Result<Response<pb::ListJobsResponse>, Status> {
         let r = r.into_inner();
-        let page = self.list(Some(r.page_size), page_token(&r.page_token)).await?;
+        let page = self
+            .list(Some(r.page_size), page_token(&r.page_token))
+            .await?;
         Ok(Response::new(pb::ListJobsResponse {
             jobs: page.items.into_iter().map(job).collect(),
             next_page_token: page.next_page_token.unwrap_or_default(),
@@ -130,7 +136,9 @@ impl Grpc for LabellingService {
     ) -> Result<Response<Self::WatchJobStream>, Status> {
         let id = r.into_inner().id;
         self.get(id).await?;
-        let stream = self.watch(id).map(|item| item.map(job).map_err(Status::from));
+        let stream = self
+            .watch(id)
+            .map(|item| item.map(job).map_err(Status::from));
         Ok(Response::new(Box::pin(stream)))
     }
 
@@ -140,7 +148,12 @@ impl Grpc for LabellingService {
     ) -> Result<Response<pb::ListLabelsResponse>, Status> {
         let r = r.into_inner();
         let page = self
-            .labels(r.job_id, Some(r.page_size), page_token(&r.page_token), r.include_samples)
+            .labels(
+                r.job_id,
+                Some(r.page_size),
+                page_token(&r.page_token),
+                r.include_samples,
+            )
             .await?;
         Ok(Response::new(pb::ListLabelsResponse {
             labels: page.items.into_iter().map(label).collect(),

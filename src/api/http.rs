@@ -58,8 +58,14 @@ async fn submit(
     body: Result<Json<SubmitBody>, JsonRejection>,
 ) -> Result<Response, ApiError> {
     let Json(body) = body.map_err(json_error)?;
-    let (view, created) = s.submit(&body.labelling, body.idempotency_key.as_deref()).await?;
-    let status = if created { StatusCode::CREATED } else { StatusCode::OK };
+    let (view, created) = s
+        .submit(&body.labelling, body.idempotency_key.as_deref())
+        .await?;
+    let status = if created {
+        StatusCode::CREATED
+    } else {
+        StatusCode::OK
+    };
     Ok((status, Json(view)).into_response())
 }
 
@@ -69,8 +75,10 @@ async fn list(
 ) -> Result<Response, ApiError> {
     let Query(q) = q.map_err(query_error)?;
     let page = s.list(q.page_size, q.page_token.as_deref()).await?;
-    Ok(Json(serde_json::json!({ "jobs": page.items, "next_page_token": page.next_page_token }))
-        .into_response())
+    Ok(
+        Json(serde_json::json!({ "jobs": page.items, "next_page_token": page.next_page_token }))
+            .into_response(),
+    )
 }
 
 async fn get_job(
@@ -110,8 +118,10 @@ async fn labels(
             q.include_samples.unwrap_or(false),
         )
         .await?;
-    Ok(Json(serde_json::json!({ "labels": page.items, "next_page_token": page.next_page_token }))
-        .into_response())
+    Ok(
+        Json(serde_json::json!({ "labels": page.items, "next_page_token": page.next_page_token }))
+            .into_response(),
+    )
 }
 
 async fn healthz() -> &'static str {
@@ -142,6 +152,9 @@ pub fn router(service: LabellingService, timeout: Duration) -> Router {
         .fallback(no_route)
         .with_state(service)
         .layer(RequestBodyLimitLayer::new(MAX_BODY_BYTES))
-        .layer(TimeoutLayer::with_status_code(StatusCode::GATEWAY_TIMEOUT, timeout))
+        .layer(TimeoutLayer::with_status_code(
+            StatusCode::GATEWAY_TIMEOUT,
+            timeout,
+        ))
         .layer(TraceLayer::new_for_http())
 }

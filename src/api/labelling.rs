@@ -257,7 +257,9 @@ impl LabellingService {
 
     pub async fn get(&self, id: i64) -> Result<JobView, ApiError> {
         let job = self.store.get_job(id).await?;
-        job.as_ref().map(JobView::from).ok_or_else(|| ApiError::job_not_found(id))
+        job.as_ref()
+            .map(JobView::from)
+            .ok_or_else(|| ApiError::job_not_found(id))
     }
 
     pub async fn list(
@@ -270,22 +272,27 @@ impl LabellingService {
         let next = (jobs.len() == size as usize)
             .then(|| jobs.last().map(|j| j.id.to_string()))
             .flatten();
-        Ok(Page { items: jobs.iter().map(JobView::from).collect(), next_page_token: next })
+        Ok(Page {
+            items: jobs.iter().map(JobView::from).collect(),
+            next_page_token: next,
+        })
     }
 
     /// Cancels a queued or running job: its items running here stop at once (between ICP
     /// runs), stored labels stay. Cancelling a cancelled job returns it; a finished one is
     /// FAILED_PRECONDITION.
     pub async fn cancel(&self, id: i64) -> Result<JobView, ApiError> {
-        let job = self.store.cancel_job(id).await?.ok_or_else(|| ApiError::job_not_found(id))?;
+        let job = self
+            .store
+            .cancel_job(id)
+            .await?
+            .ok_or_else(|| ApiError::job_not_found(id))?;
         self.in_flight.cancel_job(id);
         match job.state {
-            JobState::Succeeded | JobState::Failed => {
-                Err(ApiError::FailedPrecondition(format!(
-                    "job {id} has already {}",
-                    job.state
-                )))
-            }
+            JobState::Succeeded | JobState::Failed => Err(ApiError::FailedPrecondition(format!(
+                "job {id} has already {}",
+                job.state
+            ))),
             _ => {
                 tracing::info!(job = id, "job cancelled");
                 Ok((&job).into())
@@ -296,7 +303,11 @@ impl LabellingService {
     /// Deletes a job and its labels; returns how many labels were deleted.
     pub async fn delete(&self, id: i64) -> Result<u64, ApiError> {
         self.in_flight.cancel_job(id);
-        let labels = self.store.delete_job(id).await?.ok_or_else(|| ApiError::job_not_found(id))?;
+        let labels = self
+            .store
+            .delete_job(id)
+            .await?
+            .ok_or_else(|| ApiError::job_not_found(id))?;
         tracing::info!(job = id, labels, "job deleted");
         Ok(labels)
     }
@@ -310,12 +321,18 @@ impl LabellingService {
     ) -> Result<Page<LabelView>, ApiError> {
         self.get(job_id).await?;
         let size = page_size(page_size_asked, LABELS_PAGE);
-        let labels = self.store.list_labels(job_id, page_token(token)?, size).await?;
+        let labels = self
+            .store
+            .list_labels(job_id, page_token(token)?, size)
+            .await?;
         let next = (labels.len() == size as usize)
             .then(|| labels.last().map(|l| l.id.to_string()))
             .flatten();
         Ok(Page {
-            items: labels.iter().map(|l| LabelView::new(l, include_samples)).collect(),
+            items: labels
+                .iter()
+                .map(|l| LabelView::new(l, include_samples))
+                .collect(),
             next_page_token: next,
         })
     }
@@ -336,8 +353,15 @@ impl LabellingService {
                         return;
                     }
                 };
-                let key = (view.state.clone(), view.progress.done as i64, view.progress.failed as i64);
-                let finished = view.state.parse::<JobState>().is_ok_and(JobState::is_finished);
+                let key = (
+                    view.state.clone(),
+                    view.progress.done as i64,
+                    view.progress.failed as i64,
+                );
+                let finished = view
+                    .state
+                    .parse::<JobState>()
+                    .is_ok_and(JobState::is_finished);
                 if last.as_ref() != Some(&key) {
                     last = Some(key);
                     if tx.send(Ok(view)).await.is_err() {

@@ -21,9 +21,8 @@ use crate::store::Store;
 pub async fn serve(settings: Settings) -> anyhow::Result<()> {
     let store = Store::open(&settings.db).await?;
     if !settings.data_root.is_dir() {
-        std::fs::create_dir_all(&settings.data_root).with_context(|| {
-            format!("creating the data root {}", settings.data_root.display())
-        })?;
+        std::fs::create_dir_all(&settings.data_root)
+            .with_context(|| format!("creating the data root {}", settings.data_root.display()))?;
     }
     let grpc_listener = TcpListener::bind(settings.grpc_addr)
         .await
@@ -71,8 +70,11 @@ pub async fn serve(settings: Settings) -> anyhow::Result<()> {
             TcpListenerStream::new(grpc_listener),
             stopped(stop_rx.clone()),
         );
-    let rest = axum::serve(http_listener, http::router(service, settings.request_timeout()))
-        .with_graceful_shutdown(stopped(stop_rx));
+    let rest = axum::serve(
+        http_listener,
+        http::router(service, settings.request_timeout()),
+    )
+    .with_graceful_shutdown(stopped(stop_rx));
 
     tracing::info!(%grpc_addr, %http_addr, db = %settings.db.display(),
                    data_root = %settings.data_root.display(), workers = settings.workers,

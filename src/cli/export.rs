@@ -52,15 +52,24 @@ pub fn run(args: ExportArgs) -> anyhow::Result<()> {
         seed: args.seed,
     };
     preprocess.validate().map_err(anyhow::Error::msg)?;
-    let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
+    let runtime = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()?;
     let rows = runtime.block_on(async {
         let store = Store::open(&args.db).await?;
         let mut rows = Vec::new();
         for &id in &args.jobs {
-            let job = store.get_job(id).await?.with_context(|| format!("no job with id {id}"))?;
+            let job = store
+                .get_job(id)
+                .await?
+                .with_context(|| format!("no job with id {id}"))?;
             let JobSpec::Labelling(spec) = parse_spec(&job)?;
             let labels = store.job_labels(id).await?;
-            anyhow::ensure!(!labels.is_empty(), "job {id} has no labels ({} job)", job.state);
+            anyhow::ensure!(
+                !labels.is_empty(),
+                "job {id} has no labels ({} job)",
+                job.state
+            );
             for label in labels {
                 let label_spec: LabelSpec = serde_json::from_str(&label.label_spec)
                     .with_context(|| format!("job {id} frame {}: label spec", label.frame))?;
@@ -83,7 +92,9 @@ pub fn run(args: ExportArgs) -> anyhow::Result<()> {
         ProgressStyle::with_template("{spinner} rows {pos}/{len} [{elapsed_precise} / eta {eta}]")
             .expect("valid template"),
     );
-    let summary = export(&rows, &preprocess, &args.out, &|done, _| bar.set_position(done as u64))?;
+    let summary = export(&rows, &preprocess, &args.out, &|done, _| {
+        bar.set_position(done as u64)
+    })?;
     bar.finish_and_clear();
     println!(
         "{} rows ({} train, {} test, {} val) → {}",

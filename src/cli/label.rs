@@ -52,8 +52,14 @@ fn parse_range(s: &str) -> Result<Range<u64>, String> {
     let (a, b) = s
         .split_once("..")
         .ok_or_else(|| format!("`{s}` is not a range A..B"))?;
-    let a = a.trim().parse().map_err(|_| format!("`{a}` is not a frame number"))?;
-    let b = b.trim().parse().map_err(|_| format!("`{b}` is not a frame number"))?;
+    let a = a
+        .trim()
+        .parse()
+        .map_err(|_| format!("`{a}` is not a frame number"))?;
+    let b = b
+        .trim()
+        .parse()
+        .map_err(|_| format!("`{b}` is not a frame number"))?;
     Ok(a..b)
 }
 
@@ -75,9 +81,13 @@ pub fn run(args: LabelArgs) -> anyhow::Result<()> {
     let job = request.resolve(&dir).map_err(anyhow::Error::msg)?;
     let spec = JobSpec::Labelling(job);
     let total = spec.items().len() as u64;
-    let pool = rayon::ThreadPoolBuilder::new().num_threads(args.threads).build_global();
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(args.threads)
+        .build_global();
     pool.context("starting the worker threads")?;
-    let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()?;
     runtime.block_on(async move {
         let store = Store::open(&args.db).await?;
         let job = queue::submit(&store, &spec, None).await?.job().clone();
@@ -98,19 +108,36 @@ pub fn run(args: LabelArgs) -> anyhow::Result<()> {
             }
         });
         let owner = format!("cli-{}", std::process::id());
-        let config = WorkerConfig { max_attempts: 1, ..WorkerConfig::default() };
+        let config = WorkerConfig {
+            max_attempts: 1,
+            ..WorkerConfig::default()
+        };
         let in_flight = InFlight::default();
         let mut frames = Vec::new();
         while !*stop_rx.borrow() {
-            let claim = match store.claim(&owner, config.lease.as_millis() as i64, 1, Some(job.id)).await? {
+            let claim = match store
+                .claim(&owner, config.lease.as_millis() as i64, 1, Some(job.id))
+                .await?
+            {
                 Some(c) => c,
                 None => break,
             };
-            if let Some(label) =
-                run_claim(&store, &owner, &config, &in_flight, &claim, Some(&mut stop_rx)).await?
+            if let Some(label) = run_claim(
+                &store,
+                &owner,
+                &config,
+                &in_flight,
+                &claim,
+                Some(&mut stop_rx),
+            )
+            .await?
             {
                 let t = label.stats.timings;
-                bar.set_message(format!("frame {}: {:.0}% converged", label.frame, label.converged_fraction * 100.0));
+                bar.set_message(format!(
+                    "frame {}: {:.0}% converged",
+                    label.frame,
+                    label.converged_fraction * 100.0
+                ));
                 frames.push(serde_json::json!({
                     "frame": label.frame,
                     "covariance": rows(&label.covariance),
@@ -139,7 +166,10 @@ pub fn run(args: LabelArgs) -> anyhow::Result<()> {
             );
         }
         if args.json {
-            println!("{}", serde_json::json!({ "job_id": job.id, "frames": frames }));
+            println!(
+                "{}",
+                serde_json::json!({ "job_id": job.id, "frames": frames })
+            );
         } else {
             println!("{}", job.id);
         }

@@ -53,8 +53,8 @@ pub fn run(args: ServeArgs) -> anyhow::Result<()> {
     .into_iter()
     .filter_map(|(k, v)| v.map(|v| (k, v)))
     .collect();
-    let settings =
-        Settings::load(args.config.as_deref(), std::env::vars(), &flags).map_err(anyhow::Error::msg)?;
+    let settings = Settings::load(args.config.as_deref(), std::env::vars(), &flags)
+        .map_err(anyhow::Error::msg)?;
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env()

@@ -4,7 +4,7 @@
 //! [`worker`] claims work items with a lease, heartbeats, runs them and records the outcome.
 
 pub mod queue;
-pub mod worker;
 pub mod spec;
+pub mod worker;
 
 pub use spec::{JobKind, JobSpec, JobState, LabellingJob};

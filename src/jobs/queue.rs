@@ -12,9 +12,7 @@ use crate::store::{JobRow, Store, StoreError, now_ms};
 
 #[derive(Debug, thiserror::Error)]
 pub enum QueueError {
-    #[error(
-        "idempotency key `{key}` is already used by job {job_id} with a different spec"
-    )]
+    #[error("idempotency key `{key}` is already used by job {job_id} with a different spec")]
     KeyConflict { key: String, job_id: i64 },
     #[error("job {job_id} holds an unreadable spec: {reason}")]
     BadStoredSpec { job_id: i64, reason: String },
@@ -52,7 +50,13 @@ impl Progress {
         } else {
             None
         };
-        Progress { total, done, failed, rate, eta_seconds }
+        Progress {
+            total,
+            done,
+            failed,
+            rate,
+            eta_seconds,
+        }
     }
 }
 
@@ -118,7 +122,11 @@ impl InFlight {
     pub fn register(&self, job_id: i64) -> InFlightGuard {
         let flag = Arc::new(AtomicBool::new(false));
         self.lock().entry(job_id).or_default().push(flag.clone());
-        InFlightGuard { owner: self.clone(), job_id, flag }
+        InFlightGuard {
+            owner: self.clone(),
+            job_id,
+            flag,
+        }
     }
 
     /// Raises the cancel flag of every running item of `job_id`.

@@ -64,8 +64,8 @@ pub fn execute(
 ) -> Result<Option<LabelRow>, ItemError> {
     match spec {
         JobSpec::Labelling(job) => {
-            let sequence = Sequence::open(&job.sequence_dir)
-                .map_err(|e| ItemError::Failed(e.to_string()))?;
+            let sequence =
+                Sequence::open(&job.sequence_dir).map_err(|e| ItemError::Failed(e.to_string()))?;
             let frame = usize::try_from(item)
                 .map_err(|_| ItemError::Permanent(format!("frame {item} is negative")))?;
             let label = label_frame(&sequence, frame, &job.label, cancel).map_err(|e| match e {
@@ -95,7 +95,12 @@ pub struct WorkerPool {
 impl WorkerPool {
     /// Starts `config.workers` workers. `wake` is notified on submission so idle workers start
     /// at once.
-    pub fn start(store: Store, config: WorkerConfig, in_flight: InFlight, wake: Arc<Notify>) -> Self {
+    pub fn start(
+        store: Store,
+        config: WorkerConfig,
+        in_flight: InFlight,
+        wake: Arc<Notify>,
+    ) -> Self {
         let (shutdown, watch_rx) = watch::channel(false);
         let base = format!("{}-{}", hostname(), std::process::id());
         let handles = (0..config.workers.max(1))
@@ -111,7 +116,11 @@ impl WorkerPool {
                 tokio::spawn(worker.run())
             })
             .collect();
-        WorkerPool { shutdown, in_flight, handles }
+        WorkerPool {
+            shutdown,
+            in_flight,
+            handles,
+        }
     }
 
     /// Graceful shutdown: stop claiming, stop in-flight items and hand them back to the queue
@@ -139,7 +148,12 @@ impl Worker {
         while !*self.shutdown.borrow() {
             let claimed = self
                 .store
-                .claim(&self.owner, self.config.lease_ms(), self.config.max_attempts as i64, None)
+                .claim(
+                    &self.owner,
+                    self.config.lease_ms(),
+                    self.config.max_attempts as i64,
+                    None,
+                )
                 .await;
             match claimed {
                 Ok(Some(claim)) => self.work(claim).await,
@@ -256,7 +270,9 @@ pub async fn run_claim(
         }
         Err(panic) => {
             let error = format!("worker panicked: {panic}");
-            store.fail(claim, owner, &error, claim.attempt < max_attempts).await?;
+            store
+                .fail(claim, owner, &error, claim.attempt < max_attempts)
+                .await?;
             Ok(None)
         }
     }

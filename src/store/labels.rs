@@ -80,7 +80,10 @@ const COLUMNS: &str = "id, job_id, sequence, frame, scenario, covariance, hessia
 fn matrix(bytes: &[u8], what: &str) -> Result<Cov6, StoreError> {
     let v = decode_f64s(bytes, what)?;
     if v.len() != 36 {
-        return Err(StoreError::Corrupt(format!("{what}: {} values, not 36", v.len())));
+        return Err(StoreError::Corrupt(format!(
+            "{what}: {} values, not 36",
+            v.len()
+        )));
     }
     Ok(Matrix6::from_row_slice(&v))
 }
@@ -99,7 +102,10 @@ fn from_row(row: &SqliteRow) -> Result<LabelRow, StoreError> {
     }
     let mean = decode_f64s(row.try_get("mean")?, &what("mean"))?;
     if mean.len() != 6 {
-        return Err(StoreError::Corrupt(format!("{}: not 6 values", what("mean"))));
+        return Err(StoreError::Corrupt(format!(
+            "{}: not 6 values",
+            what("mean")
+        )));
     }
     let stats: String = row.try_get("stats")?;
     Ok(LabelRow {
@@ -113,7 +119,10 @@ fn from_row(row: &SqliteRow) -> Result<LabelRow, StoreError> {
             row.try_get("hessian_covariance")?,
             &what("hessian_covariance"),
         )?,
-        samples: samples.chunks_exact(6).map(Vector6::from_column_slice).collect(),
+        samples: samples
+            .chunks_exact(6)
+            .map(Vector6::from_column_slice)
+            .collect(),
         mean: Vector6::from_column_slice(&mean),
         converged_fraction: row.try_get("converged_fraction")?,
         stats: serde_json::from_str(&stats)
@@ -148,7 +157,9 @@ pub(crate) async fn insert_label(
     .bind(row_major(&label.covariance))
     .bind(row_major(&label.hessian_covariance))
     .bind(label.samples.len() as i64)
-    .bind(encode_f64s(label.samples.iter().flat_map(|s| s.iter().copied())))
+    .bind(encode_f64s(
+        label.samples.iter().flat_map(|s| s.iter().copied()),
+    ))
     .bind(encode_f64s(label.mean.iter().copied()))
     .bind(label.converged_fraction)
     .bind(stats)
@@ -181,7 +192,8 @@ impl Store {
 
     /// Every label of a job, by frame.
     pub async fn job_labels(&self, job_id: i64) -> Result<Vec<LabelRow>, StoreError> {
-        let sql = format!("SELECT {COLUMNS} FROM labels WHERE job_id = ?1 ORDER BY sequence, frame");
+        let sql =
+            format!("SELECT {COLUMNS} FROM labels WHERE job_id = ?1 ORDER BY sequence, frame");
         let rows = sqlx::query(&sql).bind(job_id).fetch_all(&self.pool).await?;
         rows.iter().map(from_row).collect()
     }

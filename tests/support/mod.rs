@@ -67,7 +67,12 @@ impl Server {
             field.parse().unwrap()
         };
         let (grpc, http) = (addr("grpc="), addr("http="));
-        Server { child, grpc, http, log }
+        Server {
+            child,
+            grpc,
+            http,
+            log,
+        }
     }
 
     pub fn url(&self, path: &str) -> String {
@@ -93,7 +98,10 @@ impl Server {
             if let Some(status) = self.child.try_wait().unwrap() {
                 return status;
             }
-            assert!(start.elapsed() < limit, "server did not exit within {limit:?}");
+            assert!(
+                start.elapsed() < limit,
+                "server did not exit within {limit:?}"
+            );
             std::thread::sleep(Duration::from_millis(50));
         }
     }
@@ -132,7 +140,10 @@ where
         if let Some(v) = f().await {
             return v;
         }
-        assert!(start.elapsed() < limit, "timed out after {limit:?} waiting for {what}");
+        assert!(
+            start.elapsed() < limit,
+            "timed out after {limit:?} waiting for {what}"
+        );
         tokio::time::sleep(Duration::from_millis(50)).await;
     }
 }

@@ -1,0 +1,226 @@
+//! `scancov label` and `scancov export` as a user runs them.
+
+mod support;
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+use serde_json::Value;
+
+use scancov::store::Store;
+use support::room_sequence;
+
+fn scancov(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_scancov"))
+        .args(args)
+        .output()
+        .unwrap()
+}
+
+fn label_json(seq: &Path, db: &Path, threads: &str) -> Value {
+    let out = scancov(&[
+        "label",
+        "--sequence",
+        seq.to_str().unwrap(),
+        "--scenario",
+        "slam",
+        "--stride",
+        "4",
+        "--samples",
+        "6",
+        "--frames",
+        "1..9",
+        "--seed",
+        "5",
+        "--db",
+        db.to_str().unwrap(),
+        "--json",
+        "--threads",
+        threads,
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).unwrap()
+}
+
+#[tokio::test]
+async fn label_writes_the_tables_and_prints_json_identical_for_any_thread_count() {
+    let dir = tempfile::tempdir().unwrap();
+    let seq = dir.path().join("room");
+    room_sequence(&seq, 10);
+    let db = dir.path().join("labels.db");
+    let two = label_json(&seq, &db, "2");
+    let one = label_json(&seq, &db, "1");
+    assert_eq!(
+        (two["job_id"].as_i64(), one["job_id"].as_i64()),
+        (Some(1), Some(2))
+    );
+    let frames = two["frames"].as_array().unwrap();
+    let numbers: Vec<i64> = frames
+        .iter()
+        .map(|f| f["frame"].as_i64().unwrap())
+        .collect();
+    assert_eq!(numbers, [1, 5], "frames 1..9 with stride 4");
+    for f in frames {
+        assert_eq!(f["covariance"].as_array().unwrap().len(), 6);
+        assert!(f["seconds"].as_f64().unwrap() > 0.0);
+        let c = f["converged_fraction"].as_f64().unwrap();
+        assert!((0.0..=1.0).contains(&c));
+    }
+    for (a, b) in frames.iter().zip(one["frames"].as_array().unwrap()) {
+        assert_eq!(
+            a["covariance"], b["covariance"],
+            "labels differ across thread counts"
+        );
+    }
+    let store = Store::open(&db).await.unwrap();
+    let labels = store.job_labels(1).await.unwrap();
+    assert_eq!(labels.len(), 2);
+    assert_eq!(labels[0].samples.len(), 6);
+    let y = &frames[0]["covariance"];
+    assert_eq!(y[3][3].as_f64().unwrap(), labels[0].covariance[(3, 3)]);
+    let job = store.get_job(1).await.unwrap().unwrap();
+    assert_eq!(job.state.as_str(), "succeeded");
+
+    // The plain form prints the job id alone.
+    let out = scancov(&[
+        "label",
+        "--sequence",
+        seq.to_str().unwrap(),
+        "--scenario",
+        "localization",
+        "--stride",
+        "50",
+        "--samples",
+        "2",
+        "--frames",
+        "0..1",
+        "--db",
+        db.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert_eq!(String::from_utf8_lossy(&out.stdout).trim(), "3");
+
+    // Export those labels.
+    let out_dir = dir.path().join("dataset");
+    let out = scancov(&[
+        "export",
+        "--db",
+        db.to_str().unwrap(),
+        "--job",
+        "1",
+        "--job",
+        "3",
+        "--out",
+        out_dir.to_str().unwrap(),
+        "--num-points",
+        "128",
+        "--voxel",
+        "0.2",
+        "--max-range",
+        "40",
+        "--sampling",
+        "fps",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let index: Value =
+        serde_json::from_str(&std::fs::read_to_string(out_dir.join("index.json")).unwrap())
+            .unwrap();
+    assert_eq!(index.as_array().unwrap().len(), 3);
+    for file in [
+        "points.npy",
+        "covariance.npy",
+        "hessian_covariance.npy",
+        "manifest.json",
+    ] {
+        assert!(out_dir.join(file).is_file(), "{file} missing");
+    }
+    let again = scancov(&[
+        "export",
+        "--db",
+        db.to_str().unwrap(),
+        "--job",
+        "1",
+        "--out",
+        out_dir.to_str().unwrap(),
+        "--num-points",
+        "128",
+        "--voxel",
+        "0.2",
+        "--max-range",
+        "40",
+        "--sampling",
+        "fps",
+    ]);
+    assert!(
+        !again.status.success(),
+        "exported over a non-empty directory"
+    );
+    let unknown = scancov(&[
+        "export",
+        "--db",
+        db.to_str().unwrap(),
+        "--job",
+        "99",
+        "--out",
+        dir.path().join("x").to_str().unwrap(),
+        "--num-points",
+        "128",
+        "--voxel",
+        "0.2",
+        "--max-range",
+        "40",
+        "--sampling",
+        "fps",
+    ]);
+    assert!(String::from_utf8_lossy(&unknown.stderr).contains("no job with id 99"));
+}
+
+#[test]
+fn bad_arguments_are_explained() {
+    let dir = tempfile::tempdir().unwrap();
+    let seq = dir.path().join("room");
+    room_sequence(&seq, 3);
+    let db = dir.path().join("x.db");
+    let (s, d) = (seq.to_str().unwrap(), db.to_str().unwrap());
+    let cases: [(&[&str], &str); 5] = [
+        (&["--scenario", "tunnel"], "unknown scenario `tunnel`"),
+        (
+            &["--scenario", "slam", "--samples", "1"],
+            "samples must be ≥ 2",
+        ),
+        (&["--scenario", "slam", "--frames", "2..1"], "are empty"),
+        (&["--scenario", "slam", "--frames", "0..7"], "run past"),
+        (&["--scenario", "slam", "--frames", "0-3"], "not a range"),
+    ];
+    for (extra, needle) in cases {
+        let mut args = vec!["label", "--sequence", s, "--db", d];
+        args.extend_from_slice(extra);
+        let out = scancov(&args);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{extra:?} succeeded");
+        assert!(err.contains(needle), "{extra:?}: `{err}` lacks `{needle}`");
+    }
+    let out = scancov(&[
+        "label",
+        "--sequence",
+        "/no/such/dir",
+        "--scenario",
+        "slam",
+        "--db",
+        d,
+    ]);
+    assert!(String::from_utf8_lossy(&out.stderr).contains("/no/such/dir"));
+    assert!(!db.exists(), "a failed submission created the database");
+}
