@@ -1,5 +1,7 @@
 # scancov — the two commands of the README, and a few helpers.
-#   make run    the main job (for now: ICP on a demo pair the repository generates)
+#   make run    the service: scancov serve on out/scancov.db with the data root out/data
+#               (simulates a demo sequence there first, once)
+#   make demo   ICP on a scan pair the repository generates, with the known answer
 #   make test   every check CI runs: formatting, clippy, all tests
 #   make bench  criterion benchmarks (set SCANCOV_REAL_DATA for the real-data figures)
 #   make simulate  a 100-frame mixed-world sequence in out/sim-mixed, with a preview PNG
@@ -9,14 +11,20 @@ DEMO  ?= out/demo
 
 .PHONY: run test lint bench demo simulate
 
-run: demo
+run: out/data/urban-demo/poses.txt
+	$(CARGO) run --release --quiet --locked -- serve --db out/scancov.db --data-root out/data
+
+out/data/urban-demo/poses.txt:
+	rm -rf out/data/urban-demo
+	$(CARGO) run --release --quiet --locked -- simulate --world urban --frames 30 --seed 1 \
+		--out out/data/urban-demo
+
+demo:
+	$(CARGO) run --release --quiet --example demo_pair -- $(DEMO)
 	$(CARGO) run --release --quiet -- icp \
 		--source $(DEMO)/source.ply --target $(DEMO)/target.ply \
 		--max-correspondence-distance 1.0 --json
 	@echo "reference transform ($(DEMO)/T_target_source.txt):" && cat $(DEMO)/T_target_source.txt
-
-demo:
-	$(CARGO) run --release --quiet --example demo_pair -- $(DEMO)
 
 lint:
 	$(CARGO) fmt --all -- --check
