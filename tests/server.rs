@@ -567,8 +567,9 @@ async fn labels_in_db(db: &Path, job: i64) -> Vec<i64> {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_killed_server_restarts_and_labels_every_frame_exactly_once() {
     let (_dir, root, db) = setup();
-    let lease = ["--lease-seconds", "1"];
-    let server = Server::start(&db, &root, &lease);
+    // The default 30 s lease: the restarted server hands back the dead process's frame at once
+    // (same host, its pid gone) instead of waiting for the lease.
+    let server = Server::start(&db, &root, &[]);
     let client = reqwest::Client::new();
     let body = json!({ "labelling": labelling(json!({"samples": 40})) });
     let (_, job) = post(&client, server.url("/v1/jobs"), body).await;
@@ -589,7 +590,8 @@ async fn a_killed_server_restarts_and_labels_every_frame_exactly_once() {
         "{before:?}"
     );
 
-    let server = Server::start(&db, &root, &lease);
+    let restarted = Instant::now();
+    let server = Server::start(&db, &root, &[]);
     let finished = wait_for(Duration::from_secs(120), "the job to finish", || async {
         let j = job_state(&client, &server, id).await;
         (j["state"] != "running" && j["state"] != "queued").then_some(j)
@@ -603,7 +605,12 @@ async fn a_killed_server_restarts_and_labels_every_frame_exactly_once() {
     frames.dedup();
     assert_eq!(frames.len(), n, "a frame was labelled twice");
     assert_eq!(frames, (1..FRAMES as i64).collect::<Vec<_>>());
-    // The frame in flight at the kill was taken over after its lease expired.
+    assert!(
+        restarted.elapsed() < Duration::from_secs(25),
+        "the killed server's frame waited for its lease: {}",
+        support::read(&server.log)
+    );
+    // The frame in flight at the kill was attempted again.
     let store = Store::open(&db).await.unwrap();
     let retried: i64 =
         sqlx::query_scalar("SELECT COUNT(*) FROM work_items WHERE job_id = ?1 AND attempts > 1")

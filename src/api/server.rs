@@ -14,7 +14,7 @@ use super::http;
 use super::labelling::LabellingService;
 use crate::config::Settings;
 use crate::jobs::queue::InFlight;
-use crate::jobs::worker::{WorkerConfig, WorkerPool};
+use crate::jobs::worker::{WorkerConfig, WorkerPool, release_dead_local_leases};
 use crate::store::Store;
 
 /// Runs until Ctrl-C or SIGTERM.
@@ -47,6 +47,13 @@ pub async fn serve(settings: Settings) -> anyhow::Result<()> {
         max_attempts: settings.max_attempts,
         ..WorkerConfig::default()
     };
+    let rescued = release_dead_local_leases(&store).await?;
+    if rescued > 0 {
+        tracing::info!(
+            rescued,
+            "handed back work items of a crashed process on this host"
+        );
+    }
     let workers = WorkerPool::start(store.clone(), worker_config, in_flight, wake);
 
     let (health_reporter, health) = tonic_health::server::health_reporter();

@@ -13,7 +13,7 @@ use scancov::api::labelling::{LabellingRequest, rows};
 use scancov::jobs::JobState;
 use scancov::jobs::queue::{self, InFlight};
 use scancov::jobs::spec::JobSpec;
-use scancov::jobs::worker::{WorkerConfig, run_claim};
+use scancov::jobs::worker::{WorkerConfig, lease_owner, run_claim};
 use scancov::store::Store;
 
 /// Arguments of `scancov label`.
@@ -107,7 +107,7 @@ pub fn run(args: LabelArgs) -> anyhow::Result<()> {
                 let _ = stop_tx.send(true);
             }
         });
-        let owner = format!("cli-{}", std::process::id());
+        let owner = lease_owner("cli");
         let config = WorkerConfig {
             max_attempts: 1,
             ..WorkerConfig::default()

@@ -102,11 +102,10 @@ impl WorkerPool {
         wake: Arc<Notify>,
     ) -> Self {
         let (shutdown, watch_rx) = watch::channel(false);
-        let base = format!("{}-{}", hostname(), std::process::id());
         let handles = (0..config.workers.max(1))
             .map(|i| {
                 let worker = Worker {
-                    owner: format!("{base}-{i}-{:x}", crate::store::now_ms()),
+                    owner: lease_owner(&format!("w{i}")),
                     store: store.clone(),
                     config: config.clone(),
                     in_flight: in_flight.clone(),
@@ -276,6 +275,33 @@ pub async fn run_claim(
             Ok(None)
         }
     }
+}
+
+/// The lease owner name of a worker of this process: `HOST/PID/SUFFIX`.
+pub fn lease_owner(suffix: &str) -> String {
+    format!("{}/{}/{suffix}", hostname(), std::process::id())
+}
+
+/// Hands back at once the items leased by processes of this host that no longer run (a crash or
+/// `kill -9` of an earlier server or `scancov label`), rather than waiting for their leases to
+/// expire. Their attempt stays counted. Owners on other hosts are left to their leases.
+pub async fn release_dead_local_leases(store: &Store) -> Result<u64, crate::store::StoreError> {
+    let host = hostname();
+    let mut released = 0;
+    for owner in store.lease_owners().await? {
+        let mut parts = owner.split('/');
+        let (Some(h), Some(pid)) = (parts.next(), parts.next()) else {
+            continue;
+        };
+        let Ok(pid) = pid.parse::<u32>() else {
+            continue;
+        };
+        let alive = std::path::Path::new(&format!("/proc/{pid}")).exists();
+        if h == host && pid != std::process::id() && !alive {
+            released += store.release_owner(&owner).await?;
+        }
+    }
+    Ok(released)
 }
 
 fn hostname() -> String {

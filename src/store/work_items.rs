@@ -202,6 +202,28 @@ impl Store {
         Ok(())
     }
 
+    /// Distinct owners of leased items.
+    pub async fn lease_owners(&self) -> Result<Vec<String>, StoreError> {
+        Ok(sqlx::query_scalar(
+            "SELECT DISTINCT lease_owner FROM work_items \
+             WHERE state = 'leased' AND lease_owner IS NOT NULL",
+        )
+        .fetch_all(&self.pool)
+        .await?)
+    }
+
+    /// Returns every item leased by `owner` to the queue (the attempt stays counted); how many.
+    pub async fn release_owner(&self, owner: &str) -> Result<u64, StoreError> {
+        Ok(sqlx::query(
+            "UPDATE work_items SET state = 'pending', lease_owner = NULL, lease_expires_at = NULL \
+             WHERE state = 'leased' AND lease_owner = ?1",
+        )
+        .bind(owner)
+        .execute(&self.pool)
+        .await?
+        .rows_affected())
+    }
+
     /// Item counts of a job by state: (pending, leased, done, failed, cancelled).
     pub async fn item_counts(&self, job_id: i64) -> Result<[i64; 5], StoreError> {
         let rows = sqlx::query(
