@@ -17,6 +17,22 @@ fn scancov(args: &[&str]) -> Output {
         .unwrap()
 }
 
+fn export(db: &Path, jobs: &[&str], out: &Path) -> Output {
+    let mut args = vec![
+        "export",
+        "--db",
+        db.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ];
+    for job in jobs {
+        args.extend(["--job", job]);
+    }
+    args.extend(["--num-points", "128", "--voxel", "0.2", "--max-range", "40"]);
+    args.extend(["--sampling", "fps"]);
+    scancov(&args)
+}
+
 fn label_json(seq: &Path, db: &Path, threads: &str) -> Value {
     let out = scancov(&[
         "label",
@@ -110,25 +126,7 @@ async fn label_writes_the_tables_and_prints_json_identical_for_any_thread_count(
 
     // Export those labels.
     let out_dir = dir.path().join("dataset");
-    let out = scancov(&[
-        "export",
-        "--db",
-        db.to_str().unwrap(),
-        "--job",
-        "1",
-        "--job",
-        "3",
-        "--out",
-        out_dir.to_str().unwrap(),
-        "--num-points",
-        "128",
-        "--voxel",
-        "0.2",
-        "--max-range",
-        "40",
-        "--sampling",
-        "fps",
-    ]);
+    let out = export(&db, &["1", "3"], &out_dir);
     assert!(
         out.status.success(),
         "{}",
@@ -146,44 +144,12 @@ async fn label_writes_the_tables_and_prints_json_identical_for_any_thread_count(
     ] {
         assert!(out_dir.join(file).is_file(), "{file} missing");
     }
-    let again = scancov(&[
-        "export",
-        "--db",
-        db.to_str().unwrap(),
-        "--job",
-        "1",
-        "--out",
-        out_dir.to_str().unwrap(),
-        "--num-points",
-        "128",
-        "--voxel",
-        "0.2",
-        "--max-range",
-        "40",
-        "--sampling",
-        "fps",
-    ]);
+    let again = export(&db, &["1"], &out_dir);
     assert!(
         !again.status.success(),
         "exported over a non-empty directory"
     );
-    let unknown = scancov(&[
-        "export",
-        "--db",
-        db.to_str().unwrap(),
-        "--job",
-        "99",
-        "--out",
-        dir.path().join("x").to_str().unwrap(),
-        "--num-points",
-        "128",
-        "--voxel",
-        "0.2",
-        "--max-range",
-        "40",
-        "--sampling",
-        "fps",
-    ]);
+    let unknown = export(&db, &["99"], &dir.path().join("x"));
     assert!(String::from_utf8_lossy(&unknown.stderr).contains("no job with id 99"));
 }
 
