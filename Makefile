@@ -4,12 +4,13 @@
 #   make demo   ICP on a scan pair the repository generates, with the known answer
 #   make test   every check CI runs: formatting, clippy, all tests
 #   make bench  criterion benchmarks (set SCANCOV_REAL_DATA for the real-data figures)
+#   make bench-native  the labelling benchmark built for this CPU with kiddo's SIMD kernels
 #   make simulate  a 100-frame mixed-world sequence in out/sim-mixed, with a preview PNG
 
 CARGO ?= cargo
 DEMO  ?= out/demo
 
-.PHONY: run test lint bench demo simulate
+.PHONY: run test lint bench bench-native demo simulate
 
 run: out/data/urban-demo/poses.txt
 	$(CARGO) run --release --quiet --locked -- serve --db out/scancov.db --data-root out/data
@@ -36,6 +37,11 @@ test: lint
 
 bench:
 	$(CARGO) bench --locked
+
+# The labelling benchmark built for this machine's CPU with kiddo's SIMD kernels (not portable).
+bench-native:
+	RUSTFLAGS="-C target-cpu=native" CARGO_TARGET_DIR=target/native \
+		$(CARGO) bench --locked --features simd --bench labelling
 
 simulate:
 	rm -rf out/sim-mixed
