@@ -191,3 +191,25 @@ fn bad_input_gets_a_clear_error() {
         &["max_correspondence_distance"],
     );
 }
+
+#[test]
+fn serve_help_shows_the_settings_defaults() {
+    let out = scancov(&["serve", "--help"]);
+    let help = String::from_utf8_lossy(&out.stdout).replace(char::is_whitespace, "");
+    let d = scancov::config::Settings::default();
+    for shown in [
+        format!("[default:{};", d.grpc_addr),
+        format!("[default:{};", d.http_addr),
+        format!("[default:{}]", d.db.display()),
+        format!("[default:{}]", d.data_root.display()),
+        format!("[default:{}]", d.models.display()),
+        format!("[default:{}]", d.workers),
+        format!("[default:{}]", d.lease_seconds),
+        format!("[default:{}]", d.max_attempts),
+    ] {
+        assert!(
+            help.contains(&shown),
+            "`scancov serve --help` lacks {shown}"
+        );
+    }
+}
