@@ -67,6 +67,15 @@ fn label(job_id: i64, frame: i64) -> LabelRow {
     }
 }
 
+/// Submits a job of `frames` frames (no idempotency key) and returns it.
+async fn queued(store: &Store, frames: usize, seed: u64) -> scancov::store::JobRow {
+    submit(store, &spec(frames, seed), None)
+        .await
+        .unwrap()
+        .job()
+        .clone()
+}
+
 async fn store() -> (tempfile::TempDir, Store) {
     let dir = tempfile::tempdir().unwrap();
     let store = Store::open(&dir.path().join("sub/queue.db")).await.unwrap();
@@ -76,11 +85,7 @@ async fn store() -> (tempfile::TempDir, Store) {
 #[tokio::test]
 async fn items_are_claimed_once_and_labels_round_trip_exactly() {
     let (_dir, store) = store().await;
-    let job = submit(&store, &spec(3, 0), None)
-        .await
-        .unwrap()
-        .job()
-        .clone();
+    let job = queued(&store, 3, 0).await;
     assert_eq!((job.state, job.total_items), (JobState::Queued, 3));
     let a = store.claim("a", 60_000, 3, None).await.unwrap().unwrap();
     let b = store.claim("b", 60_000, 3, None).await.unwrap().unwrap();
@@ -138,11 +143,7 @@ async fn items_are_claimed_once_and_labels_round_trip_exactly() {
 #[tokio::test]
 async fn an_expired_lease_is_taken_over_and_the_dead_worker_cannot_complete() {
     let (_dir, store) = store().await;
-    let job = submit(&store, &spec(1, 0), None)
-        .await
-        .unwrap()
-        .job()
-        .clone();
+    let job = queued(&store, 1, 0).await;
     let dead = store.claim("dead", 50, 3, None).await.unwrap().unwrap();
     assert!(
         store
@@ -178,11 +179,7 @@ async fn an_expired_lease_is_taken_over_and_the_dead_worker_cannot_complete() {
 #[tokio::test]
 async fn failures_are_retried_up_to_the_limit_and_the_error_is_kept() {
     let (_dir, store) = store().await;
-    let job = submit(&store, &spec(1, 0), None)
-        .await
-        .unwrap()
-        .job()
-        .clone();
+    let job = queued(&store, 1, 0).await;
     for attempt in 1..=3 {
         let c = store.claim("w", 60_000, 3, None).await.unwrap().unwrap();
         assert_eq!(c.attempt, attempt);
@@ -200,11 +197,7 @@ async fn failures_are_retried_up_to_the_limit_and_the_error_is_kept() {
     assert!(j.error.unwrap().contains("disk on fire"));
 
     // An item whose worker keeps dying fails once its attempts are used up.
-    let job = submit(&store, &spec(1, 1), None)
-        .await
-        .unwrap()
-        .job()
-        .clone();
+    let job = queued(&store, 1, 1).await;
     for _ in 0..2 {
         store.claim("w", 1, 2, None).await.unwrap().unwrap();
         tokio::time::sleep(std::time::Duration::from_millis(5)).await;
@@ -218,16 +211,8 @@ async fn failures_are_retried_up_to_the_limit_and_the_error_is_kept() {
 #[tokio::test]
 async fn release_hands_back_without_counting_and_claims_can_be_scoped_to_a_job() {
     let (_dir, store) = store().await;
-    let first = submit(&store, &spec(1, 0), None)
-        .await
-        .unwrap()
-        .job()
-        .clone();
-    let second = submit(&store, &spec(1, 1), None)
-        .await
-        .unwrap()
-        .job()
-        .clone();
+    let first = queued(&store, 1, 0).await;
+    let second = queued(&store, 1, 1).await;
     let c = store
         .claim("w", 60_000, 3, Some(second.id))
         .await
@@ -248,11 +233,7 @@ async fn release_hands_back_without_counting_and_claims_can_be_scoped_to_a_job()
 #[tokio::test]
 async fn cancel_and_delete() {
     let (_dir, store) = store().await;
-    let job = submit(&store, &spec(4, 0), None)
-        .await
-        .unwrap()
-        .job()
-        .clone();
+    let job = queued(&store, 4, 0).await;
     let c = store.claim("w", 60_000, 3, None).await.unwrap().unwrap();
     assert!(
         store
