@@ -9,10 +9,31 @@
 
 CARGO ?= cargo
 DEMO  ?= out/demo
+PYTHON ?= python3
 
-.PHONY: run test lint bench bench-native demo simulate
+# ONNX Runtime, from the onnxruntime==1.31.1 wheel on PyPI (the build never downloads it; the
+# server finds it in .ort/, see src/model/runtime.rs).
+ORT_VERSION := 1.31.1
+ORT_LIB     := .ort/libonnxruntime.so.$(ORT_VERSION)
+export ORT_DYLIB_PATH ?= $(CURDIR)/$(ORT_LIB)
 
-run: out/data/urban-demo/poses.txt
+.PHONY: run test lint bench bench-native demo simulate onnxruntime fixtures loadtest
+
+onnxruntime: $(ORT_LIB)
+
+$(ORT_LIB):
+	rm -rf .ort/wheel && mkdir -p .ort/wheel
+	$(PYTHON) -m pip download --quiet --no-deps --only-binary=:all: \
+		--platform manylinux_2_28_x86_64 --python-version 3.11 --implementation cp \
+		-d .ort/wheel onnxruntime==$(ORT_VERSION)
+	$(PYTHON) -c "import glob, shutil, zipfile; \
+		z = zipfile.ZipFile(glob.glob('.ort/wheel/onnxruntime-*.whl')[0]); \
+		src = z.open('onnxruntime/capi/libonnxruntime.so.$(ORT_VERSION)'); \
+		shutil.copyfileobj(src, open('$(ORT_LIB).partial', 'wb'))"
+	mv $(ORT_LIB).partial $(ORT_LIB)
+	rm -rf .ort/wheel
+
+run: $(ORT_LIB) out/data/urban-demo/poses.txt
 	$(CARGO) run --release --quiet --locked -- serve --db out/scancov.db --data-root out/data
 
 out/data/urban-demo/poses.txt:
@@ -31,7 +52,7 @@ lint:
 	$(CARGO) fmt --all -- --check
 	$(CARGO) clippy --all-targets --locked -- -D warnings
 
-test: lint
+test: lint $(ORT_LIB)
 	@[ -n "$$SCANCOV_REAL_DATA" ] || echo "note: SCANCOV_REAL_DATA is not set: the real-data tests pass without checking anything (see README)"
 	$(CARGO) test --all-targets --locked
 

@@ -4,7 +4,10 @@ use std::path::PathBuf;
 
 use prost::Message;
 
-const PROTOS: &[&str] = &["proto/scancov/v1/labelling.proto"];
+const PROTOS: &[&str] = &[
+    "proto/scancov/v1/labelling.proto",
+    "proto/scancov/v1/covariance.proto",
+];
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     println!("cargo:rerun-if-changed=proto");

@@ -30,6 +30,24 @@ pub struct Settings {
     pub max_attempts: u32,
     /// REST requests taking longer are answered 504.
     pub request_timeout_seconds: f64,
+    /// Model name used by requests that name none.
+    pub default_model: String,
+    /// How often the model repository is checked for new or changed files.
+    pub model_poll_ms: u64,
+    /// ONNX Runtime sessions per model version, each on its own inference thread.
+    pub inference_sessions: usize,
+    /// ONNX Runtime intra-op threads per session; 0 = one per core.
+    pub intra_op_threads: usize,
+    /// Most scans run in one batch.
+    pub max_batch: usize,
+    /// Longest a non-full batch waits for more scans (ms).
+    pub max_batch_delay_ms: f64,
+    /// Predictions admitted at once (preprocessing, queued, running); more → RESOURCE_EXHAUSTED.
+    pub queue_capacity: usize,
+    /// Largest gRPC message accepted (bytes).
+    pub max_message_bytes: usize,
+    /// ONNX Runtime library file; empty = `$ORT_DYLIB_PATH`, then `.ort/` (`make onnxruntime`).
+    pub onnxruntime: PathBuf,
 }
 
 impl Default for Settings {
@@ -44,12 +62,21 @@ impl Default for Settings {
             lease_seconds: 30.0,
             max_attempts: 3,
             request_timeout_seconds: 30.0,
+            default_model: "localization".into(),
+            model_poll_ms: 1000,
+            inference_sessions: 1,
+            intra_op_threads: 0,
+            max_batch: 8,
+            max_batch_delay_ms: 0.5,
+            queue_capacity: 256,
+            max_message_bytes: 16 << 20,
+            onnxruntime: PathBuf::new(),
         }
     }
 }
 
 /// Keys, in the order the README lists them.
-pub const KEYS: [&str; 9] = [
+pub const KEYS: [&str; 18] = [
     "grpc_addr",
     "http_addr",
     "db",
@@ -59,6 +86,15 @@ pub const KEYS: [&str; 9] = [
     "lease_seconds",
     "max_attempts",
     "request_timeout_seconds",
+    "default_model",
+    "model_poll_ms",
+    "inference_sessions",
+    "intra_op_threads",
+    "max_batch",
+    "max_batch_delay_ms",
+    "queue_capacity",
+    "max_message_bytes",
+    "onnxruntime",
 ];
 
 fn parse<T: std::str::FromStr>(key: &str, value: &str) -> Result<T, String>
@@ -81,6 +117,15 @@ impl Settings {
             "lease_seconds" => self.lease_seconds = parse(key, value)?,
             "max_attempts" => self.max_attempts = parse(key, value)?,
             "request_timeout_seconds" => self.request_timeout_seconds = parse(key, value)?,
+            "default_model" => self.default_model = value.into(),
+            "model_poll_ms" => self.model_poll_ms = parse(key, value)?,
+            "inference_sessions" => self.inference_sessions = parse(key, value)?,
+            "intra_op_threads" => self.intra_op_threads = parse(key, value)?,
+            "max_batch" => self.max_batch = parse(key, value)?,
+            "max_batch_delay_ms" => self.max_batch_delay_ms = parse(key, value)?,
+            "queue_capacity" => self.queue_capacity = parse(key, value)?,
+            "max_message_bytes" => self.max_message_bytes = parse(key, value)?,
+            "onnxruntime" => self.onnxruntime = value.into(),
             _ => return Err(format!("unknown setting `{key}`")),
         }
         Ok(())
@@ -128,6 +173,26 @@ impl Settings {
             return Err("max_attempts must be ≥ 1".into());
         }
         for (key, v) in [
+            ("inference_sessions", self.inference_sessions),
+            ("max_batch", self.max_batch),
+            ("queue_capacity", self.queue_capacity),
+            ("max_message_bytes", self.max_message_bytes),
+            ("model_poll_ms", self.model_poll_ms as usize),
+        ] {
+            if v == 0 {
+                return Err(format!("{key} must be ≥ 1"));
+            }
+        }
+        if self.default_model.is_empty() {
+            return Err("default_model must not be empty".into());
+        }
+        let d = self.max_batch_delay_ms;
+        if !(d.is_finite() && d >= 0.0) {
+            return Err(format!(
+                "max_batch_delay_ms must be finite and ≥ 0, got {d}"
+            ));
+        }
+        for (key, v) in [
             ("lease_seconds", self.lease_seconds),
             ("request_timeout_seconds", self.request_timeout_seconds),
         ] {
@@ -144,6 +209,28 @@ impl Settings {
 
     pub fn request_timeout(&self) -> Duration {
         Duration::from_secs_f64(self.request_timeout_seconds)
+    }
+
+    /// The repository's loading and batching settings.
+    pub fn repository(&self) -> crate::model::repository::RepositoryConfig {
+        crate::model::repository::RepositoryConfig {
+            root: self.models.clone(),
+            default_model: self.default_model.clone(),
+            poll: Duration::from_millis(self.model_poll_ms),
+            sessions: crate::model::onnx::SessionOptions {
+                sessions: self.inference_sessions,
+                intra_op_threads: self.intra_op_threads,
+            },
+            batch: crate::model::batcher::BatchConfig {
+                max_batch: self.max_batch,
+                max_delay: Duration::from_secs_f64(self.max_batch_delay_ms / 1e3),
+            },
+        }
+    }
+
+    /// The `onnxruntime` setting, `None` when empty.
+    pub fn onnxruntime_library(&self) -> Option<&Path> {
+        (!self.onnxruntime.as_os_str().is_empty()).then_some(self.onnxruntime.as_path())
     }
 }
 

@@ -206,6 +206,16 @@ fn serve_help_shows_the_settings_defaults() {
         format!("[default:{}]", d.workers),
         format!("[default:{}]", d.lease_seconds),
         format!("[default:{}]", d.max_attempts),
+        format!("[default:{}]", d.request_timeout_seconds),
+        format!("[default:{}]", d.default_model),
+        format!("[default:{}]", d.model_poll_ms),
+        format!("[default:{}]", d.inference_sessions),
+        format!("[default:{}]", d.intra_op_threads),
+        format!("[default:{}]", d.max_batch),
+        format!("[default:{}]", d.max_batch_delay_ms),
+        format!("[default:{}]", d.queue_capacity),
+        format!("[default:{}=", d.max_message_bytes),
+        "[default:empty]".to_string(),
     ] {
         assert!(
             help.contains(&shown),

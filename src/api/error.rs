@@ -5,6 +5,7 @@ use axum::http::StatusCode;
 use axum::response::{IntoResponse, Response};
 
 use crate::jobs::queue::QueueError;
+use crate::model::repository::LookupError;
 use crate::store::StoreError;
 
 /// What a request can fail with; every variant carries a message for the client.
@@ -20,6 +21,11 @@ pub enum ApiError {
     FailedPrecondition(String),
     #[error("{0}")]
     TooLarge(String),
+    /// Too many requests in flight (RESOURCE_EXHAUSTED / 429): retry with backoff.
+    #[error("{0}")]
+    Busy(String),
+    #[error("{0}")]
+    DeadlineExceeded(String),
     #[error("{0}")]
     Unavailable(String),
     #[error("{0}")]
@@ -33,7 +39,8 @@ impl ApiError {
             ApiError::NotFound(_) => "NOT_FOUND",
             ApiError::AlreadyExists(_) => "ALREADY_EXISTS",
             ApiError::FailedPrecondition(_) => "FAILED_PRECONDITION",
-            ApiError::TooLarge(_) => "RESOURCE_EXHAUSTED",
+            ApiError::TooLarge(_) | ApiError::Busy(_) => "RESOURCE_EXHAUSTED",
+            ApiError::DeadlineExceeded(_) => "DEADLINE_EXCEEDED",
             ApiError::Unavailable(_) => "UNAVAILABLE",
             ApiError::Internal(_) => "INTERNAL",
         }
@@ -46,6 +53,8 @@ impl ApiError {
             ApiError::AlreadyExists(_) => StatusCode::CONFLICT,
             ApiError::FailedPrecondition(_) => StatusCode::CONFLICT,
             ApiError::TooLarge(_) => StatusCode::PAYLOAD_TOO_LARGE,
+            ApiError::Busy(_) => StatusCode::TOO_MANY_REQUESTS,
+            ApiError::DeadlineExceeded(_) => StatusCode::GATEWAY_TIMEOUT,
             ApiError::Unavailable(_) => StatusCode::SERVICE_UNAVAILABLE,
             ApiError::Internal(_) => StatusCode::INTERNAL_SERVER_ERROR,
         }
@@ -73,6 +82,15 @@ impl From<QueueError> for ApiError {
     }
 }
 
+impl From<LookupError> for ApiError {
+    fn from(e: LookupError) -> Self {
+        match e {
+            LookupError::Unknown { .. } => ApiError::NotFound(e.to_string()),
+            LookupError::NotReady { .. } => ApiError::Unavailable(e.to_string()),
+        }
+    }
+}
+
 impl From<ApiError> for tonic::Status {
     fn from(e: ApiError) -> Self {
         let message = e.to_string();
@@ -81,7 +99,8 @@ impl From<ApiError> for tonic::Status {
             ApiError::NotFound(_) => tonic::Status::not_found(message),
             ApiError::AlreadyExists(_) => tonic::Status::already_exists(message),
             ApiError::FailedPrecondition(_) => tonic::Status::failed_precondition(message),
-            ApiError::TooLarge(_) => tonic::Status::resource_exhausted(message),
+            ApiError::TooLarge(_) | ApiError::Busy(_) => tonic::Status::resource_exhausted(message),
+            ApiError::DeadlineExceeded(_) => tonic::Status::deadline_exceeded(message),
             ApiError::Unavailable(_) => tonic::Status::unavailable(message),
             ApiError::Internal(_) => tonic::Status::internal(message),
         }

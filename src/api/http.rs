@@ -1,5 +1,5 @@
 //! REST (axum): the same service functions as gRPC, JSON in and out, errors as
-//! `{"error": {"code", "message"}}` with 400 / 404 / 409 / 413 / 500.
+//! `{"error": {"code", "message"}}` with 400 / 404 / 409 / 413 / 429 / 500 / 503 / 504.
 
 use std::time::Duration;
 
@@ -14,6 +14,7 @@ use tower_http::limit::RequestBodyLimitLayer;
 use tower_http::timeout::TimeoutLayer;
 use tower_http::trace::TraceLayer;
 
+use super::covariance::CovarianceService;
 use super::error::ApiError;
 use super::labelling::{LabellingRequest, LabellingService};
 
@@ -124,6 +125,24 @@ async fn labels(
     )
 }
 
+async fn list_models(State(s): State<CovarianceService>) -> Response {
+    Json(serde_json::json!({ "models": s.list_models() })).into_response()
+}
+
+async fn get_model(
+    State(s): State<CovarianceService>,
+    Path(name): Path<String>,
+) -> Result<Response, ApiError> {
+    Ok(Json(s.get_model(&name)?).into_response())
+}
+
+async fn reload_model(
+    State(s): State<CovarianceService>,
+    Path(name): Path<String>,
+) -> Result<Response, ApiError> {
+    Ok(Json(s.reload_model(&name).await?).into_response())
+}
+
 async fn healthz() -> &'static str {
     "ok\n"
 }
@@ -141,7 +160,16 @@ async fn no_route() -> ApiError {
     ApiError::NotFound("no such endpoint (see the README's REST table)".into())
 }
 
-pub fn router(service: LabellingService, timeout: Duration) -> Router {
+pub fn router(
+    service: LabellingService,
+    covariance: CovarianceService,
+    timeout: Duration,
+) -> Router {
+    let models = Router::new()
+        .route("/v1/models", get(list_models))
+        .route("/v1/models/{name}", get(get_model))
+        .route("/v1/models/{name}/reload", post(reload_model))
+        .with_state(covariance);
     Router::new()
         .route("/v1/jobs", post(submit).get(list))
         .route("/v1/jobs/{id}", get(get_job).delete(delete))
@@ -149,8 +177,9 @@ pub fn router(service: LabellingService, timeout: Duration) -> Router {
         .route("/v1/jobs/{id}/labels", get(labels))
         .route("/healthz", get(healthz))
         .route("/readyz", get(readyz))
-        .fallback(no_route)
         .with_state(service)
+        .merge(models)
+        .fallback(no_route)
         .layer(RequestBodyLimitLayer::new(MAX_BODY_BYTES))
         .layer(TimeoutLayer::with_status_code(
             StatusCode::GATEWAY_TIMEOUT,

@@ -1,7 +1,8 @@
 //! The service layer: gRPC ([`grpc`]) and REST ([`http`]) adapters over the same service
-//! functions ([`labelling`]), errors mapped in one place ([`error`]), and the server process
+//! functions ([`labelling`], [`covariance`]), errors mapped in one place ([`error`]), and the server process
 //! ([`server`]).
 
+pub mod covariance;
 pub mod data_root;
 pub mod error;
 pub mod grpc;

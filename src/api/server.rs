@@ -1,5 +1,6 @@
-//! `scancov serve`: one process with gRPC (tonic, plus health and reflection), REST (axum) and the
-//! job workers, sharing one store. Shuts down gracefully on Ctrl-C or SIGTERM.
+//! `scancov serve`: one process with gRPC (tonic, plus health and reflection), REST (axum), the
+//! job workers sharing one store, and the model repository with its watcher. Shuts down
+//! gracefully on Ctrl-C or SIGTERM.
 
 use std::net::SocketAddr;
 use std::sync::Arc;
@@ -9,16 +10,23 @@ use tokio::net::TcpListener;
 use tokio::sync::{Notify, watch};
 use tokio_stream::wrappers::TcpListenerStream;
 
-use super::grpc::{FILE_DESCRIPTOR_SET, pb::labelling_service_server::LabellingServiceServer};
+use super::covariance::CovarianceService;
+use super::grpc::FILE_DESCRIPTOR_SET;
+use super::grpc::pb::covariance_service_server::CovarianceServiceServer;
+use super::grpc::pb::labelling_service_server::LabellingServiceServer;
 use super::http;
 use super::labelling::LabellingService;
 use crate::config::Settings;
 use crate::jobs::queue::InFlight;
 use crate::jobs::worker::{WorkerConfig, WorkerPool, release_dead_local_leases};
+use crate::model::repository::Repository;
+use crate::model::runtime;
 use crate::store::Store;
 
 /// Runs until Ctrl-C or SIGTERM.
 pub async fn serve(settings: Settings) -> anyhow::Result<()> {
+    // Fail before anything else if ONNX Runtime is missing: the message names the fix.
+    let env = runtime::environment(settings.onnxruntime_library())?;
     let store = Store::open(&settings.db).await?;
     if !settings.data_root.is_dir() {
         std::fs::create_dir_all(&settings.data_root)
@@ -56,10 +64,53 @@ pub async fn serve(settings: Settings) -> anyhow::Result<()> {
     }
     let workers = WorkerPool::start(store.clone(), worker_config, in_flight, wake);
 
+    let repository = Arc::new(Repository::new(settings.repository(), env));
+    {
+        let repo = repository.clone();
+        tokio::task::spawn_blocking(move || repo.poll()).await?;
+    }
+    for status in repository.statuses() {
+        match status.serving {
+            Some(info) => tracing::info!(model = %status.name, version = info.version,
+                arch = %info.arch, trained_on = %info.trained_on, sha256 = %info.sha256,
+                "model serving"),
+            None => tracing::warn!(model = %status.name,
+                reason = status.message.as_deref().unwrap_or(""),
+                "model not ready: predictions for it answer UNAVAILABLE until a version loads"),
+        }
+    }
+    let watcher = repository.watch();
+    let covariance = CovarianceService::new(repository.clone(), settings.queue_capacity);
+
     let (health_reporter, health) = tonic_health::server::health_reporter();
     health_reporter
         .set_serving::<LabellingServiceServer<LabellingService>>()
         .await;
+    // The covariance service is SERVING while the default model has a serving version.
+    let health_task = {
+        let repo = repository.clone();
+        let reporter = health_reporter.clone();
+        let default_model = settings.default_model.clone();
+        tokio::spawn(async move {
+            let mut last = None;
+            loop {
+                let ready = repo.serving(&default_model).is_ok();
+                if last != Some(ready) {
+                    if ready {
+                        reporter
+                            .set_serving::<CovarianceServiceServer<CovarianceService>>()
+                            .await;
+                    } else {
+                        reporter
+                            .set_not_serving::<CovarianceServiceServer<CovarianceService>>()
+                            .await;
+                    }
+                    last = Some(ready);
+                }
+                tokio::time::sleep(std::time::Duration::from_millis(250)).await;
+            }
+        })
+    };
     let reflection = tonic_reflection::server::Builder::configure()
         .register_encoded_file_descriptor_set(FILE_DESCRIPTOR_SET)
         .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
@@ -72,19 +123,28 @@ pub async fn serve(settings: Settings) -> anyhow::Result<()> {
     let grpc = tonic::transport::Server::builder()
         .add_service(health)
         .add_service(reflection)
-        .add_service(LabellingServiceServer::new(service.clone()))
+        .add_service(
+            LabellingServiceServer::new(service.clone())
+                .max_decoding_message_size(settings.max_message_bytes),
+        )
+        .add_service(
+            CovarianceServiceServer::new(covariance.clone())
+                .max_decoding_message_size(settings.max_message_bytes),
+        )
         .serve_with_incoming_shutdown(
             TcpListenerStream::new(grpc_listener),
             stopped(stop_rx.clone()),
         );
     let rest = axum::serve(
         http_listener,
-        http::router(service, settings.request_timeout()),
+        http::router(service, covariance, settings.request_timeout()),
     )
     .with_graceful_shutdown(stopped(stop_rx));
 
     tracing::info!(%grpc_addr, %http_addr, db = %settings.db.display(),
                    data_root = %settings.data_root.display(), workers = settings.workers,
+                   models = %settings.models.display(),
+                   onnxruntime = %runtime::loaded_library().map_or(String::new(), |p| p.display().to_string()),
                    "scancov serving");
     // One machine-readable line for scripts and tests.
     println!("scancov serving grpc={grpc_addr} http={http_addr}");
@@ -95,6 +155,8 @@ pub async fn serve(settings: Settings) -> anyhow::Result<()> {
     tracing::info!("shutting down: no new work is claimed, running items are handed back");
     let _ = stop_tx.send(true);
     workers.shutdown().await;
+    health_task.abort();
+    drop(watcher);
     grpc.await?.context("gRPC server")?;
     rest.await?.context("REST server")?;
     store.close().await;

@@ -34,7 +34,7 @@ enum Command {
     /// (SCANCOV_GRPC_ADDR, SCANCOV_DB, …), then these flags. Logs the addresses it bound and
     /// prints `scancov serving grpc=ADDR http=ADDR`. Ctrl-C or SIGTERM stops claiming work, hands
     /// running frames back to the queue and exits.
-    Serve(serve::ServeArgs),
+    Serve(Box<serve::ServeArgs>),
     /// Monte Carlo ICP labelling (Algorithm 1) of a sequence, in-process, into a SQLite file.
     ///
     /// Writes the same jobs, work items and labels tables as the server's workers and prints the
@@ -52,7 +52,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Icp(args) => icp::run(args),
         Command::Simulate(args) => simulate::run(args),
-        Command::Serve(args) => serve::run(args),
+        Command::Serve(args) => serve::run(*args),
         Command::Label(args) => label::run(args),
         Command::Export(args) => export::run(args),
     }

@@ -37,6 +37,37 @@ pub struct ServeArgs {
     /// Attempts per work item before it fails for good [default: 3]
     #[arg(long, value_name = "N")]
     max_attempts: Option<String>,
+    /// Seconds before a REST request is answered 504 [default: 30]
+    #[arg(long, value_name = "S")]
+    request_timeout_seconds: Option<String>,
+    /// Model for requests that name none [default: localization]
+    #[arg(long, value_name = "NAME")]
+    default_model: Option<String>,
+    /// How often the model repository is checked for new files, ms [default: 1000]
+    #[arg(long, value_name = "MS")]
+    model_poll_ms: Option<String>,
+    /// ONNX Runtime sessions per model version, one inference thread each [default: 1]
+    #[arg(long, value_name = "N")]
+    inference_sessions: Option<String>,
+    /// ONNX Runtime intra-op threads per session; 0 = one per core [default: 0]
+    #[arg(long, value_name = "N")]
+    intra_op_threads: Option<String>,
+    /// Most scans run in one batch [default: 8]
+    #[arg(long, value_name = "N")]
+    max_batch: Option<String>,
+    /// Longest a non-full batch waits for more scans, ms [default: 0.5]
+    #[arg(long, value_name = "MS")]
+    max_batch_delay_ms: Option<String>,
+    /// Predictions admitted at once; more are answered RESOURCE_EXHAUSTED [default: 256]
+    #[arg(long, value_name = "N")]
+    queue_capacity: Option<String>,
+    /// Largest gRPC message accepted, bytes [default: 16777216 = 16 MiB]
+    #[arg(long, value_name = "BYTES")]
+    max_message_bytes: Option<String>,
+    /// ONNX Runtime library; empty = $ORT_DYLIB_PATH, then .ort/ from `make onnxruntime`
+    /// [default: empty]
+    #[arg(long, value_name = "FILE")]
+    onnxruntime: Option<String>,
 }
 
 pub fn run(args: ServeArgs) -> anyhow::Result<()> {
@@ -49,6 +80,16 @@ pub fn run(args: ServeArgs) -> anyhow::Result<()> {
         ("workers", args.workers),
         ("lease_seconds", args.lease_seconds),
         ("max_attempts", args.max_attempts),
+        ("request_timeout_seconds", args.request_timeout_seconds),
+        ("default_model", args.default_model),
+        ("model_poll_ms", args.model_poll_ms),
+        ("inference_sessions", args.inference_sessions),
+        ("intra_op_threads", args.intra_op_threads),
+        ("max_batch", args.max_batch),
+        ("max_batch_delay_ms", args.max_batch_delay_ms),
+        ("queue_capacity", args.queue_capacity),
+        ("max_message_bytes", args.max_message_bytes),
+        ("onnxruntime", args.onnxruntime),
     ]
     .into_iter()
     .filter_map(|(k, v)| v.map(|v| (k, v)))

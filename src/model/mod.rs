@@ -1,10 +1,23 @@
-//! The learned covariance model: scan preprocessing now; ONNX sessions, the model repository
-//! watcher and batching later (DESIGN §5 "ONNX model").
+//! The learned covariance model (DESIGN §5 "ONNX model", "Model repository").
 //!
-//! [`preprocess`] is the one place where a scan becomes the `points` tensor a model sees. It is
-//! used by `scancov export` to make the training set and by the server, configured from the
-//! model's metadata, so the two can never drift apart.
+//! - [`preprocess`]: the one place where a scan becomes the `points` tensor a model sees, used by
+//!   `scancov export` for the training set and by the server, configured from the model's
+//!   metadata, so the two can never drift apart.
+//! - [`runtime`]: finding and loading the ONNX Runtime library.
+//! - [`onnx`]: one model file — sessions, the contract check, a batch run, Σ from the Cholesky
+//!   factor.
+//! - [`batcher`]: the session threads and the dynamic batcher in front of them.
+//! - [`repository`]: `models/<name>/<version>/model.onnx`, hot reload, the serving versions.
+//! - [`scan`]: packed float32 scans as clients send them.
+//!
+//! Everything here is synchronous (threads, no async runtime); the service layer in `api/` wraps
+//! it.
 
+pub mod batcher;
+pub mod onnx;
 pub mod preprocess;
+pub mod repository;
+pub mod runtime;
+pub mod scan;
 
 pub use preprocess::{Preprocess, PreprocessError, Sampling};

@@ -100,8 +100,46 @@ pub enum PreprocessError {
     /// Nothing survived the filters; the message says which step removed the points.
     #[error("no points left after preprocessing: {0}")]
     Empty(String),
+    /// Fewer valid points within `max_range` than the caller's minimum.
+    #[error(
+        "only {} of the scan's {} points are usable (non-finite: {}, at the origin: {}, beyond \
+         max_range {max_range} m: {}); at least {min} are needed",
+        counts.in_range, counts.input, counts.non_finite, counts.at_origin, counts.beyond_range
+    )]
+    TooFew {
+        counts: Box<PointCounts>,
+        min: usize,
+        max_range: f64,
+    },
     #[error("voxel filter: {0}")]
     Voxel(#[from] VoxelError),
+}
+
+/// How many points each step of [`Preprocess::apply_counted`] saw or removed.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+pub struct PointCounts {
+    /// Points in the scan.
+    pub input: usize,
+    /// Dropped: a coordinate is NaN or infinite.
+    pub non_finite: usize,
+    /// Dropped: exactly (0, 0, 0), how many drivers mark "no return".
+    pub at_origin: usize,
+    /// Dropped: farther than `max_range`.
+    pub beyond_range: usize,
+    /// Valid points within `max_range`.
+    pub in_range: usize,
+    /// Left after the voxel filter (= `in_range` without one).
+    pub after_voxel: usize,
+    /// Distinct points in the model input (min(N, after_voxel); the rest are repeats).
+    pub distinct: usize,
+}
+
+/// A model input and how it was made.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Prepared {
+    /// Exactly `num_points` points.
+    pub points: Vec<[f32; 3]>,
+    pub counts: PointCounts,
 }
 
 /// The preprocessing parameters a model declares (and an export records in its manifest).
@@ -157,25 +195,56 @@ impl Preprocess {
     /// Exactly `num_points` points of `cloud` (sensor frame, metres), by the steps of the module
     /// documentation. Deterministic: the same cloud and parameters give the same bits.
     pub fn apply(&self, cloud: &PointCloud) -> Result<Vec<[f32; 3]>, PreprocessError> {
+        Ok(self.apply_counted(cloud, 1)?.points)
+    }
+
+    /// [`Preprocess::apply`], also saying how many points each step removed, and refusing a scan
+    /// with fewer than `min_points` valid points inside `max_range` (before the voxel filter) —
+    /// the server's guard against answering for a scan that holds almost nothing.
+    pub fn apply_counted(
+        &self,
+        cloud: &PointCloud,
+        min_points: usize,
+    ) -> Result<Prepared, PreprocessError> {
         self.validate().map_err(PreprocessError::Invalid)?;
-        let points = self.filter(cloud)?;
+        let (points, counts) = self.filter(cloud)?;
+        if counts.in_range < min_points {
+            return Err(PreprocessError::TooFew {
+                counts: Box::new(counts),
+                min: min_points,
+                max_range: self.max_range,
+            });
+        }
         let k = self.num_points.min(points.len());
         let chosen = match self.sampling {
             Sampling::Fps => farthest_point_order(&points, k),
             Sampling::Random => random_order(points.len(), k, self.seed),
         };
         debug_assert_eq!(chosen.len(), k);
-        Ok((0..self.num_points)
+        let points = (0..self.num_points)
             .map(|j| points[chosen[j % k]])
-            .collect())
+            .collect();
+        Ok(Prepared {
+            points,
+            counts: PointCounts {
+                distinct: k,
+                ..counts
+            },
+        })
     }
 
     /// Steps 1–3 (sanitize, range crop, voxel filter); never empty on success.
-    fn filter(&self, cloud: &PointCloud) -> Result<Vec<[f32; 3]>, PreprocessError> {
+    fn filter(&self, cloud: &PointCloud) -> Result<(Vec<[f32; 3]>, PointCounts), PreprocessError> {
         if cloud.is_empty() {
             return Err(PreprocessError::Empty("the scan has no points".into()));
         }
         let (valid, removed) = sanitize(cloud);
+        let mut counts = PointCounts {
+            input: cloud.len(),
+            non_finite: removed.non_finite,
+            at_origin: removed.at_origin,
+            ..PointCounts::default()
+        };
         if valid.is_empty() {
             return Err(PreprocessError::Empty(format!(
                 "all {} points are non-finite ({}) or at the origin ({})",
@@ -187,6 +256,8 @@ impl Preprocess {
         // Only xyz matters from here on: drop attributes so the voxel filter skips them.
         let valid = PointCloud::new(valid.points().to_vec());
         let cropped = crop_range(&valid, 0.0, self.max_range as f32);
+        counts.beyond_range = valid.len() - cropped.len();
+        counts.in_range = cropped.len();
         if cropped.is_empty() {
             let invalid = removed.non_finite + removed.at_origin;
             let also = if invalid > 0 {
@@ -206,7 +277,11 @@ impl Preprocess {
             cropped
         };
         debug_assert!(!reduced.is_empty(), "a voxel filter keeps ≥ 1 point");
-        Ok(reduced.points().iter().map(|p| [p.x, p.y, p.z]).collect())
+        counts.after_voxel = reduced.len();
+        Ok((
+            reduced.points().iter().map(|p| [p.x, p.y, p.z]).collect(),
+            counts,
+        ))
     }
 
     /// Reads the parameters from ONNX `metadata_props`: `scancov.num_points`,

@@ -5,16 +5,8 @@ use std::pin::Pin;
 use tokio_stream::{Stream, StreamExt};
 use tonic::{Request, Response, Status};
 
-use super::labelling::{JobView, LabelView, LabellingRequest, LabellingService};
-
-/// Code generated from `proto/scancov/v1/*.proto`.
-pub mod pb {
-    tonic::include_proto!("scancov.v1");
-}
-
-/// The encoded descriptor set, for gRPC reflection.
-pub const FILE_DESCRIPTOR_SET: &[u8] =
-    include_bytes!(concat!(env!("OUT_DIR"), "/scancov_descriptor.bin"));
+use super::pb;
+use crate::api::labelling::{JobView, LabelView, LabellingRequest, LabellingService};
 
 use pb::labelling_service_server::LabellingService as Grpc;
 

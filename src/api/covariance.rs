@@ -1,0 +1,212 @@
+//! The covariance service: the functions gRPC (and the CLI's load test through gRPC) call.
+//!
+//! A prediction: admission (at most `queue_capacity` requests in flight, else RESOURCE_EXHAUSTED)
+//! → the serving version of the model, pinned for the whole request → preprocessing as its
+//! metadata declares, on the rayon pool → the model's batcher → Σ (and B Σ Bᵀ at the pose, if
+//! any). The deadline is honoured at every step.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::time::{Duration, Instant};
+
+use tokio::sync::oneshot;
+
+use super::error::ApiError;
+use crate::cloud::PointCloud;
+use crate::geometry::covariance::body_to_world_axes;
+use crate::geometry::{Cov6, Se3};
+use crate::model::batcher::InferError;
+use crate::model::preprocess::{PointCounts, PreprocessError};
+use crate::model::repository::{ModelStatus, Repository};
+
+/// A scan needs at least this many valid points within the model's `max_range` (before the voxel
+/// filter); fewer is INVALID_ARGUMENT.
+pub const MIN_POINTS: usize = 100;
+
+/// One request.
+#[derive(Debug, Clone)]
+pub struct PredictInput {
+    /// Empty: the default model.
+    pub model: String,
+    pub scan: PointCloud,
+    /// `world_from_sensor`, for the world-axes covariance.
+    pub pose: Option<Se3>,
+    pub deadline: Option<Instant>,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct ModelRef {
+    pub name: String,
+    pub version: u64,
+    pub sha256: String,
+}
+
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Timings {
+    pub preprocess: Duration,
+    pub queue: Duration,
+    pub inference: Duration,
+    pub total: Duration,
+}
+
+/// One answer.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Prediction {
+    /// Sensor frame, SI units.
+    pub covariance: Cov6,
+    /// `B Σ Bᵀ`, B = blockdiag(R, R) of the pose: world axes at the pose.
+    pub covariance_world_axes: Option<Cov6>,
+    pub model: ModelRef,
+    pub counts: PointCounts,
+    pub timings: Timings,
+    pub batch_size: usize,
+}
+
+/// Shared by every connection.
+#[derive(Clone)]
+pub struct CovarianceService {
+    pub repository: Arc<Repository>,
+    in_flight: Arc<AtomicUsize>,
+    capacity: usize,
+}
+
+/// Releases one admission slot when dropped.
+struct Admitted(Arc<AtomicUsize>);
+
+impl Drop for Admitted {
+    fn drop(&mut self) {
+        self.0.fetch_sub(1, Ordering::AcqRel);
+    }
+}
+
+fn expired(deadline: Option<Instant>, start: Instant, stage: &str) -> ApiError {
+    let budget = deadline.map_or(Duration::ZERO, |d| d.saturating_duration_since(start));
+    ApiError::DeadlineExceeded(format!(
+        "deadline exceeded {stage} (the request allowed {:.1} ms)",
+        budget.as_secs_f64() * 1e3
+    ))
+}
+
+impl CovarianceService {
+    /// `queue_capacity`: requests admitted at once (preprocessing, queued or running).
+    pub fn new(repository: Arc<Repository>, queue_capacity: usize) -> Self {
+        Self {
+            repository,
+            in_flight: Arc::new(AtomicUsize::new(0)),
+            capacity: queue_capacity.max(1),
+        }
+    }
+
+    fn admit(&self) -> Result<Admitted, ApiError> {
+        let before = self.in_flight.fetch_add(1, Ordering::AcqRel);
+        let slot = Admitted(self.in_flight.clone());
+        if before >= self.capacity {
+            return Err(ApiError::Busy(format!(
+                "the server is busy: {} requests are in flight (queue_capacity); retry with \
+                 backoff",
+                self.capacity
+            )));
+        }
+        Ok(slot)
+    }
+
+    pub async fn predict(&self, input: PredictInput) -> Result<Prediction, ApiError> {
+        let start = Instant::now();
+        let deadline = input.deadline;
+        if deadline.is_some_and(|d| d <= start) {
+            return Err(expired(deadline, start, "before the request was read"));
+        }
+        let _slot = self.admit()?;
+        let served = self.repository.serving(&input.model)?;
+        let preprocess = served.info.preprocess.clone();
+        let scan = input.scan;
+        let (tx, rx) = oneshot::channel();
+        rayon::spawn(move || {
+            let _ = tx.send(preprocess.apply_counted(&scan, MIN_POINTS));
+        });
+        let prepared = until(deadline, rx)
+            .await
+            .ok_or_else(|| expired(deadline, start, "during preprocessing"))?
+            .map_err(|_| ApiError::Internal("preprocessing stopped".into()))?
+            .map_err(|e| match e {
+                PreprocessError::Invalid(m) => ApiError::Internal(format!(
+                    "model {} v{} declares invalid preprocessing: {m}",
+                    served.info.name, served.info.version
+                )),
+                other => ApiError::InvalidArgument(other.to_string()),
+            })?;
+        let preprocessed = start.elapsed();
+        let (tx, rx) = oneshot::channel();
+        served.batcher.submit(
+            prepared.points,
+            deadline,
+            Box::new(move |r| {
+                let _ = tx.send(r);
+            }),
+        );
+        let inference = until(deadline, rx)
+            .await
+            .ok_or_else(|| expired(deadline, start, "while queued for inference"))?
+            .map_err(|_| ApiError::Internal("the inference thread stopped".into()))?
+            .map_err(|e| match e {
+                InferError::DeadlineExceeded => {
+                    expired(deadline, start, "while queued for inference")
+                }
+                InferError::BadOutput(m) => ApiError::Internal(format!(
+                    "model {} v{} returned an invalid covariance factor for this scan: {m}",
+                    served.info.name, served.info.version
+                )),
+                InferError::Runtime(m) => ApiError::Internal(format!(
+                    "model {} v{}: ONNX Runtime failed: {m}",
+                    served.info.name, served.info.version
+                )),
+            })?;
+        let covariance_world_axes = input
+            .pose
+            .map(|pose| body_to_world_axes(&pose, &inference.covariance));
+        Ok(Prediction {
+            covariance: inference.covariance,
+            covariance_world_axes,
+            model: ModelRef {
+                name: served.info.name.clone(),
+                version: served.info.version,
+                sha256: served.info.sha256.clone(),
+            },
+            counts: prepared.counts,
+            timings: Timings {
+                preprocess: preprocessed,
+                queue: inference.queued,
+                inference: inference.inference,
+                total: start.elapsed(),
+            },
+            batch_size: inference.batch_size,
+        })
+    }
+
+    pub fn list_models(&self) -> Vec<ModelStatus> {
+        self.repository.statuses()
+    }
+
+    pub fn get_model(&self, name: &str) -> Result<ModelStatus, ApiError> {
+        Ok(self.repository.status(name)?)
+    }
+
+    /// Reloads on a blocking thread (loading takes a while); answers with the new state.
+    pub async fn reload_model(&self, name: &str) -> Result<ModelStatus, ApiError> {
+        let repo = self.repository.clone();
+        let name = name.to_string();
+        tokio::task::spawn_blocking(move || repo.reload(&name))
+            .await
+            .map_err(|e| ApiError::Internal(format!("reload task: {e}")))?
+            .map_err(ApiError::from)
+    }
+}
+
+/// `rx`'s value, or `None` once `deadline` passes.
+async fn until<T>(deadline: Option<Instant>, rx: oneshot::Receiver<T>) -> Option<Result<T, ()>> {
+    let rx = async { rx.await.map_err(|_| ()) };
+    match deadline {
+        None => Some(rx.await),
+        Some(d) => tokio::time::timeout_at(d.into(), rx).await.ok(),
+    }
+}

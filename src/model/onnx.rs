@@ -1,0 +1,318 @@
+//! One model file: loading it into ONNX Runtime sessions, checking it against the model contract
+//! (DESIGN §5), running a batch, and turning its `cholesky` output into covariances.
+//!
+//! Contract: input `points` float32 [B, N, 3] (N fixed, equal to `scancov.num_points`), output
+//! `cholesky` float32 [B, 6, 6], lower-triangular with a positive diagonal, SI units, sensor frame,
+//! tangent order (ρ; φ). Σ = L Lᵀ + εI is formed here in f64 (ε = [`EPSILON`]) from the lower
+//! triangle only, so float32 rounding can never make a returned Σ indefinite.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+use nalgebra::Matrix6;
+use ort::environment::Environment;
+use ort::session::Session;
+use ort::value::{TensorElementType, TensorRef};
+use serde::Serialize;
+use sha2::{Digest, Sha256};
+
+use super::preprocess::Preprocess;
+use crate::geometry::Cov6;
+
+/// Added to the diagonal of every Σ = L Lᵀ (DESIGN §5).
+pub const EPSILON: f64 = 1e-12;
+
+pub const INPUT: &str = "points";
+pub const OUTPUT: &str = "cholesky";
+
+pub const KEY_SCENARIO: &str = "scancov.scenario";
+pub const KEY_ARCH: &str = "scancov.arch";
+pub const KEY_TRAINED_ON: &str = "scancov.trained_on";
+pub const KEY_LABEL_SPEC: &str = "scancov.label_spec";
+pub const KEY_SENSOR: &str = "scancov.sensor";
+
+/// What a model file declares about itself, plus where it came from.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ModelInfo {
+    pub name: String,
+    pub version: u64,
+    pub path: PathBuf,
+    /// Hex sha256 of the file's bytes.
+    pub sha256: String,
+    pub size_bytes: u64,
+    pub preprocess: Preprocess,
+    pub scenario: String,
+    pub arch: String,
+    pub trained_on: String,
+    pub sensor: String,
+    /// The LabelSpec of the training labels (a JSON object).
+    pub label_spec: serde_json::Value,
+}
+
+/// How sessions are built.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct SessionOptions {
+    /// Sessions per model version, each owned by one inference thread.
+    pub sessions: usize,
+    /// ONNX Runtime intra-op threads per session; 0 lets ONNX Runtime choose (one per core).
+    pub intra_op_threads: usize,
+}
+
+impl Default for SessionOptions {
+    fn default() -> Self {
+        Self {
+            sessions: 1,
+            intra_op_threads: 0,
+        }
+    }
+}
+
+/// A model file that does not load or does not follow the contract.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ModelError {
+    #[error("reading {path}: {message}")]
+    Io { path: PathBuf, message: String },
+    #[error("ONNX Runtime cannot load {path}: {message}")]
+    Load { path: PathBuf, message: String },
+    #[error("{path} does not follow the model contract: {message}")]
+    Contract { path: PathBuf, message: String },
+    #[error("{path} failed the probe: {message}")]
+    Probe { path: PathBuf, message: String },
+}
+
+/// Hex sha256 of `bytes`.
+pub fn sha256_hex(bytes: &[u8]) -> String {
+    Sha256::digest(bytes)
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect()
+}
+
+/// A loaded model: its description and `options.sessions` sessions over the same bytes.
+pub struct LoadedModel {
+    pub info: ModelInfo,
+    pub sessions: Vec<Session>,
+}
+
+/// Builds sessions from a model file's `bytes` (read once by the caller, so the hash, the checks
+/// and the sessions all see the same content) and checks the contract.
+pub fn load(
+    env: &Environment,
+    name: &str,
+    version: u64,
+    path: &Path,
+    bytes: &[u8],
+    options: SessionOptions,
+) -> Result<LoadedModel, ModelError> {
+    let load_err = |message: String| ModelError::Load {
+        path: path.to_path_buf(),
+        message,
+    };
+    let contract = |message: String| ModelError::Contract {
+        path: path.to_path_buf(),
+        message,
+    };
+    let mut sessions = Vec::with_capacity(options.sessions.max(1));
+    for _ in 0..options.sessions.max(1) {
+        let builder = Session::builder(env).map_err(|e| load_err(e.to_string()))?;
+        let mut builder = builder
+            .with_intra_threads(options.intra_op_threads)
+            .map_err(|e| load_err(e.to_string()))?;
+        sessions.push(
+            builder
+                .commit_from_memory(bytes)
+                .map_err(|e| load_err(e.to_string()))?,
+        );
+    }
+    let session = &sessions[0];
+    let props = metadata(session).map_err(|e| load_err(format!("reading metadata: {e}")))?;
+    let preprocess = Preprocess::from_metadata(&props).map_err(contract)?;
+    check_io(session, preprocess.num_points).map_err(contract)?;
+    let text = |key: &str| -> Result<String, ModelError> {
+        props
+            .get(key)
+            .map(|v| v.trim().to_string())
+            .filter(|v| !v.is_empty())
+            .ok_or_else(|| contract(format!("model metadata lacks {key}")))
+    };
+    let label_spec: serde_json::Value = serde_json::from_str(&text(KEY_LABEL_SPEC)?)
+        .map_err(|e| contract(format!("{KEY_LABEL_SPEC} is not JSON: {e}")))?;
+    if !label_spec.is_object() {
+        return Err(contract(format!("{KEY_LABEL_SPEC} is not a JSON object")));
+    }
+    let info = ModelInfo {
+        name: name.to_string(),
+        version,
+        path: path.to_path_buf(),
+        sha256: sha256_hex(bytes),
+        size_bytes: bytes.len() as u64,
+        preprocess,
+        scenario: text(KEY_SCENARIO)?,
+        arch: text(KEY_ARCH)?,
+        trained_on: text(KEY_TRAINED_ON)?,
+        sensor: text(KEY_SENSOR)?,
+        label_spec,
+    };
+    Ok(LoadedModel { info, sessions })
+}
+
+fn metadata(session: &Session) -> Result<HashMap<String, String>, String> {
+    let meta = session.metadata().map_err(|e| e.to_string())?;
+    let keys = meta.custom_keys().map_err(|e| e.to_string())?;
+    Ok(keys
+        .into_iter()
+        .filter_map(|k| meta.custom(&k).map(|v| (k, v)))
+        .collect())
+}
+
+/// One float32 input `points` [B, N, 3] and one float32 output `cholesky` [B, 6, 6].
+fn check_io(session: &Session, n: usize) -> Result<(), String> {
+    let describe = |dims: &[i64]| {
+        let d: Vec<String> = dims
+            .iter()
+            .map(|&d| if d < 0 { "?".into() } else { d.to_string() })
+            .collect();
+        format!("[{}]", d.join(", "))
+    };
+    let check = |outlets: &[ort::value::Outlet], what: &str, want: &str, dims: [i64; 2]| {
+        let [outlet] = outlets else {
+            return Err(format!(
+                "expected one {what} `{want}`, found {}",
+                outlets.len()
+            ));
+        };
+        if outlet.name() != want {
+            return Err(format!(
+                "the {what} is named `{}`, expected `{want}`",
+                outlet.name()
+            ));
+        }
+        let dtype = outlet.dtype();
+        if dtype.tensor_type() != Some(TensorElementType::Float32) {
+            return Err(format!("{what} `{want}` is not a float32 tensor"));
+        }
+        let shape = dtype.tensor_shape().map(|s| s.to_vec()).unwrap_or_default();
+        let fits = shape.len() == 3
+            && shape[1..]
+                .iter()
+                .zip(dims)
+                .all(|(&have, want)| have == want || have < 0);
+        if !fits {
+            return Err(format!(
+                "{what} `{want}` has shape {}, expected [batch, {}, {}]",
+                describe(&shape),
+                dims[0],
+                dims[1]
+            ));
+        }
+        Ok(())
+    };
+    check(session.inputs(), "input", INPUT, [n as i64, 3])?;
+    check(session.outputs(), "output", OUTPUT, [6, 6])?;
+    Ok(())
+}
+
+/// Runs `points` (B·N·3 floats, batch-major) through `session`; one L (36 floats, row-major) per
+/// batch item.
+pub fn infer(session: &mut Session, points: &[f32], n: usize) -> Result<Vec<[f32; 36]>, String> {
+    let per = n * 3;
+    if per == 0 || !points.len().is_multiple_of(per) {
+        return Err(format!(
+            "{} floats are not a whole batch of {n}×3",
+            points.len()
+        ));
+    }
+    let batch = points.len() / per;
+    let input = TensorRef::from_array_view(([batch, n, 3], points)).map_err(|e| e.to_string())?;
+    let outputs = session
+        .run(ort::inputs![INPUT => input])
+        .map_err(|e| e.to_string())?;
+    let (shape, data) = outputs[OUTPUT]
+        .try_extract_tensor::<f32>()
+        .map_err(|e| format!("output `{OUTPUT}`: {e}"))?;
+    if **shape != [batch as i64, 6, 6] {
+        return Err(format!(
+            "output `{OUTPUT}` has shape {:?} for a batch of {batch}, expected [{batch}, 6, 6]",
+            &**shape
+        ));
+    }
+    Ok(data
+        .chunks_exact(36)
+        .map(|c| c.try_into().expect("36 floats"))
+        .collect())
+}
+
+/// Σ = L Lᵀ + εI in f64 from the lower triangle of `l` (row-major 6×6). A non-finite entry in the
+/// lower triangle or a diagonal ≤ 0 is an error naming the entry, never a covariance.
+pub fn covariance_from_cholesky(l: &[f32; 36]) -> Result<Cov6, String> {
+    let mut m = Matrix6::<f64>::zeros();
+    for i in 0..6 {
+        for j in 0..=i {
+            let v = l[6 * i + j];
+            if !v.is_finite() {
+                return Err(format!("model output L[{i}][{j}] = {v} is not finite"));
+            }
+            m[(i, j)] = v as f64;
+        }
+        if l[7 * i] <= 0.0 {
+            return Err(format!(
+                "model output L[{i}][{i}] = {} is not positive",
+                l[7 * i]
+            ));
+        }
+    }
+    let mut sigma = m * m.transpose();
+    for i in 0..6 {
+        sigma[(i, i)] += EPSILON;
+    }
+    // Exactly symmetric (the product already is up to rounding order).
+    for i in 0..6 {
+        for j in 0..i {
+            let v = 0.5 * (sigma[(i, j)] + sigma[(j, i)]);
+            sigma[(i, j)] = v;
+            sigma[(j, i)] = v;
+        }
+    }
+    Ok(sigma)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn covariance_uses_the_lower_triangle_and_rejects_bad_factors() {
+        let mut l = [0.0f32; 36];
+        for i in 0..6 {
+            l[7 * i] = 0.5 + i as f32;
+        }
+        l[6] = 0.25; // L[1][0]
+        l[1] = 99.0; // upper triangle: ignored
+        let s = covariance_from_cholesky(&l).unwrap();
+        assert!((s[(0, 0)] - (0.25 + EPSILON)).abs() < 1e-15);
+        assert!((s[(1, 0)] - 0.125).abs() < 1e-15);
+        assert_eq!(s[(1, 0)], s[(0, 1)]);
+        assert!((s[(1, 1)] - (0.0625 + 2.25 + EPSILON)).abs() < 1e-12);
+        assert!(s.cholesky().is_some());
+
+        let mut bad = l;
+        bad[14] = -1.0;
+        let e = covariance_from_cholesky(&bad).unwrap_err();
+        assert!(e.contains("L[2][2]") && e.contains("not positive"), "{e}");
+        let mut bad = l;
+        bad[12] = f32::NAN;
+        let e = covariance_from_cholesky(&bad).unwrap_err();
+        assert!(e.contains("L[2][0]") && e.contains("not finite"), "{e}");
+        let mut zero = l;
+        zero[0] = 0.0;
+        assert!(covariance_from_cholesky(&zero).is_err());
+    }
+
+    #[test]
+    fn sha256_is_the_standard_digest() {
+        assert_eq!(
+            sha256_hex(b"abc"),
+            "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad"
+        );
+    }
+}

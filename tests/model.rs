@@ -1,0 +1,349 @@
+//! The model core with a real ONNX Runtime session on the fixture models of tests/fixtures/models
+//! (made by `python -m scancov_train.fixtures fixtures`): the contract checks, inference against an
+//! independent f64 recomputation of the fixture's formula, batching, bad outputs, and the
+//! repository's hot-reload rules.
+
+use std::path::{Path, PathBuf};
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
+
+use nalgebra::Matrix6;
+use scancov::cloud::PointCloud;
+use scancov::model::batcher::{BatchConfig, Batcher, InferError, Inference};
+use scancov::model::onnx::{self, ModelError, SessionOptions};
+use scancov::model::repository::{
+    LookupError, Repository, RepositoryConfig, VersionState, probe_scan,
+};
+use scancov::model::runtime;
+
+fn fixture(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/fixtures/models")
+        .join(name)
+}
+
+fn env() -> &'static ort::environment::Environment {
+    runtime::environment(None).expect("ONNX Runtime: run `make onnxruntime`")
+}
+
+fn load(name: &str) -> Result<onnx::LoadedModel, ModelError> {
+    let path = fixture(name);
+    let bytes = std::fs::read(&path).unwrap();
+    onnx::load(env(), "test", 1, &path, &bytes, SessionOptions::default())
+}
+
+/// `linear.onnx` recomputed in f64 from linear.json: h = mean(p²) per axis, z = hW + b,
+/// L[i][i] = dscale[i]·softplus(z_k), L[i][j<i] = 0.001·z_k.
+fn linear_reference(points: &[[f32; 3]]) -> Matrix6<f64> {
+    let spec: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(fixture("linear.json")).unwrap()).unwrap();
+    let w: Vec<Vec<f64>> = serde_json::from_value(spec["W"].clone()).unwrap();
+    let b: Vec<f64> = serde_json::from_value(spec["b"].clone()).unwrap();
+    let dscale: Vec<f64> = serde_json::from_value(spec["dscale"].clone()).unwrap();
+    let off = spec["offdiag_scale"].as_f64().unwrap();
+    let mut h = [0.0f64; 3];
+    for p in points {
+        for a in 0..3 {
+            h[a] += (p[a] as f64).powi(2);
+        }
+    }
+    h.iter_mut().for_each(|v| *v /= points.len() as f64);
+    let mut l = Matrix6::zeros();
+    let mut k = 0;
+    for i in 0..6 {
+        for j in 0..=i {
+            let z: f64 = b[k] + (0..3).map(|a| h[a] * w[a][k]).sum::<f64>();
+            l[(i, j)] = if i == j {
+                dscale[i] * (1.0 + z.exp()).ln()
+            } else {
+                off * z
+            };
+            k += 1;
+        }
+    }
+    l * l.transpose()
+}
+
+fn room(scale: f32, count: usize) -> PointCloud {
+    let base = probe_scan(80.0, count);
+    PointCloud::new(base.points().iter().map(|p| p * scale).collect())
+}
+
+fn run_one(batcher: &Batcher, points: Vec<[f32; 3]>) -> Result<Inference, InferError> {
+    let (tx, rx) = mpsc::channel();
+    batcher.submit(
+        points,
+        None,
+        Box::new(move |r| {
+            tx.send(r).unwrap();
+        }),
+    );
+    rx.recv_timeout(Duration::from_secs(30)).unwrap()
+}
+
+fn assert_close(a: &Matrix6<f64>, b: &Matrix6<f64>, rel: f64) {
+    let scale = b.abs().max();
+    let diff = (a - b).abs().max();
+    assert!(
+        diff <= rel * scale,
+        "differ by {diff} (scale {scale}):\n{a}\n{b}"
+    );
+}
+
+#[test]
+fn linear_fixture_matches_its_formula_through_preprocessing_and_batching() {
+    let model = load("linear.onnx").unwrap();
+    let info = model.info.clone();
+    assert_eq!(info.preprocess.num_points, 256);
+    assert_eq!(info.arch, "fixture-linear");
+    assert_eq!(info.trained_on, "nothing: untrained test fixture");
+    assert_eq!(
+        info.sha256,
+        onnx::sha256_hex(&std::fs::read(fixture("linear.onnx")).unwrap())
+    );
+    let batcher = Batcher::start(
+        "t",
+        model.sessions,
+        256,
+        BatchConfig {
+            max_batch: 4,
+            max_delay: Duration::from_millis(50),
+        },
+    )
+    .unwrap();
+    // Three different scans: each answer must be its own scan's, also inside one batch.
+    let scans: Vec<Vec<[f32; 3]>> = [1.0f32, 2.0, 3.5]
+        .iter()
+        .map(|&s| info.preprocess.apply(&room(s, 5000)).unwrap())
+        .collect();
+    let (tx, rx) = mpsc::channel();
+    for (i, s) in scans.iter().enumerate() {
+        let tx = tx.clone();
+        batcher.submit(s.clone(), None, Box::new(move |r| tx.send((i, r)).unwrap()));
+    }
+    let mut got: Vec<(usize, Inference)> = (0..3)
+        .map(|_| {
+            let (i, r) = rx.recv_timeout(Duration::from_secs(30)).unwrap();
+            (i, r.unwrap())
+        })
+        .collect();
+    got.sort_by_key(|(i, _)| *i);
+    assert!(
+        got.iter().any(|(_, r)| r.batch_size > 1),
+        "the 50 ms delay should have batched them"
+    );
+    for ((i, r), s) in got.iter().zip(&scans) {
+        let want = linear_reference(s);
+        assert_close(&r.covariance, &want, 1e-5);
+        assert!(r.covariance.cholesky().is_some(), "scan {i}: SPD");
+        // Alone it gives the same.
+        let alone = run_one(&batcher, s.clone()).unwrap();
+        assert_close(&alone.covariance, &r.covariance, 1e-6);
+    }
+    // The scans differ, so must their answers.
+    assert!((got[0].1.covariance - got[2].1.covariance).abs().max() > 1e-6);
+    let c = batcher.counters().snapshot();
+    assert_eq!(c.requests, 6);
+    assert_eq!(c.bad_outputs, 0);
+}
+
+#[test]
+fn expired_requests_are_answered_without_running() {
+    let model = load("linear.onnx").unwrap();
+    let batcher = Batcher::start("t", model.sessions, 256, BatchConfig::default()).unwrap();
+    let (tx, rx) = mpsc::channel();
+    batcher.submit(
+        vec![[1.0, 2.0, 3.0]; 256],
+        Some(Instant::now() - Duration::from_millis(1)),
+        Box::new(move |r| tx.send(r).unwrap()),
+    );
+    assert_eq!(
+        rx.recv_timeout(Duration::from_secs(10)).unwrap(),
+        Err(InferError::DeadlineExceeded)
+    );
+    assert_eq!(batcher.counters().snapshot().deadline_exceeded, 1);
+    assert_eq!(batcher.counters().snapshot().batches, 0);
+}
+
+#[test]
+fn bad_factor_fails_only_that_request_and_is_counted() {
+    let model = load("negative_diagonal.onnx").unwrap();
+    let batcher = Batcher::start("t", model.sessions, 256, BatchConfig::default()).unwrap();
+    // Near scans (mean |p|² < 2000 m²) get a positive diagonal, far ones a negative one.
+    let near = model.info.preprocess.apply(&room(1.0, 3000)).unwrap();
+    let far = model.info.preprocess.apply(&room(8.0, 3000)).unwrap();
+    assert!(run_one(&batcher, near.clone()).is_ok());
+    match run_one(&batcher, far) {
+        Err(InferError::BadOutput(m)) => assert!(m.contains("not positive"), "{m}"),
+        other => panic!("expected a bad output, got {other:?}"),
+    }
+    assert!(run_one(&batcher, near).is_ok());
+    assert_eq!(batcher.counters().snapshot().bad_outputs, 1);
+}
+
+#[test]
+fn contract_violations_are_named() {
+    let e = load("wrong_metadata.onnx").err().unwrap().to_string();
+    assert!(e.contains("shape") && e.contains("128"), "{e}");
+    let e = load("missing_metadata.onnx").err().unwrap().to_string();
+    assert!(e.contains("scancov.num_points"), "{e}");
+    let e = load("corrupt.onnx").err().unwrap();
+    assert!(matches!(e, ModelError::Load { .. }), "{e}");
+}
+
+fn put(root: &Path, name: &str, version: u64, fixture_name: &str) {
+    let dir = root.join(name).join(version.to_string());
+    std::fs::create_dir_all(&dir).unwrap();
+    let tmp = dir.join("model.onnx.tmp");
+    std::fs::copy(fixture(fixture_name), &tmp).unwrap();
+    std::fs::rename(&tmp, dir.join("model.onnx")).unwrap();
+}
+
+fn repository(root: &Path) -> Repository {
+    Repository::new(
+        RepositoryConfig {
+            root: root.to_path_buf(),
+            default_model: "localization".into(),
+            poll: Duration::from_millis(100),
+            sessions: SessionOptions::default(),
+            batch: BatchConfig::default(),
+        },
+        env(),
+    )
+}
+
+fn version_state(repo: &Repository, name: &str, v: u64) -> (VersionState, Option<String>, bool) {
+    let s = repo.status(name).unwrap();
+    let v = s.versions.iter().find(|x| x.version == v).unwrap();
+    (v.state, v.error.clone(), v.file_present)
+}
+
+#[test]
+fn repository_serves_the_highest_healthy_version() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path();
+    let repo = repository(root);
+    repo.poll();
+    // No model: the default name is listed, not ready, and says why.
+    match repo.serving("") {
+        Err(LookupError::NotReady { name, reason }) => {
+            assert_eq!(name, "localization");
+            assert!(reason.contains("no trained model"), "{reason}");
+        }
+        other => panic!("{:?}", other.err()),
+    }
+    assert!(matches!(
+        repo.serving("nope"),
+        Err(LookupError::Unknown { .. })
+    ));
+
+    put(root, "localization", 1, "linear.onnx");
+    put(root, "localization", 2, "nan_output.onnx");
+    put(root, "slam", 1, "linear.onnx");
+    // Files just written are not loaded until they have settled (seen unchanged twice).
+    repo.poll();
+    assert!(repo.serving("localization").is_err());
+    repo.poll();
+    let served = repo.serving("localization").unwrap();
+    assert_eq!(served.info.version, 1, "v2 fails its probe, v1 serves");
+    let (state, error, _) = version_state(&repo, "localization", 2);
+    assert_eq!(state, VersionState::Failed);
+    let error = error.unwrap();
+    assert!(
+        error.contains("probe") && error.contains("not finite"),
+        "{error}"
+    );
+    assert_eq!(repo.serving("slam").unwrap().info.version, 1);
+
+    // A good v3 replaces v1; the old Arc stays usable for a request in flight.
+    put(root, "localization", 3, "linear.onnx");
+    repo.poll();
+    repo.poll();
+    let now = repo.serving("localization").unwrap();
+    assert_eq!(now.info.version, 3);
+    assert_eq!(
+        version_state(&repo, "localization", 1).0,
+        VersionState::Standby
+    );
+    let points = served.info.preprocess.apply(&room(1.0, 2000)).unwrap();
+    assert!(
+        run_one(&served.batcher, points).is_ok(),
+        "old version finishes"
+    );
+
+    // A corrupt v4: v3 keeps serving, v4 reports its error.
+    put(root, "localization", 4, "corrupt.onnx");
+    repo.poll();
+    repo.poll();
+    assert_eq!(repo.serving("localization").unwrap().info.version, 3);
+    let (state, error, _) = version_state(&repo, "localization", 4);
+    assert_eq!(state, VersionState::Failed);
+    assert!(error.unwrap().contains("ONNX Runtime cannot load"));
+
+    // Removing the serving file keeps the version in memory.
+    std::fs::remove_file(root.join("localization/3/model.onnx")).unwrap();
+    repo.poll();
+    assert_eq!(repo.serving("localization").unwrap().info.version, 3);
+    let (state, _, present) = version_state(&repo, "localization", 3);
+    assert_eq!(state, VersionState::Serving);
+    assert!(!present);
+
+    // A reload cannot reload a vanished file and never goes below the serving version: v3 stays.
+    let s = repo.reload("localization").unwrap();
+    assert_eq!(s.serving_version, Some(3));
+    assert_eq!(
+        version_state(&repo, "localization", 3).0,
+        VersionState::Serving
+    );
+    // With the file back, a reload builds v3 afresh.
+    let before = repo.serving("localization").unwrap();
+    put(root, "localization", 3, "linear.onnx");
+    let s = repo.reload("localization").unwrap();
+    assert_eq!(s.serving_version, Some(3));
+    let after = repo.serving("localization").unwrap();
+    assert!(!std::sync::Arc::ptr_eq(&before, &after), "a new instance");
+    assert!(version_state(&repo, "localization", 3).2);
+    assert!(matches!(
+        repo.reload("nope"),
+        Err(LookupError::Unknown { .. })
+    ));
+}
+
+#[test]
+fn half_written_file_is_not_loaded_until_complete() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path();
+    let repo = repository(root);
+    let vdir = root.join("localization/1");
+    std::fs::create_dir_all(&vdir).unwrap();
+    let bytes = std::fs::read(fixture("linear.onnx")).unwrap();
+    let file = vdir.join("model.onnx");
+    // First half, then a poll, then the rest before the next poll: never tried half-way.
+    std::fs::write(&file, &bytes[..bytes.len() / 2]).unwrap();
+    repo.poll();
+    std::fs::write(&file, &bytes).unwrap();
+    repo.poll();
+    assert!(
+        repo.serving("localization").is_err(),
+        "changed since last poll"
+    );
+    let (state, error, _) = version_state(&repo, "localization", 1);
+    assert_eq!(state, VersionState::Pending);
+    assert!(error.is_none(), "{error:?}");
+    repo.poll();
+    assert_eq!(repo.serving("localization").unwrap().info.version, 1);
+}
+
+#[test]
+fn probe_scan_stays_inside_the_range() {
+    let c = probe_scan(5.0, 600);
+    assert_eq!(c.len(), 600);
+    assert!(c.points().iter().all(|p| p.coords.norm() <= 5.0));
+    let c = probe_scan(80.0, 600);
+    let far = c
+        .points()
+        .iter()
+        .map(|p| p.coords.norm())
+        .fold(0.0, f32::max);
+    assert!(far > 8.0 && far < 10.0, "{far}");
+}
