@@ -3,12 +3,10 @@
 //! independent f64 recomputation of the fixture's formula, batching, bad outputs, and the
 //! repository's hot-reload rules.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
-use nalgebra::Matrix6;
-use scancov::cloud::PointCloud;
 use scancov::model::batcher::{BatchConfig, Batcher, InferError, Inference};
 use scancov::model::onnx::{self, ModelError, SessionOptions};
 use scancov::model::repository::{
@@ -16,11 +14,8 @@ use scancov::model::repository::{
 };
 use scancov::model::runtime;
 
-fn fixture(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("tests/fixtures/models")
-        .join(name)
-}
+mod support;
+use support::models::{assert_close, box_scan, fixture, linear_reference, put_model};
 
 fn env() -> &'static ort::environment::Environment {
     runtime::environment(None).expect("ONNX Runtime: run `make onnxruntime`")
@@ -30,43 +25,6 @@ fn load(name: &str) -> Result<onnx::LoadedModel, ModelError> {
     let path = fixture(name);
     let bytes = std::fs::read(&path).unwrap();
     onnx::load(env(), "test", 1, &path, &bytes, SessionOptions::default())
-}
-
-/// `linear.onnx` recomputed in f64 from linear.json: h = mean(p²) per axis, z = hW + b,
-/// L[i][i] = dscale[i]·softplus(z_k), L[i][j<i] = 0.001·z_k.
-fn linear_reference(points: &[[f32; 3]]) -> Matrix6<f64> {
-    let spec: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(fixture("linear.json")).unwrap()).unwrap();
-    let w: Vec<Vec<f64>> = serde_json::from_value(spec["W"].clone()).unwrap();
-    let b: Vec<f64> = serde_json::from_value(spec["b"].clone()).unwrap();
-    let dscale: Vec<f64> = serde_json::from_value(spec["dscale"].clone()).unwrap();
-    let off = spec["offdiag_scale"].as_f64().unwrap();
-    let mut h = [0.0f64; 3];
-    for p in points {
-        for a in 0..3 {
-            h[a] += (p[a] as f64).powi(2);
-        }
-    }
-    h.iter_mut().for_each(|v| *v /= points.len() as f64);
-    let mut l = Matrix6::zeros();
-    let mut k = 0;
-    for i in 0..6 {
-        for j in 0..=i {
-            let z: f64 = b[k] + (0..3).map(|a| h[a] * w[a][k]).sum::<f64>();
-            l[(i, j)] = if i == j {
-                dscale[i] * (1.0 + z.exp()).ln()
-            } else {
-                off * z
-            };
-            k += 1;
-        }
-    }
-    l * l.transpose()
-}
-
-fn room(scale: f32, count: usize) -> PointCloud {
-    let base = probe_scan(80.0, count);
-    PointCloud::new(base.points().iter().map(|p| p * scale).collect())
 }
 
 fn run_one(batcher: &Batcher, points: Vec<[f32; 3]>) -> Result<Inference, InferError> {
@@ -79,15 +37,6 @@ fn run_one(batcher: &Batcher, points: Vec<[f32; 3]>) -> Result<Inference, InferE
         }),
     );
     rx.recv_timeout(Duration::from_secs(30)).unwrap()
-}
-
-fn assert_close(a: &Matrix6<f64>, b: &Matrix6<f64>, rel: f64) {
-    let scale = b.abs().max();
-    let diff = (a - b).abs().max();
-    assert!(
-        diff <= rel * scale,
-        "differ by {diff} (scale {scale}):\n{a}\n{b}"
-    );
 }
 
 #[test]
@@ -114,7 +63,7 @@ fn linear_fixture_matches_its_formula_through_preprocessing_and_batching() {
     // Three different scans: each answer must be its own scan's, also inside one batch.
     let scans: Vec<Vec<[f32; 3]>> = [1.0f32, 2.0, 3.5]
         .iter()
-        .map(|&s| info.preprocess.apply(&room(s, 5000)).unwrap())
+        .map(|&s| info.preprocess.apply(&box_scan(s, 5000)).unwrap())
         .collect();
     let (tx, rx) = mpsc::channel();
     for (i, s) in scans.iter().enumerate() {
@@ -170,8 +119,8 @@ fn bad_factor_fails_only_that_request_and_is_counted() {
     let model = load("negative_diagonal.onnx").unwrap();
     let batcher = Batcher::start("t", model.sessions, 256, BatchConfig::default()).unwrap();
     // Near scans (mean |p|² < 2000 m²) get a positive diagonal, far ones a negative one.
-    let near = model.info.preprocess.apply(&room(1.0, 3000)).unwrap();
-    let far = model.info.preprocess.apply(&room(8.0, 3000)).unwrap();
+    let near = model.info.preprocess.apply(&box_scan(1.0, 3000)).unwrap();
+    let far = model.info.preprocess.apply(&box_scan(8.0, 3000)).unwrap();
     assert!(run_one(&batcher, near.clone()).is_ok());
     match run_one(&batcher, far) {
         Err(InferError::BadOutput(m)) => assert!(m.contains("not positive"), "{m}"),
@@ -189,14 +138,6 @@ fn contract_violations_are_named() {
     assert!(e.contains("scancov.num_points"), "{e}");
     let e = load("corrupt.onnx").err().unwrap();
     assert!(matches!(e, ModelError::Load { .. }), "{e}");
-}
-
-fn put(root: &Path, name: &str, version: u64, fixture_name: &str) {
-    let dir = root.join(name).join(version.to_string());
-    std::fs::create_dir_all(&dir).unwrap();
-    let tmp = dir.join("model.onnx.tmp");
-    std::fs::copy(fixture(fixture_name), &tmp).unwrap();
-    std::fs::rename(&tmp, dir.join("model.onnx")).unwrap();
 }
 
 fn repository(root: &Path) -> Repository {
@@ -237,9 +178,9 @@ fn repository_serves_the_highest_healthy_version() {
         Err(LookupError::Unknown { .. })
     ));
 
-    put(root, "localization", 1, "linear.onnx");
-    put(root, "localization", 2, "nan_output.onnx");
-    put(root, "slam", 1, "linear.onnx");
+    put_model(root, "localization", 1, "linear.onnx");
+    put_model(root, "localization", 2, "nan_output.onnx");
+    put_model(root, "slam", 1, "linear.onnx");
     // Files just written are not loaded until they have settled (seen unchanged twice).
     repo.poll();
     assert!(repo.serving("localization").is_err());
@@ -256,7 +197,7 @@ fn repository_serves_the_highest_healthy_version() {
     assert_eq!(repo.serving("slam").unwrap().info.version, 1);
 
     // A good v3 replaces v1; the old Arc stays usable for a request in flight.
-    put(root, "localization", 3, "linear.onnx");
+    put_model(root, "localization", 3, "linear.onnx");
     repo.poll();
     repo.poll();
     let now = repo.serving("localization").unwrap();
@@ -265,14 +206,14 @@ fn repository_serves_the_highest_healthy_version() {
         version_state(&repo, "localization", 1).0,
         VersionState::Standby
     );
-    let points = served.info.preprocess.apply(&room(1.0, 2000)).unwrap();
+    let points = served.info.preprocess.apply(&box_scan(1.0, 2000)).unwrap();
     assert!(
         run_one(&served.batcher, points).is_ok(),
         "old version finishes"
     );
 
     // A corrupt v4: v3 keeps serving, v4 reports its error.
-    put(root, "localization", 4, "corrupt.onnx");
+    put_model(root, "localization", 4, "corrupt.onnx");
     repo.poll();
     repo.poll();
     assert_eq!(repo.serving("localization").unwrap().info.version, 3);
@@ -297,7 +238,7 @@ fn repository_serves_the_highest_healthy_version() {
     );
     // With the file back, a reload builds v3 afresh.
     let before = repo.serving("localization").unwrap();
-    put(root, "localization", 3, "linear.onnx");
+    put_model(root, "localization", 3, "linear.onnx");
     let s = repo.reload("localization").unwrap();
     assert_eq!(s.serving_version, Some(3));
     let after = repo.serving("localization").unwrap();
@@ -314,6 +255,7 @@ fn half_written_file_is_not_loaded_until_complete() {
     let dir = tempfile::tempdir().unwrap();
     let root = dir.path();
     let repo = repository(root);
+    repo.poll(); // the server is running (its first poll loads whatever is there)
     let vdir = root.join("localization/1");
     std::fs::create_dir_all(&vdir).unwrap();
     let bytes = std::fs::read(fixture("linear.onnx")).unwrap();

@@ -7,7 +7,9 @@
 //! Requests already holding the old version finish on it; it is dropped with its last request.
 //! Rules:
 //! - **Half-written files are not loaded.** A file is loaded once its size and modification time
-//!   were the same at two polls in a row, or its modification time is older than [`SETTLE`]. The
+//!   were the same at two polls in a row, or its modification time is older than [`SETTLE`]
+//!   (the first poll, at start, loads what is there: a file still being written then fails, and
+//!   is tried again once it changes). The
 //!   bytes are read once, hashed (sha256) and loaded from memory; if the file changed while being
 //!   read, the attempt is dropped and retried at the next poll. Writing to a temporary name and
 //!   renaming it into place is still the recommended way to publish a model.
@@ -158,6 +160,8 @@ pub struct Repository {
     entries: Mutex<BTreeMap<String, Arc<Entry>>>,
     /// Serialises polls and reloads (loading happens under it, reading state never waits on it).
     load_lock: Mutex<()>,
+    /// The first poll has run.
+    polled: AtomicBool,
 }
 
 fn now_ms() -> i64 {
@@ -205,6 +209,7 @@ impl Repository {
             env,
             entries: Mutex::new(BTreeMap::new()),
             load_lock: Mutex::new(()),
+            polled: AtomicBool::new(false),
         }
     }
 
@@ -220,8 +225,9 @@ impl Repository {
         names.extend(self.entries.lock().expect("entries").keys().cloned());
         names.insert(self.config.default_model.clone());
         let empty = BTreeMap::new();
+        let initial = !self.polled.swap(true, Ordering::AcqRel);
         for name in names {
-            self.sync(&name, found.get(&name).unwrap_or(&empty), false);
+            self.sync(&name, found.get(&name).unwrap_or(&empty), initial);
         }
     }
 
@@ -232,12 +238,12 @@ impl Repository {
         let known = self.entries.lock().expect("entries").contains_key(name);
         let Some(files) = found.get(name) else {
             if known || name == self.config.default_model {
-                self.sync(name, &BTreeMap::new(), true);
+                self.sync_forced(name, &BTreeMap::new());
                 return self.status(name);
             }
             return Err(self.unknown(name));
         };
-        self.sync(name, files, true);
+        self.sync_forced(name, files);
         self.status(name)
     }
 
@@ -250,7 +256,16 @@ impl Repository {
             .clone()
     }
 
-    fn sync(&self, name: &str, files: &BTreeMap<u64, PathBuf>, force: bool) {
+    fn sync_forced(&self, name: &str, files: &BTreeMap<u64, PathBuf>) {
+        self.sync_with(name, files, true, true);
+    }
+
+    /// `initial`: every file counts as settled.
+    fn sync(&self, name: &str, files: &BTreeMap<u64, PathBuf>, initial: bool) {
+        self.sync_with(name, files, initial, false);
+    }
+
+    fn sync_with(&self, name: &str, files: &BTreeMap<u64, PathBuf>, initial: bool, force: bool) {
         let entry = self.entry(name);
         let serving_version = entry.serving.load().as_ref().map(|s| s.info.version);
         // Update what is on disk, then decide what to load (without holding the lock).
@@ -298,7 +313,8 @@ impl Repository {
                         return None;
                     }
                     let fp = rec.seen?;
-                    let settled = rec.unchanged
+                    let settled = initial
+                        || rec.unchanged
                         || SystemTime::now()
                             .duration_since(fp.modified)
                             .is_ok_and(|age| age >= SETTLE);

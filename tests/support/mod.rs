@@ -15,6 +15,8 @@ use scancov::cloud::io::write_cloud;
 use scancov::cloud::synthetic::{room, sample};
 use scancov::geometry::Se3;
 
+pub mod models;
+
 /// Writes `frames` scans of the synthetic room (every direction constrained) taken 0.4 m apart
 /// along x, as `dir/scans/NNNNNN.pcd` + `dir/poses.txt`.
 pub fn room_sequence(dir: &Path, frames: usize) {

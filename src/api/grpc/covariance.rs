@@ -44,10 +44,11 @@ fn grpc_timeout(metadata: &tonic::metadata::MetadataMap) -> Result<Option<Durati
     Ok(Some(d))
 }
 
-/// The deadline this service works to: slightly before the client's, so that the answer is
-/// DEADLINE_EXCEEDED from here rather than tonic's own timer (which answers CANCELLED).
+/// The deadline this service works to: a little before the client's (10%, at most 10 ms), so that
+/// the client hears DEADLINE_EXCEEDED from here rather than from tonic's timers, which answer
+/// CANCELLED.
 fn deadline(received: Instant, timeout: Option<Duration>) -> Option<Instant> {
-    timeout.map(|t| received + t.saturating_sub((t / 10).min(Duration::from_millis(2))))
+    timeout.map(|t| received + t.saturating_sub((t / 10).min(Duration::from_millis(10))))
 }
 
 fn pose(p: &pb::Pose) -> Result<Se3, ApiError> {

@@ -1,0 +1,563 @@
+//! The covariance service through a real `scancov serve` on free ports, with fixture models in a
+//! temporary repository: predictions (also on a real riverside02 scan), every bad input's status,
+//! the stream, the model endpoints, and hot reload under load.
+
+use std::path::Path;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+use nalgebra::Matrix6;
+use scancov::api::grpc::pb;
+use scancov::api::grpc::pb::covariance_service_client::CovarianceServiceClient;
+use scancov::cloud::PointCloud;
+use scancov::cloud::io::read_cloud;
+use scancov::model::Preprocess;
+use scancov::model::onnx::sha256_hex;
+use tonic::Code;
+use tonic::transport::Channel;
+
+mod support;
+use support::models::{assert_close, box_scan, fixture, linear_reference, pack, put_model};
+use support::{Server, read, wait_for};
+
+fn start(dir: &Path, models: &Path, extra: &[&str]) -> Server {
+    let mut args = vec![
+        "--models",
+        models.to_str().unwrap(),
+        "--model-poll-ms",
+        "100",
+    ];
+    args.extend_from_slice(extra);
+    Server::start(&dir.join("scancov.db"), dir, &args)
+}
+
+async fn client(server: &Server) -> CovarianceServiceClient<Channel> {
+    CovarianceServiceClient::connect(server.grpc_url())
+        .await
+        .unwrap()
+        .max_encoding_message_size(64 << 20)
+}
+
+fn request(model: &str, cloud: &PointCloud) -> pb::PredictRequest {
+    pb::PredictRequest {
+        model: model.into(),
+        scan: Some(pb::Scan {
+            data: pack(cloud, false),
+            layout: pb::PointLayout::Xyz as i32,
+            stride: 0,
+        }),
+        pose: None,
+        request_id: String::new(),
+    }
+}
+
+fn matrix(values: &[f64]) -> Matrix6<f64> {
+    assert_eq!(values.len(), 36);
+    Matrix6::from_row_slice(values)
+}
+
+/// The linear fixture's answer for `cloud`, computed here from the fixture's formula.
+fn expected_linear(cloud: &PointCloud) -> Matrix6<f64> {
+    let pre = Preprocess {
+        num_points: 256,
+        voxel_size: 0.5,
+        max_range: 80.0,
+        sampling: scancov::model::Sampling::Fps,
+        seed: 0,
+    };
+    linear_reference(&pre.apply(cloud).unwrap())
+}
+
+async fn expect_status(
+    c: &mut CovarianceServiceClient<Channel>,
+    r: tonic::Request<pb::PredictRequest>,
+    code: Code,
+    text: &str,
+) {
+    let e = c.predict(r).await.expect_err("should fail");
+    assert_eq!(e.code(), code, "{e:?}");
+    assert!(
+        e.message().contains(text),
+        "message {:?} lacks {text:?}",
+        e.message()
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn predictions_and_every_bad_input() {
+    let dir = tempfile::tempdir().unwrap();
+    let models = dir.path().join("models");
+    put_model(&models, "slam", 1, "linear.onnx");
+    put_model(&models, "fragile", 1, "negative_diagonal.onnx");
+    let server = start(dir.path(), &models, &["--max-message-bytes", "1000000"]);
+    let mut c = client(&server).await;
+
+    // A good scan: the fixture's formula, SPD, the model's identity.
+    let scan = box_scan(1.5, 4000);
+    let r = c
+        .predict(request("slam", &scan))
+        .await
+        .unwrap()
+        .into_inner();
+    let sigma = matrix(&r.covariance);
+    assert_close(&sigma, &expected_linear(&scan), 1e-5);
+    assert!(sigma.cholesky().is_some());
+    let m = r.model.unwrap();
+    assert_eq!((m.name.as_str(), m.version), ("slam", 1));
+    assert_eq!(
+        m.sha256,
+        sha256_hex(&std::fs::read(fixture("linear.onnx")).unwrap())
+    );
+    assert_eq!(r.points_used, 256);
+    assert_eq!(r.counts.unwrap().input, 4000);
+    assert!(r.covariance_world_axes.is_empty());
+    let t = r.timings.unwrap();
+    assert!(t.total_ms >= t.inference_ms && t.inference_ms > 0.0);
+
+    // With a pose (90° about z at 1 km): world axes at the pose = B Σ Bᵀ, no lever arm.
+    let h = std::f64::consts::FRAC_1_SQRT_2;
+    let mut with_pose = request("slam", &scan);
+    with_pose.pose = Some(pb::Pose {
+        x: 1000.0,
+        y: -500.0,
+        qz: h,
+        qw: h,
+        ..Default::default()
+    });
+    let r = c.predict(with_pose).await.unwrap().into_inner();
+    let world = matrix(&r.covariance_world_axes);
+    let rz = nalgebra::Matrix3::new(0.0, -1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0);
+    let b = scancov::geometry::covariance::rotation_blockdiag(&rz);
+    assert_close(&world, &(b * matrix(&r.covariance) * b.transpose()), 1e-12);
+    assert!((world[(0, 0)] - sigma[(1, 1)]).abs() < 1e-12, "x ↔ y swap");
+
+    // xyzi (a KITTI .bin as is) and a wider stride give the same answer as xyz.
+    let mut xyzi = request("slam", &scan);
+    xyzi.scan = Some(pb::Scan {
+        data: pack(&scan, true),
+        layout: pb::PointLayout::Xyzi as i32,
+        stride: 0,
+    });
+    let r4 = c.predict(xyzi).await.unwrap().into_inner();
+    assert_eq!(r4.covariance, r.covariance);
+    let mut strided = request("slam", &scan);
+    strided.scan = Some(pb::Scan {
+        data: pack(&scan, true),
+        layout: pb::PointLayout::Strided as i32,
+        stride: 4,
+    });
+    assert_eq!(
+        c.predict(strided).await.unwrap().into_inner().covariance,
+        r.covariance
+    );
+
+    // Bad inputs.
+    let mut odd = request("slam", &scan);
+    odd.scan.as_mut().unwrap().data.truncate(4000 * 12 - 2);
+    expect_status(
+        &mut c,
+        tonic::Request::new(odd),
+        Code::InvalidArgument,
+        "not a multiple",
+    )
+    .await;
+    let nan = PointCloud::new(vec![nalgebra::Point3::new(f32::NAN, 0.0, 1.0); 500]);
+    expect_status(
+        &mut c,
+        tonic::Request::new(request("slam", &nan)),
+        Code::InvalidArgument,
+        "non-finite",
+    )
+    .await;
+    expect_status(
+        &mut c,
+        tonic::Request::new(request("slam", &PointCloud::new(vec![]))),
+        Code::InvalidArgument,
+        "empty",
+    )
+    .await;
+    expect_status(
+        &mut c,
+        tonic::Request::new(request("slam", &box_scan(1.0, 50))),
+        Code::InvalidArgument,
+        "at least 100",
+    )
+    .await;
+    let mut unset = request("slam", &scan);
+    unset.scan.as_mut().unwrap().layout = 0;
+    expect_status(
+        &mut c,
+        tonic::Request::new(unset),
+        Code::InvalidArgument,
+        "layout is unset",
+    )
+    .await;
+    let mut bad_pose = request("slam", &scan);
+    bad_pose.pose = Some(pb::Pose {
+        qw: 3.0,
+        ..Default::default()
+    });
+    expect_status(
+        &mut c,
+        tonic::Request::new(bad_pose),
+        Code::InvalidArgument,
+        "unit quaternion",
+    )
+    .await;
+    // Over --max-message-bytes (1 MB): 100k points × 12 bytes.
+    expect_status(
+        &mut c,
+        tonic::Request::new(request("slam", &box_scan(1.0, 100_000))),
+        Code::OutOfRange,
+        "too large",
+    )
+    .await;
+    expect_status(
+        &mut c,
+        tonic::Request::new(request("nope", &scan)),
+        Code::NotFound,
+        "unknown model `nope`",
+    )
+    .await;
+    // The default name (localization) has no file: UNAVAILABLE, saying so.
+    expect_status(
+        &mut c,
+        tonic::Request::new(request("", &scan)),
+        Code::Unavailable,
+        "no trained model",
+    )
+    .await;
+
+    // A model whose factor is invalid for this scan: INTERNAL for it alone, counted.
+    let far = box_scan(8.0, 4000);
+    expect_status(
+        &mut c,
+        tonic::Request::new(request("fragile", &far)),
+        Code::Internal,
+        "invalid covariance factor",
+    )
+    .await;
+    assert!(c.predict(request("fragile", &scan)).await.is_ok());
+    let http = reqwest::Client::new();
+    let fragile: serde_json::Value = http
+        .get(server.url("/v1/models/fragile"))
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
+    assert_eq!(fragile["counters"]["bad_outputs"], 1, "{fragile}");
+
+    // Model endpoints over REST and gRPC.
+    let list: serde_json::Value = http
+        .get(server.url("/v1/models"))
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
+    let names: Vec<&str> = list["models"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|m| m["name"].as_str().unwrap())
+        .collect();
+    assert_eq!(names, ["fragile", "localization", "slam"]);
+    let loc = &list["models"][1];
+    assert_eq!(loc["ready"], false);
+    assert!(
+        loc["message"]
+            .as_str()
+            .unwrap()
+            .contains("no trained model")
+    );
+    let slam = &list["models"][2];
+    assert_eq!(slam["serving_version"], 1);
+    assert_eq!(slam["serving"]["arch"], "fixture-linear");
+    assert_eq!(
+        slam["serving"]["trained_on"],
+        "nothing: untrained test fixture"
+    );
+    assert_eq!(slam["versions"][0]["state"], "serving");
+    let resp = http
+        .get(server.url("/v1/models/nope"))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(resp.status(), 404);
+    let reloaded: serde_json::Value = http
+        .post(server.url("/v1/models/slam/reload"))
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
+    assert_eq!(reloaded["serving_version"], 1);
+    assert_eq!(reloaded["versions"][0]["state"], "serving");
+    let g = c
+        .get_model(pb::GetModelRequest {
+            name: "slam".into(),
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    assert!(g.ready && g.serving_version == 1);
+    let e = c
+        .reload_model(pb::ReloadModelRequest {
+            name: "nope".into(),
+        })
+        .await
+        .unwrap_err();
+    assert_eq!(e.code(), Code::NotFound);
+
+    // gRPC health: the covariance service is not serving while the default model is missing.
+    let channel = Channel::from_shared(server.grpc_url())
+        .unwrap()
+        .connect()
+        .await
+        .unwrap();
+    let mut health = tonic_health::pb::health_client::HealthClient::new(channel);
+    let h = health
+        .check(tonic_health::pb::HealthCheckRequest {
+            service: "scancov.v1.CovarianceService".into(),
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    assert_eq!(
+        h.status,
+        tonic_health::pb::health_check_response::ServingStatus::NotServing as i32
+    );
+    drop(server);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn stream_answers_each_message_and_survives_bad_ones() {
+    let dir = tempfile::tempdir().unwrap();
+    let models = dir.path().join("models");
+    put_model(&models, "localization", 1, "linear.onnx");
+    let server = start(dir.path(), &models, &[]);
+    let mut c = client(&server).await;
+    let scans = [box_scan(1.0, 3000), box_scan(2.0, 3000)];
+    let mut messages = Vec::new();
+    for (i, s) in scans.iter().enumerate() {
+        let mut r = request("", s);
+        r.request_id = format!("good-{i}");
+        messages.push(r);
+    }
+    let mut bad = request("", &scans[0]);
+    bad.request_id = "bad".into();
+    bad.scan.as_mut().unwrap().data.pop();
+    messages.insert(1, bad);
+    let mut out = c
+        .predict_stream(tokio_stream::iter(messages))
+        .await
+        .unwrap()
+        .into_inner();
+    let mut got = std::collections::BTreeMap::new();
+    while let Some(m) = out.message().await.unwrap() {
+        got.insert(m.request_id.clone(), m.result.unwrap());
+    }
+    assert_eq!(got.len(), 3, "one answer per message");
+    match &got["bad"] {
+        pb::predict_stream_response::Result::Error(e) => {
+            assert_eq!(e.code, "INVALID_ARGUMENT");
+            assert!(e.message.contains("not a multiple"), "{}", e.message);
+        }
+        other => panic!("{other:?}"),
+    }
+    for (i, s) in scans.iter().enumerate() {
+        match &got[&format!("good-{i}")] {
+            pb::predict_stream_response::Result::Prediction(p) => {
+                assert_close(&matrix(&p.covariance), &expected_linear(s), 1e-5);
+                assert_eq!(p.request_id, format!("good-{i}"));
+            }
+            other => panic!("{other:?}"),
+        }
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn full_queue_answers_resource_exhausted() {
+    let dir = tempfile::tempdir().unwrap();
+    let models = dir.path().join("models");
+    put_model(&models, "localization", 1, "linear.onnx");
+    // Each admitted request then waits up to 300 ms in the batcher, holding its slot.
+    let server = start(
+        dir.path(),
+        &models,
+        &[
+            "--queue-capacity",
+            "1",
+            "--max-batch",
+            "64",
+            "--max-batch-delay-ms",
+            "300",
+        ],
+    );
+    let c = client(&server).await;
+    let scan = box_scan(1.0, 3000);
+    let calls: Vec<_> = (0..12)
+        .map(|_| {
+            let mut c = c.clone();
+            let r = request("", &scan);
+            tokio::spawn(async move { c.predict(r).await })
+        })
+        .collect();
+    let mut results = Vec::new();
+    for h in calls {
+        results.push(h.await.unwrap());
+    }
+    let busy: Vec<_> = results.iter().filter_map(|r| r.as_ref().err()).collect();
+    assert!(!busy.is_empty(), "12 at once with capacity 1");
+    for e in &busy {
+        assert_eq!(e.code(), Code::ResourceExhausted, "{e:?}");
+        assert!(e.message().contains("queue_capacity"), "{}", e.message());
+    }
+    assert!(results.iter().any(|r| r.is_ok()));
+
+    // A deadline shorter than the work (the 300 ms batch wait): DEADLINE_EXCEEDED from the server,
+    // before the client's own timer.
+    let mut c = c.clone();
+    let mut late = tonic::Request::new(request("", &scan));
+    late.set_timeout(Duration::from_millis(200));
+    expect_status(&mut c, late, Code::DeadlineExceeded, "deadline exceeded").await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn hot_reload_under_load_never_fails_a_request() {
+    let dir = tempfile::tempdir().unwrap();
+    let models = dir.path().join("models");
+    put_model(&models, "localization", 1, "linear.onnx");
+    let server = start(dir.path(), &models, &[]);
+    let c = client(&server).await;
+    let stop = Arc::new(AtomicBool::new(false));
+    let scan = box_scan(1.0, 3000);
+    let clients: Vec<_> = (0..4)
+        .map(|_| {
+            let mut c = c.clone();
+            let stop = stop.clone();
+            let r = request("", &scan);
+            tokio::spawn(async move {
+                let mut versions = Vec::new();
+                while !stop.load(Ordering::Relaxed) {
+                    match c.predict(r.clone()).await {
+                        Ok(p) => versions.push(p.into_inner().model.unwrap().version),
+                        Err(e) => return Err(e),
+                    }
+                }
+                Ok(versions)
+            })
+        })
+        .collect();
+    let http = reqwest::Client::new();
+    let state = |http: reqwest::Client, url: String| async move {
+        let v: serde_json::Value = http.get(url).send().await.ok()?.json().await.ok()?;
+        Some(v)
+    };
+    let url = server.url("/v1/models/localization");
+    tokio::time::sleep(Duration::from_millis(300)).await;
+
+    // v2 dropped in → serves.
+    put_model(&models, "localization", 2, "linear.onnx");
+    wait_for(Duration::from_secs(20), "v2 serving", || {
+        let f = state(http.clone(), url.clone());
+        async move { f.await.filter(|v| v["serving_version"] == 2) }
+    })
+    .await;
+    tokio::time::sleep(Duration::from_millis(300)).await;
+
+    // A corrupt v3: v2 keeps serving, v3 reports its error.
+    put_model(&models, "localization", 3, "corrupt.onnx");
+    let v = wait_for(Duration::from_secs(20), "v3 failed", || {
+        let f = state(http.clone(), url.clone());
+        async move {
+            f.await.filter(|v| {
+                v["versions"].as_array().is_some_and(|a| {
+                    a.iter()
+                        .any(|x| x["version"] == 3 && x["state"] == "failed")
+                })
+            })
+        }
+    })
+    .await;
+    assert_eq!(v["serving_version"], 2);
+    let v3 = v["versions"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|x| x["version"] == 3)
+        .unwrap();
+    assert!(
+        v3["error"].as_str().unwrap().contains("cannot load"),
+        "{v3}"
+    );
+
+    // The serving version's file removed: still serving from memory.
+    std::fs::remove_file(models.join("localization/2/model.onnx")).unwrap();
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    let v = state(http.clone(), url.clone()).await.unwrap();
+    assert_eq!(v["serving_version"], 2);
+    tokio::time::sleep(Duration::from_millis(300)).await;
+
+    stop.store(true, Ordering::Relaxed);
+    let mut all = Vec::new();
+    for h in clients {
+        let versions = h
+            .await
+            .unwrap()
+            .unwrap_or_else(|e| panic!("a request failed during reloads: {e:?}"));
+        assert!(
+            versions.windows(2).all(|w| w[0] <= w[1]),
+            "never back to an older version"
+        );
+        all.extend(versions);
+    }
+    assert!(
+        all.contains(&1) && all.contains(&2),
+        "both versions answered"
+    );
+    assert!(!all.contains(&3));
+    assert!(
+        read(&server.log).contains("model version failed"),
+        "the failure is logged"
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn predicts_on_a_real_riverside02_scan() {
+    let Some(root) = std::env::var_os("SCANCOV_REAL_DATA") else {
+        eprintln!("SCANCOV_REAL_DATA not set; skipping the real-scan prediction test");
+        return;
+    };
+    let scan = read_cloud(&Path::new(&root).join("riverside02/scans/000100.pcd")).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let models = dir.path().join("models");
+    put_model(&models, "localization", 1, "linear.onnx");
+    let server = start(dir.path(), &models, &[]);
+    let mut c = client(&server).await;
+    let mut r = request("localization", &scan);
+    r.scan = Some(pb::Scan {
+        data: pack(&scan, true),
+        layout: pb::PointLayout::Xyzi as i32,
+        stride: 0,
+    });
+    let p = c.predict(r).await.unwrap().into_inner();
+    let sigma = matrix(&p.covariance);
+    assert!(sigma.cholesky().is_some(), "SPD");
+    assert_eq!(sigma, sigma.transpose());
+    assert_close(&sigma, &expected_linear(&scan), 1e-5);
+    let m = p.model.unwrap();
+    assert_eq!((m.name.as_str(), m.version), ("localization", 1));
+    assert_eq!(
+        m.sha256,
+        sha256_hex(&std::fs::read(fixture("linear.onnx")).unwrap())
+    );
+    let counts = p.counts.unwrap();
+    assert_eq!(counts.input as usize, scan.len());
+    assert_eq!(p.points_used, 256);
+}

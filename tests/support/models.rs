@@ -1,0 +1,87 @@
+//! Fixture models (tests/fixtures/models, made by `python -m scancov_train.fixtures fixtures`),
+//! a model repository on disk, and scans as clients send them.
+
+use std::path::{Path, PathBuf};
+
+use nalgebra::Matrix6;
+
+use scancov::cloud::PointCloud;
+use scancov::model::repository::probe_scan;
+
+pub fn fixture(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/fixtures/models")
+        .join(name)
+}
+
+/// Publishes fixture `fixture_name` as `root/name/version/model.onnx` (temporary name, then a
+/// rename, as the README recommends).
+pub fn put_model(root: &Path, name: &str, version: u64, fixture_name: &str) {
+    let dir = root.join(name).join(version.to_string());
+    std::fs::create_dir_all(&dir).unwrap();
+    let tmp = dir.join("model.onnx.tmp");
+    std::fs::copy(fixture(fixture_name), &tmp).unwrap();
+    std::fs::rename(&tmp, dir.join("model.onnx")).unwrap();
+}
+
+/// `linear.onnx` recomputed in f64 from linear.json, on the model's input points: h = mean(p²)
+/// per axis, z = hW + b, L[i][i] = dscale[i]·softplus(z_k), L[i][j<i] = 0.001·z_k, Σ = L Lᵀ.
+pub fn linear_reference(points: &[[f32; 3]]) -> Matrix6<f64> {
+    let spec: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(fixture("linear.json")).unwrap()).unwrap();
+    let w: Vec<Vec<f64>> = serde_json::from_value(spec["W"].clone()).unwrap();
+    let b: Vec<f64> = serde_json::from_value(spec["b"].clone()).unwrap();
+    let dscale: Vec<f64> = serde_json::from_value(spec["dscale"].clone()).unwrap();
+    let off = spec["offdiag_scale"].as_f64().unwrap();
+    let mut h = [0.0f64; 3];
+    for p in points {
+        for a in 0..3 {
+            h[a] += (p[a] as f64).powi(2);
+        }
+    }
+    h.iter_mut().for_each(|v| *v /= points.len() as f64);
+    let mut l = Matrix6::zeros();
+    let mut k = 0;
+    for i in 0..6 {
+        for j in 0..=i {
+            let z: f64 = b[k] + (0..3).map(|a| h[a] * w[a][k]).sum::<f64>();
+            l[(i, j)] = if i == j {
+                dscale[i] * (1.0 + z.exp()).ln()
+            } else {
+                off * z
+            };
+            k += 1;
+        }
+    }
+    l * l.transpose()
+}
+
+/// Points on the walls of a box around the sensor, scaled by `scale` (1 → 16 × 10 × 3 m).
+pub fn box_scan(scale: f32, count: usize) -> PointCloud {
+    let base = probe_scan(80.0, count);
+    PointCloud::new(base.points().iter().map(|p| p * scale).collect())
+}
+
+/// Packed little-endian float32 x, y, z (and intensity when the cloud has it and `xyzi`).
+pub fn pack(cloud: &PointCloud, xyzi: bool) -> Vec<u8> {
+    let mut out = Vec::with_capacity(cloud.len() * 16);
+    for (i, p) in cloud.points().iter().enumerate() {
+        for v in [p.x, p.y, p.z] {
+            out.extend_from_slice(&v.to_le_bytes());
+        }
+        if xyzi {
+            let v = cloud.intensities().map_or(0.0, |s| s[i]);
+            out.extend_from_slice(&v.to_le_bytes());
+        }
+    }
+    out
+}
+
+pub fn assert_close(a: &Matrix6<f64>, b: &Matrix6<f64>, rel: f64) {
+    let scale = b.abs().max();
+    let diff = (a - b).abs().max();
+    assert!(
+        diff <= rel * scale,
+        "differ by {diff} (scale {scale}):\n{a}\n{b}"
+    );
+}
