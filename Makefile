@@ -6,6 +6,8 @@
 #   make bench  criterion benchmarks (set SCANCOV_REAL_DATA for the real-data figures)
 #   make bench-native  the labelling benchmark built for this CPU with kiddo's SIMD kernels
 #   make simulate  a 100-frame mixed-world sequence in out/sim-mixed, with a preview PNG
+#   make loadtest  the covariance service under load (benches/loadtest.sh), figures in the README
+#   make fixtures  regenerate tests/fixtures/models with training/'s generator
 
 CARGO ?= cargo
 DEMO  ?= out/demo
@@ -33,6 +35,21 @@ $(ORT_LIB):
 	mv $(ORT_LIB).partial $(ORT_LIB)
 	rm -rf .ort/wheel
 
+# The Python side (training/): a project-local virtual environment.
+VENV       := .venv
+VENV_STAMP := $(VENV)/.installed
+$(VENV_STAMP): training/pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(VENV)/bin/pip install --quiet -e 'training[test]'
+	touch $@
+
+fixtures: $(VENV_STAMP)
+	$(VENV)/bin/python -m scancov_train.fixtures fixtures
+
+loadtest: $(ORT_LIB) $(VENV_STAMP)
+	$(CARGO) build --release --locked --quiet
+	benches/loadtest.sh
+
 run: $(ORT_LIB) out/data/urban-demo/poses.txt
 	$(CARGO) run --release --quiet --locked -- serve --db out/scancov.db --data-root out/data
 
@@ -52,9 +69,10 @@ lint:
 	$(CARGO) fmt --all -- --check
 	$(CARGO) clippy --all-targets --locked -- -D warnings
 
-test: lint $(ORT_LIB)
+test: lint $(ORT_LIB) $(VENV_STAMP)
 	@[ -n "$$SCANCOV_REAL_DATA" ] || echo "note: SCANCOV_REAL_DATA is not set: the real-data tests pass without checking anything (see README)"
 	$(CARGO) test --all-targets --locked
+	$(VENV)/bin/python -m pytest training/tests -q
 
 bench:
 	$(CARGO) bench --locked

@@ -19,9 +19,7 @@ use crate::model::batcher::InferError;
 use crate::model::preprocess::{PointCounts, PreprocessError};
 use crate::model::repository::{ModelStatus, Repository};
 
-/// A scan needs at least this many valid points within the model's `max_range` (before the voxel
-/// filter); fewer is INVALID_ARGUMENT.
-pub const MIN_POINTS: usize = 100;
+use crate::model::preprocess::MIN_SCAN_POINTS;
 
 /// One request.
 #[derive(Debug, Clone)]
@@ -122,7 +120,7 @@ impl CovarianceService {
         let scan = input.scan;
         let (tx, rx) = oneshot::channel();
         rayon::spawn(move || {
-            let _ = tx.send(preprocess.apply_counted(&scan, MIN_POINTS));
+            let _ = tx.send(preprocess.apply_counted(&scan, MIN_SCAN_POINTS));
         });
         let prepared = until(deadline, rx)
             .await

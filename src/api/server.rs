@@ -8,7 +8,6 @@ use std::sync::Arc;
 use anyhow::Context;
 use tokio::net::TcpListener;
 use tokio::sync::{Notify, watch};
-use tokio_stream::wrappers::TcpListenerStream;
 
 use super::covariance::CovarianceService;
 use super::grpc::FILE_DESCRIPTOR_SET;
@@ -120,7 +119,12 @@ pub async fn serve(settings: Settings) -> anyhow::Result<()> {
     let stopped = |mut rx: watch::Receiver<bool>| async move {
         let _ = rx.wait_for(|s| *s).await;
     };
+    // Scans are megabytes: HTTP/2's default 64 KiB flow-control window would make every request
+    // wait for a dozen window updates. One scan fits the stream window.
+    let window = u32::try_from(settings.max_message_bytes.min(64 << 20)).unwrap_or(u32::MAX);
     let grpc = tonic::transport::Server::builder()
+        .initial_stream_window_size(window)
+        .initial_connection_window_size(window.saturating_mul(4))
         .add_service(health)
         .add_service(reflection)
         .add_service(
@@ -132,7 +136,8 @@ pub async fn serve(settings: Settings) -> anyhow::Result<()> {
                 .max_decoding_message_size(settings.max_message_bytes),
         )
         .serve_with_incoming_shutdown(
-            TcpListenerStream::new(grpc_listener),
+            // Small responses must not wait for Nagle's algorithm (40 ms with delayed ACKs).
+            tonic::transport::server::TcpIncoming::from(grpc_listener).with_nodelay(Some(true)),
             stopped(stop_rx.clone()),
         );
     let rest = axum::serve(

@@ -3,6 +3,8 @@
 mod export;
 mod icp;
 mod label;
+mod loadtest;
+mod predict;
 mod serve;
 mod simulate;
 
@@ -28,12 +30,14 @@ enum Command {
     /// sensor). The same arguments give byte-identical output for any thread count. OUT must not
     /// exist or must be empty: nothing is ever overwritten.
     Simulate(simulate::SimulateArgs),
-    /// Run the server: gRPC (LabellingService, health, reflection) and REST, with job workers.
+    /// Run the server: gRPC (LabellingService, CovarianceService, health, reflection) and REST,
+    /// with job workers and the hot-reloaded model repository.
     ///
     /// Settings come from built-in defaults, then --config FILE (TOML), then SCANCOV_* variables
     /// (SCANCOV_GRPC_ADDR, SCANCOV_DB, …), then these flags. Logs the addresses it bound and
-    /// prints `scancov serving grpc=ADDR http=ADDR`. Ctrl-C or SIGTERM stops claiming work, hands
-    /// running frames back to the queue and exits.
+    /// prints `scancov serving grpc=ADDR http=ADDR`. Needs ONNX Runtime 1.31.1 (`make
+    /// onnxruntime`). Ctrl-C or SIGTERM stops claiming work, hands running frames back to the
+    /// queue and exits.
     Serve(Box<serve::ServeArgs>),
     /// Monte Carlo ICP labelling (Algorithm 1) of a sequence, in-process, into a SQLite file.
     ///
@@ -43,6 +47,16 @@ enum Command {
     /// start σ = (1 m, 1 m, 0.2 m, 5°, 5°, 10°) applied in the sensor frame, ICP 2.0 m / 50
     /// iterations / 1e-4 m / 1e-5 rad, no kernel. Labels are bit-identical for any --threads.
     Label(label::LabelArgs),
+    /// Predict one scan's covariance with a model file, in-process (no server).
+    ///
+    /// Applies the preprocessing the model's metadata declares (the server's code), runs ONNX
+    /// Runtime and prints Σ (sensor frame, SI units) with the model's identity, the points used
+    /// and timings; --json prints {"covariance", "model", "points_used", "counts",
+    /// "timings_ms"}.
+    Predict(predict::PredictArgs),
+    /// Load generator for a running server's Predict: throughput and p50/p90/p99 latency per
+    /// concurrency, optionally with reloads during the run and the server's RSS.
+    Loadtest(loadtest::LoadtestArgs),
     /// Write the training dataset (points.npy, covariance.npy, hessian_covariance.npy,
     /// index.json, manifest.json) from labelling jobs.
     Export(export::ExportArgs),
@@ -55,6 +69,8 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Serve(args) => serve::run(*args),
         Command::Label(args) => label::run(args),
         Command::Export(args) => export::run(args),
+        Command::Predict(args) => predict::run(args),
+        Command::Loadtest(args) => loadtest::run(args),
     }
 }
 

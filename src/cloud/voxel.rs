@@ -31,17 +31,23 @@ pub fn voxel_downsample(cloud: &PointCloud, size: f32) -> Result<PointCloud, Vox
     if finite.is_empty() {
         return Ok(PointCloud::default());
     }
+    // ⌊v⌋ without a libm call (baseline x86-64 has no rounding instruction): exact for the
+    // finite values here; beyond ±2^62 cells the range check below refuses the grid anyway.
+    let floor = |v: f64| -> i64 {
+        let t = v as i64;
+        if (t as f64) > v { t - 1 } else { t }
+    };
     let cell = |p: &Point3<f32>| -> [i64; 3] {
         [
-            (p.x as f64 * inv).floor() as i64,
-            (p.y as f64 * inv).floor() as i64,
-            (p.z as f64 * inv).floor() as i64,
+            floor(p.x as f64 * inv),
+            floor(p.y as f64 * inv),
+            floor(p.z as f64 * inv),
         ]
     };
+    let cells: Vec<[i64; 3]> = finite.iter().map(|&i| cell(&cloud.points()[i])).collect();
     let mut lo = [i64::MAX; 3];
     let mut hi = [i64::MIN; 3];
-    for &i in &finite {
-        let c = cell(&cloud.points()[i]);
+    for c in &cells {
         for a in 0..3 {
             lo[a] = lo[a].min(c[a]);
             hi[a] = hi[a].max(c[a]);
@@ -50,17 +56,22 @@ pub fn voxel_downsample(cloud: &PointCloud, size: f32) -> Result<PointCloud, Vox
     if (0..3).any(|a| hi[a] - lo[a] >= 1 << AXIS_BITS) {
         return Err(VoxelError::TooLarge { size });
     }
+    // Keys ordered as (x, y, z) cells, each field as wide as that axis's span needs, so that
+    // typical grids fit a few radix passes.
+    let bits = |a: usize| u64::BITS - ((hi[a] - lo[a]) as u64).leading_zeros();
+    let (by, bz) = (bits(1), bits(2));
     let mut keyed: Vec<(u64, u32)> = finite
         .iter()
-        .map(|&i| {
-            let c = cell(&cloud.points()[i]);
-            let k = ((c[0] - lo[0]) as u64) << (2 * AXIS_BITS)
-                | ((c[1] - lo[1]) as u64) << AXIS_BITS
+        .zip(&cells)
+        .map(|(&i, c)| {
+            let k = ((c[0] - lo[0]) as u64) << (by + bz)
+                | ((c[1] - lo[1]) as u64) << bz
                 | (c[2] - lo[2]) as u64;
             (k, i as u32)
         })
         .collect();
-    keyed.sort_unstable();
+    // (key, index) order; `keyed` is built in index order, so a stable sort by key gives it.
+    radix_sort_by_key(&mut keyed, bits(0) + by + bz);
 
     let intensities = cloud.intensities();
     let normals = cloud.normals();
@@ -113,8 +124,70 @@ fn average_normal<'a>(members: impl Iterator<Item = &'a Normal>) -> Normal {
     }
 }
 
+/// Stable LSD radix sort of `v` by its key, which has at most `key_bits` significant bits; falls
+/// back to a comparison sort of the pairs (the same order, pairs being distinct) for wide keys.
+fn radix_sort_by_key(v: &mut Vec<(u64, u32)>, key_bits: u32) {
+    const DIGIT: u32 = 11;
+    const BUCKETS: usize = 1 << DIGIT;
+    let passes = key_bits.div_ceil(DIGIT);
+    if passes > 4 {
+        v.sort_unstable();
+        return;
+    }
+    let mut buf = vec![(0u64, 0u32); v.len()];
+    for pass in 0..passes {
+        let shift = pass * DIGIT;
+        let digit = |k: u64| ((k >> shift) as usize) & (BUCKETS - 1);
+        let mut start = vec![0usize; BUCKETS];
+        for &(k, _) in v.iter() {
+            start[digit(k)] += 1;
+        }
+        let mut sum = 0;
+        for c in start.iter_mut() {
+            let n = *c;
+            *c = sum;
+            sum += n;
+        }
+        for &e in v.iter() {
+            let d = digit(e.0);
+            buf[start[d]] = e;
+            start[d] += 1;
+        }
+        std::mem::swap(v, &mut buf);
+    }
+}
+
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn radix_sort_matches_the_comparison_sort() {
+        let mut state = 7u64;
+        for bits in [0u32, 1, 10, 11, 12, 33, 44, 45, 63] {
+            let mask = if bits == 0 {
+                0
+            } else {
+                u64::MAX >> (64 - bits)
+            };
+            let mut v: Vec<(u64, u32)> = (0..5000u32)
+                .map(|i| {
+                    state = state
+                        .wrapping_mul(6364136223846793005)
+                        .wrapping_add(1442695040888963407);
+                    // Few distinct keys, so that ties (resolved by index) are common.
+                    (
+                        ((state >> 7) % 97).wrapping_mul(0x9E37_79B9_7F4A_7C15) & mask,
+                        i,
+                    )
+                })
+                .collect();
+            let mut want = v.clone();
+            want.sort_unstable();
+            let max = v.iter().map(|e| e.0).max().unwrap();
+            super::radix_sort_by_key(&mut v, u64::BITS - max.leading_zeros());
+            assert_eq!(v, want, "{bits} bits");
+        }
+    }
+
     use nalgebra::{Point3, Vector3};
     use rand::rngs::Xoshiro256PlusPlus;
     use rand::seq::SliceRandom;

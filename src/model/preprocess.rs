@@ -31,12 +31,12 @@ use std::collections::HashMap;
 use std::fmt;
 use std::str::FromStr;
 
+use nalgebra::Point3;
 use rand::rngs::Xoshiro256PlusPlus;
 use rand::{RngExt, SeedableRng};
 use serde::{Deserialize, Serialize};
 
 use crate::cloud::PointCloud;
-use crate::cloud::crop::{crop_range, sanitize};
 use crate::cloud::voxel::{VoxelError, voxel_downsample};
 
 /// ONNX `metadata_props` keys read by [`Preprocess::from_metadata`] (DESIGN §5).
@@ -50,6 +50,10 @@ pub const KEY_SEED: &str = "scancov.seed";
 /// The seed used when the model metadata does not name one (0). Fixed, so a server answers the
 /// same scan with the same sample every time.
 pub const DEFAULT_SEED: u64 = 0;
+
+/// A scan given to a model needs at least this many valid points within the model's
+/// `max_range` (before the voxel filter); the server answers fewer with INVALID_ARGUMENT.
+pub const MIN_SCAN_POINTS: usize = 100;
 
 /// Largest `num_points` accepted (2^24), so a bad metadata value cannot ask for gigabytes.
 pub const MAX_NUM_POINTS: usize = 1 << 24;
@@ -238,28 +242,35 @@ impl Preprocess {
         if cloud.is_empty() {
             return Err(PreprocessError::Empty("the scan has no points".into()));
         }
-        let (valid, removed) = sanitize(cloud);
+        // Steps 1 and 2 in one pass (the same tests as `sanitize` then `crop_range`).
+        let hi = (self.max_range as f32) * (self.max_range as f32);
         let mut counts = PointCounts {
             input: cloud.len(),
-            non_finite: removed.non_finite,
-            at_origin: removed.at_origin,
             ..PointCounts::default()
         };
-        if valid.is_empty() {
+        let mut kept: Vec<Point3<f32>> = Vec::with_capacity(cloud.len());
+        for p in cloud.points() {
+            if !p.iter().all(|c| c.is_finite()) {
+                counts.non_finite += 1;
+            } else if p.x == 0.0 && p.y == 0.0 && p.z == 0.0 {
+                counts.at_origin += 1;
+            } else if p.coords.norm_squared() > hi {
+                counts.beyond_range += 1;
+            } else {
+                kept.push(*p);
+            }
+        }
+        counts.in_range = kept.len();
+        let invalid = counts.non_finite + counts.at_origin;
+        if invalid == cloud.len() {
             return Err(PreprocessError::Empty(format!(
                 "all {} points are non-finite ({}) or at the origin ({})",
                 cloud.len(),
-                removed.non_finite,
-                removed.at_origin
+                counts.non_finite,
+                counts.at_origin
             )));
         }
-        // Only xyz matters from here on: drop attributes so the voxel filter skips them.
-        let valid = PointCloud::new(valid.points().to_vec());
-        let cropped = crop_range(&valid, 0.0, self.max_range as f32);
-        counts.beyond_range = valid.len() - cropped.len();
-        counts.in_range = cropped.len();
-        if cropped.is_empty() {
-            let invalid = removed.non_finite + removed.at_origin;
+        if kept.is_empty() {
             let also = if invalid > 0 {
                 format!(" (and {invalid} more were non-finite or at the origin)")
             } else {
@@ -267,10 +278,10 @@ impl Preprocess {
             };
             return Err(PreprocessError::Empty(format!(
                 "all {} valid points are beyond max_range {} m{also}",
-                valid.len(),
-                self.max_range
+                counts.beyond_range, self.max_range
             )));
         }
+        let cropped = PointCloud::new(kept);
         let reduced = if self.voxel_size > 0.0 {
             voxel_downsample(&cropped, self.voxel_size as f32)?
         } else {
@@ -607,8 +618,6 @@ pub fn random_order(m: usize, k: usize, seed: u64) -> Vec<usize> {
 #[cfg(test)]
 mod tests {
     use std::collections::{HashMap, HashSet};
-
-    use nalgebra::Point3;
 
     use super::*;
 

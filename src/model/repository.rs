@@ -19,7 +19,7 @@
 //! - **A removed file does not stop the version in memory**; its state says `file_present: false`.
 //! - The probe: a synthetic scan (points on the walls of a 16 × 10 × 3 m box around the sensor,
 //!   shrunk to fit `max_range`), preprocessed as the metadata says and run as a batch of two; both
-//!   answers must be valid covariances and equal.
+//!   answers must be valid covariances and agree to 1e-4 relative.
 //! - [`Repository::reload`] reloads a name now, including its serving version, skipping the
 //!   settle wait.
 
@@ -231,8 +231,10 @@ impl Repository {
         }
     }
 
-    /// Reloads `name` now: its highest version that loads, the serving one included.
+    /// Reloads `name` (empty → the default model) now: its highest version that loads, the
+    /// serving one included.
     pub fn reload(&self, name: &str) -> Result<ModelStatus, LookupError> {
+        let name = self.resolve(name);
         let _guard = self.load_lock.lock().expect("load lock");
         let found = scan(&self.config.root);
         let known = self.entries.lock().expect("entries").contains_key(name);
@@ -446,11 +448,7 @@ impl Repository {
     /// The version serving `name` (empty → the default model), held for as long as the caller
     /// keeps the `Arc` — a swap never cuts a request short.
     pub fn serving(&self, name: &str) -> Result<Arc<Served>, LookupError> {
-        let name = if name.is_empty() {
-            self.config.default_model.as_str()
-        } else {
-            name
-        };
+        let name = self.resolve(name);
         let entry = self.entries.lock().expect("entries").get(name).cloned();
         let Some(entry) = entry else {
             if name == self.config.default_model {
@@ -497,8 +495,17 @@ impl Repository {
         }
     }
 
-    /// The state of `name` for the API.
+    fn resolve<'a>(&'a self, name: &'a str) -> &'a str {
+        if name.is_empty() {
+            &self.config.default_model
+        } else {
+            name
+        }
+    }
+
+    /// The state of `name` (empty → the default model) for the API.
     pub fn status(&self, name: &str) -> Result<ModelStatus, LookupError> {
+        let name = self.resolve(name);
         let entry = self.entries.lock().expect("entries").get(name).cloned();
         let entry = match entry {
             Some(e) => e,
@@ -613,8 +620,12 @@ fn probe(session: &mut ort::session::Session, info: &ModelInfo) -> Result<(), St
     let out = onnx::infer(session, &flat, n).map_err(|e| format!("inference: {e}"))?;
     let a = onnx::covariance_from_cholesky(&out[0])?;
     let b = onnx::covariance_from_cholesky(&out[1])?;
-    if a != b {
-        return Err("two copies of the same scan in one batch gave different outputs".into());
+    // Batched kernels may round the two rows differently; more than float32 noise is a bug.
+    let diff = (a - b).abs().max();
+    if diff > 1e-4 * a.abs().max() {
+        return Err(format!(
+            "two copies of the same scan in one batch gave different outputs (by {diff:e})"
+        ));
     }
     Ok(())
 }

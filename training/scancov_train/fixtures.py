@@ -364,12 +364,13 @@ def build_pointnet(
     max_range: str = "80",
     seed: int = 0,
     scenario: str = "localization",
+    width: int = 1024,
 ) -> onnx.ModelProto:
     """PointNet-size model with seeded random He-initialised weights (never trained).
 
-    per point: 3 -> 64 -> 128 -> 1024 (MatMul + Add + Relu on [B,N,C]);
-    ReduceMax over N -> [B,1024]; 1024 -> 512 -> 256 (Relu); 256 -> 21 (weights
-    He * 0.01, no activation) -> shared head.  Biases are zero.
+    per point: 3 -> 64 -> 128 -> width (MatMul + Add + Relu on [B,N,C]; width 1024 is
+    the classic PointNet); ReduceMax over N -> [B,width]; width -> 512 -> 256 (Relu);
+    256 -> 21 (weights He * 0.01, no activation) -> shared head.  Biases are zero.
     """
     rng = np.random.default_rng(seed)
     g = GraphBuilder()
@@ -385,10 +386,10 @@ def build_pointnet(
         return y
 
     x = "points"
-    for idx, (cin, cout) in enumerate([(3, 64), (64, 128), (128, 1024)]):
+    for idx, (cin, cout) in enumerate([(3, 64), (64, 128), (128, width)]):
         x = dense(x, f"pp{idx}", cin, cout, relu=True)
     x = g.op("ReduceMax", [x], "global_feature", axes=[1], keepdims=0)
-    x = dense(x, "fc0", 1024, 512, relu=True)
+    x = dense(x, "fc0", width, 512, relu=True)
     x = dense(x, "fc1", 512, 256, relu=True)
     z = dense(x, "fc2", 256, NUM_TRIL, relu=False, scale=0.01)
     v = add_v_head(g, z)
@@ -443,6 +444,8 @@ def main(argv: list[str] | None = None) -> int:
     p_pn.add_argument("--max-range", type=_float_str, default="80")
     p_pn.add_argument("--seed", type=int, default=0)
     p_pn.add_argument("--scenario", default="localization")
+    p_pn.add_argument("--width", type=_positive_int, default=1024,
+                      help="global feature width (default: %(default)s, the classic PointNet)")
 
     args = parser.parse_args(argv)
     if args.command == "fixtures":
@@ -456,6 +459,7 @@ def main(argv: list[str] | None = None) -> int:
             max_range=args.max_range,
             seed=args.seed,
             scenario=args.scenario,
+            width=args.width,
         )
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_bytes(serialize(model))
