@@ -561,3 +561,105 @@ async fn predicts_on_a_real_riverside02_scan() {
     assert_eq!(counts.input as usize, scan.len());
     assert_eq!(p.points_used, 256);
 }
+
+fn predict_cli(args: &[&str]) -> std::process::Output {
+    std::process::Command::new(env!("CARGO_BIN_EXE_scancov"))
+        .arg("predict")
+        .args(args)
+        .output()
+        .unwrap()
+}
+
+#[test]
+fn predict_cli_prints_the_documented_json() {
+    let dir = tempfile::tempdir().unwrap();
+    let models = dir.path().join("models");
+    put_model(&models, "localization", 2, "linear.onnx");
+    let scan = box_scan(1.5, 4000);
+    let scan_file = dir.path().join("scan.pcd");
+    scancov::cloud::io::write_cloud(&scan_file, &scan).unwrap();
+    let sha = sha256_hex(&std::fs::read(fixture("linear.onnx")).unwrap());
+    let want = expected_linear(&scan);
+    let by_name = models.join("localization");
+    let by_version = by_name.join("2");
+    let by_file = by_version.join("model.onnx");
+    let fixture_file = fixture("linear.onnx");
+    for (model, name, version) in [
+        (&by_name, "localization", 2),
+        (&by_version, "localization", 2),
+        (&by_file, "localization", 2),
+        (&fixture_file, "linear", 0),
+    ] {
+        let out = predict_cli(&[
+            "--model",
+            model.to_str().unwrap(),
+            "--scan",
+            scan_file.to_str().unwrap(),
+            "--json",
+        ]);
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        let rows: Vec<f64> = v["covariance"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .flat_map(|r| r.as_array().unwrap().iter().map(|x| x.as_f64().unwrap()))
+            .collect();
+        assert_close(&matrix(&rows), &want, 1e-5);
+        assert_eq!(v["model"]["name"], name);
+        assert_eq!(v["model"]["version"], version);
+        assert_eq!(v["model"]["sha256"], sha.as_str());
+        assert_eq!(v["points_used"], 256);
+        for key in ["preprocess", "queue", "inference", "total"] {
+            assert!(v["timings_ms"][key].is_number(), "timings_ms.{key}");
+        }
+    }
+    let out = predict_cli(&["--model", "/nonexistent", "--scan", "x.pcd"]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("no such file or directory"));
+    let nan_file = dir.path().join("nan.pcd");
+    let nan = PointCloud::new(vec![nalgebra::Point3::new(f32::NAN, 0.0, 1.0); 500]);
+    scancov::cloud::io::write_cloud(&nan_file, &nan).unwrap();
+    let out = predict_cli(&[
+        "--model",
+        by_name.to_str().unwrap(),
+        "--scan",
+        nan_file.to_str().unwrap(),
+    ]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("non-finite"), "{err}");
+}
+
+#[test]
+fn server_without_onnxruntime_refuses_to_start_and_names_the_fix() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_scancov"))
+        .args([
+            "serve",
+            "--grpc-addr",
+            "127.0.0.1:0",
+            "--http-addr",
+            "127.0.0.1:0",
+        ])
+        .arg("--db")
+        .arg(dir.path().join("db"))
+        .arg("--onnxruntime")
+        .arg(dir.path().join("libonnxruntime.so.1.31.1"))
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("ONNX Runtime 1.31.1 not found") && err.contains("make onnxruntime"),
+        "{err}"
+    );
+    assert!(
+        !dir.path().join("db").exists(),
+        "fails before touching anything"
+    );
+}
