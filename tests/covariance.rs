@@ -353,6 +353,12 @@ async fn stream_answers_each_message_and_survives_bad_ones() {
     bad.request_id = "bad".into();
     bad.scan.as_mut().unwrap().data.pop();
     messages.insert(1, bad);
+    // More messages than the stream's 16 in flight: all answered, none lost.
+    for i in 0..40 {
+        let mut r = request("", &scans[1]);
+        r.request_id = format!("extra-{i}");
+        messages.push(r);
+    }
     let mut out = c
         .predict_stream(tokio_stream::iter(messages))
         .await
@@ -362,7 +368,11 @@ async fn stream_answers_each_message_and_survives_bad_ones() {
     while let Some(m) = out.message().await.unwrap() {
         got.insert(m.request_id.clone(), m.result.unwrap());
     }
-    assert_eq!(got.len(), 3, "one answer per message");
+    assert_eq!(got.len(), 43, "one answer per message");
+    assert!(
+        got.iter().all(|(id, r)| id == "bad"
+            || matches!(r, pb::predict_stream_response::Result::Prediction(_)))
+    );
     match &got["bad"] {
         pb::predict_stream_response::Result::Error(e) => {
             assert_eq!(e.code, "INVALID_ARGUMENT");

@@ -20,6 +20,11 @@ use pb::covariance_service_server::CovarianceService as Grpc;
 /// A unit quaternion may be off by this much in norm (it is normalised); more is an error.
 const QUATERNION_TOLERANCE: f64 = 1e-3;
 
+/// Requests of one `PredictStream` in flight at once; the next message is read when one
+/// finishes, so a client sending faster than the server answers is slowed by HTTP/2 flow control
+/// instead of filling the server's memory.
+const STREAM_IN_FLIGHT: usize = 16;
+
 /// The request's `grpc-timeout` (e.g. `250m`, `1S`), if any.
 fn grpc_timeout(metadata: &tonic::metadata::MetadataMap) -> Result<Option<Duration>, ApiError> {
     let Some(v) = metadata.get("grpc-timeout") else {
@@ -205,8 +210,15 @@ impl Grpc for CovarianceService {
         let mut incoming = request.into_inner();
         let (tx, rx) = tokio::sync::mpsc::channel(64);
         let service = self.clone();
+        let slots = std::sync::Arc::new(tokio::sync::Semaphore::new(STREAM_IN_FLIGHT));
         tokio::spawn(async move {
-            while let Some(message) = incoming.next().await {
+            loop {
+                let Ok(permit) = slots.clone().acquire_owned().await else {
+                    return;
+                };
+                let Some(message) = incoming.next().await else {
+                    return;
+                };
                 let r = match message {
                     Ok(r) => r,
                     Err(status) => {
@@ -219,6 +231,7 @@ impl Grpc for CovarianceService {
                 let service = service.clone();
                 let tx = tx.clone();
                 tokio::spawn(async move {
+                    let _permit = permit;
                     let id = r.request_id.clone();
                     let result = match predict_one(&service, r, None).await {
                         Ok(p) => pb::predict_stream_response::Result::Prediction(p),
