@@ -673,3 +673,52 @@ fn server_without_onnxruntime_refuses_to_start_and_names_the_fix() {
         "fails before touching anything"
     );
 }
+
+#[test]
+fn loadtest_reports_every_request_and_the_reloads() {
+    let dir = tempfile::tempdir().unwrap();
+    let models = dir.path().join("models");
+    put_model(&models, "localization", 1, "linear.onnx");
+    let server = start(dir.path(), &models, &[]);
+    let scan_file = dir.path().join("scan.pcd");
+    scancov::cloud::io::write_cloud(&scan_file, &box_scan(1.0, 3000)).unwrap();
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_scancov"))
+        .args(["loadtest", "--grpc", &server.grpc_url(), "--scan"])
+        .arg(&scan_file)
+        .args(["--concurrency", "1,4", "--requests", "40", "--reloads", "3"])
+        .args(["--warmup-seconds", "0.2", "--json", "--server-pid"])
+        .arg(server.child.id().to_string())
+        .arg("--direct")
+        .arg(fixture("linear.onnx"))
+        .args(["--direct-batch", "1,8", "--seconds", "0.3"])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let levels = v["levels"].as_array().unwrap();
+    assert_eq!(levels.len(), 2);
+    for (l, c) in levels.iter().zip([1, 4]) {
+        assert_eq!(l["concurrency"], c);
+        assert_eq!(l["ok"], 40, "{l}");
+        assert_eq!(l["errors"], serde_json::json!({}));
+        let p = &l["latency_ms"];
+        assert!(p["p50"].as_f64() <= p["p99"].as_f64() && p["p99"].as_f64() <= p["max"].as_f64());
+        assert!(l["rss_kib_after"].as_u64().unwrap() > 0);
+    }
+    assert_eq!(
+        v["reloads"],
+        serde_json::json!({"requested": 3, "failed": 0})
+    );
+    let direct = v["direct"].as_array().unwrap();
+    assert_eq!(direct.len(), 2);
+    assert!(
+        direct
+            .iter()
+            .all(|d| d["scans_per_s"].as_f64().unwrap() > 0.0)
+    );
+    assert_eq!(v["scan_points"], 3000);
+}
