@@ -11,7 +11,6 @@
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use crossbeam_channel::{Receiver, RecvTimeoutError, Sender, TryRecvError};
@@ -109,7 +108,6 @@ impl Counters {
 /// queued and exit.
 pub struct Batcher {
     tx: Option<Sender<Request>>,
-    threads: Vec<JoinHandle<()>>,
     counters: Arc<Counters>,
 }
 
@@ -123,19 +121,16 @@ impl Batcher {
     ) -> std::io::Result<Batcher> {
         let (tx, rx) = crossbeam_channel::unbounded::<Request>();
         let counters = Arc::new(Counters::default());
-        let mut threads = Vec::with_capacity(sessions.len());
         for (i, session) in sessions.into_iter().enumerate() {
             let rx = rx.clone();
             let counters = counters.clone();
-            threads.push(
-                std::thread::Builder::new()
-                    .name(format!("infer-{label}-{i}"))
-                    .spawn(move || run_thread(session, rx, num_points, config, &counters))?,
-            );
+            // Detached: it exits once the queue is closed and drained.
+            std::thread::Builder::new()
+                .name(format!("infer-{label}-{i}"))
+                .spawn(move || run_thread(session, rx, num_points, config, &counters))?;
         }
         Ok(Batcher {
             tx: Some(tx),
-            threads,
             counters,
         })
     }
@@ -159,19 +154,6 @@ impl Batcher {
 
     pub fn counters(&self) -> &Counters {
         &self.counters
-    }
-
-    /// Requests waiting in the queue.
-    pub fn queued(&self) -> usize {
-        self.tx.as_ref().map_or(0, Sender::len)
-    }
-
-    /// Closes the queue and waits for the threads to finish what was queued (blocking).
-    pub fn shutdown(mut self) {
-        self.tx = None;
-        for t in self.threads.drain(..) {
-            let _ = t.join();
-        }
     }
 }
 

@@ -213,10 +213,6 @@ impl Repository {
         }
     }
 
-    pub fn config(&self) -> &RepositoryConfig {
-        &self.config
-    }
-
     /// One pass over the repository (see the module documentation). Blocks while loading.
     pub fn poll(&self) {
         let _guard = self.load_lock.lock().expect("load lock");
