@@ -12,13 +12,14 @@ use scancov::api::grpc::pb;
 use scancov::api::grpc::pb::covariance_service_client::CovarianceServiceClient;
 use scancov::cloud::PointCloud;
 use scancov::cloud::io::read_cloud;
-use scancov::model::Preprocess;
 use scancov::model::onnx::sha256_hex;
 use tonic::Code;
 use tonic::transport::Channel;
 
 mod support;
-use support::models::{assert_close, box_scan, fixture, linear_reference, pack, put_model};
+use support::models::{
+    assert_close, box_scan, fixture, linear_preprocess, linear_reference, pack, put_model,
+};
 use support::{Server, read, wait_for};
 
 fn start(dir: &Path, models: &Path, extra: &[&str]) -> Server {
@@ -59,14 +60,7 @@ fn matrix(values: &[f64]) -> Matrix6<f64> {
 
 /// The linear fixture's answer for `cloud`, computed here from the fixture's formula.
 fn expected_linear(cloud: &PointCloud) -> Matrix6<f64> {
-    let pre = Preprocess {
-        num_points: 256,
-        voxel_size: 0.5,
-        max_range: 80.0,
-        sampling: scancov::model::Sampling::Fps,
-        seed: 0,
-    };
-    linear_reference(&pre.apply(cloud).unwrap())
+    linear_reference(&linear_preprocess().apply(cloud).unwrap())
 }
 
 async fn expect_status(
@@ -152,82 +146,49 @@ async fn predictions_and_every_bad_input() {
         r.covariance
     );
 
-    // Bad inputs.
+    // Bad inputs: each gets its own code and a message that says what is wrong.
     let mut odd = request("slam", &scan);
     odd.scan.as_mut().unwrap().data.truncate(4000 * 12 - 2);
-    expect_status(
-        &mut c,
-        tonic::Request::new(odd),
-        Code::InvalidArgument,
-        "not a multiple",
-    )
-    .await;
     let nan = PointCloud::new(vec![nalgebra::Point3::new(f32::NAN, 0.0, 1.0); 500]);
-    expect_status(
-        &mut c,
-        tonic::Request::new(request("slam", &nan)),
-        Code::InvalidArgument,
-        "non-finite",
-    )
-    .await;
-    expect_status(
-        &mut c,
-        tonic::Request::new(request("slam", &PointCloud::new(vec![]))),
-        Code::InvalidArgument,
-        "empty",
-    )
-    .await;
-    expect_status(
-        &mut c,
-        tonic::Request::new(request("slam", &box_scan(1.0, 50))),
-        Code::InvalidArgument,
-        "at least 100",
-    )
-    .await;
     let mut unset = request("slam", &scan);
     unset.scan.as_mut().unwrap().layout = 0;
-    expect_status(
-        &mut c,
-        tonic::Request::new(unset),
-        Code::InvalidArgument,
-        "layout is unset",
-    )
-    .await;
     let mut bad_pose = request("slam", &scan);
     bad_pose.pose = Some(pb::Pose {
         qw: 3.0,
         ..Default::default()
     });
-    expect_status(
-        &mut c,
-        tonic::Request::new(bad_pose),
-        Code::InvalidArgument,
-        "unit quaternion",
-    )
-    .await;
-    // Over --max-message-bytes (1 MB): 100k points × 12 bytes.
-    expect_status(
-        &mut c,
-        tonic::Request::new(request("slam", &box_scan(1.0, 100_000))),
-        Code::OutOfRange,
-        "too large",
-    )
-    .await;
-    expect_status(
-        &mut c,
-        tonic::Request::new(request("nope", &scan)),
-        Code::NotFound,
-        "unknown model `nope`",
-    )
-    .await;
-    // The default name (localization) has no file: UNAVAILABLE, saying so.
-    expect_status(
-        &mut c,
-        tonic::Request::new(request("", &scan)),
-        Code::Unavailable,
-        "no trained model",
-    )
-    .await;
+    let cases = [
+        (odd, Code::InvalidArgument, "not a multiple"),
+        (request("slam", &nan), Code::InvalidArgument, "non-finite"),
+        (
+            request("slam", &PointCloud::new(vec![])),
+            Code::InvalidArgument,
+            "empty",
+        ),
+        (
+            request("slam", &box_scan(1.0, 50)),
+            Code::InvalidArgument,
+            "at least 100",
+        ),
+        (unset, Code::InvalidArgument, "layout is unset"),
+        (bad_pose, Code::InvalidArgument, "unit quaternion"),
+        // Over --max-message-bytes (1 MB): 100k points × 12 bytes.
+        (
+            request("slam", &box_scan(1.0, 100_000)),
+            Code::OutOfRange,
+            "too large",
+        ),
+        (
+            request("nope", &scan),
+            Code::NotFound,
+            "unknown model `nope`",
+        ),
+        // The default name (localization) has no file: UNAVAILABLE, saying so.
+        (request("", &scan), Code::Unavailable, "no trained model"),
+    ];
+    for (r, code, text) in cases {
+        expect_status(&mut c, tonic::Request::new(r), code, text).await;
+    }
 
     // A model whose factor is invalid for this scan: INTERNAL for it alone, counted.
     let far = box_scan(8.0, 4000);

@@ -6,6 +6,7 @@ use std::path::{Path, PathBuf};
 use nalgebra::Matrix6;
 
 use scancov::cloud::PointCloud;
+use scancov::model::Preprocess;
 use scancov::model::repository::probe_scan;
 
 pub fn fixture(name: &str) -> PathBuf {
@@ -22,6 +23,15 @@ pub fn put_model(root: &Path, name: &str, version: u64, fixture_name: &str) {
     let tmp = dir.join("model.onnx.tmp");
     std::fs::copy(fixture(fixture_name), &tmp).unwrap();
     std::fs::rename(&tmp, dir.join("model.onnx")).unwrap();
+}
+
+/// The preprocessing `linear.onnx` declares in its metadata (read back through ONNX Runtime).
+pub fn linear_preprocess() -> Preprocess {
+    let env = scancov::model::runtime::environment(None).expect("run `make onnxruntime`");
+    let path = fixture("linear.onnx");
+    let bytes = std::fs::read(&path).unwrap();
+    let model = scancov::model::onnx::load(env, "linear", 1, &path, &bytes, Default::default());
+    model.unwrap().info.preprocess
 }
 
 /// `linear.onnx` recomputed in f64 from linear.json, on the model's input points: h = mean(p²)
