@@ -13,7 +13,7 @@ use scancov::cloud::synthetic::{room, sample};
 use scancov::dataset::export::IndexEntry;
 use scancov::dataset::npy::{read_f32, read_f64, read_npy};
 use scancov::dataset::{ExportError, ExportRow, Manifest, Split, export};
-use scancov::geometry::{Cov6, Se3};
+use scancov::geometry::{Cov6, Se3, Tangent};
 use scancov::labelling::{LabelSpec, Scenario};
 use scancov::model::{Preprocess, Sampling};
 
@@ -42,6 +42,17 @@ fn cov(job: i64, frame: usize, kind: usize) -> Cov6 {
     })
 }
 
+/// 2 + frame % 3 distinct samples (so rows differ in count and the NaN padding shows).
+fn samples(job: i64, frame: usize) -> Vec<Tangent> {
+    (0..2 + frame % 3)
+        .map(|i| {
+            Tangent::from_fn(|k, _| {
+                (job * 1000 + frame as i64 * 10 + i as i64) as f64 + k as f64 / 7.0
+            })
+        })
+        .collect()
+}
+
 fn row(job: i64, seq: &str, dir: &Path, spec: &LabelSpec, frame: usize) -> ExportRow {
     ExportRow {
         job_id: job,
@@ -51,6 +62,7 @@ fn row(job: i64, seq: &str, dir: &Path, spec: &LabelSpec, frame: usize) -> Expor
         frame,
         covariance: cov(job, frame, 0),
         hessian_covariance: cov(job, frame, 1),
+        samples: samples(job, frame),
         label_spec: spec.clone(),
     }
 }
@@ -141,7 +153,8 @@ fn export_writes_arrays_index_and_manifest_in_the_documented_order() {
             "hessian_covariance.npy",
             "index.json",
             "manifest.json",
-            "points.npy"
+            "points.npy",
+            "samples.npy"
         ]
     );
 
@@ -180,7 +193,7 @@ fn export_writes_arrays_index_and_manifest_in_the_documented_order() {
     assert_eq!(
         raw[0],
         serde_json::json!({"job_id": 1, "sequence": "seq-a", "frame": 0, "split": "train",
-                           "scenario": "localization"})
+                           "scenario": "localization", "sample_count": 2})
     );
 
     // Covariances: bit for bit, row-major, in that order.
@@ -193,6 +206,23 @@ fn export_writes_arrays_index_and_manifest_in_the_documented_order() {
                 for j in 0..6 {
                     let v = values[m * 36 + i * 6 + j];
                     assert_eq!(v.to_bits(), c[(i, j)].to_bits(), "{file} row {m} ({i},{j})");
+                }
+            }
+        }
+    }
+
+    // Samples: bit for bit in sample order, NaN after each row's count (S = 4, the largest).
+    let (shape, values) = read_f64(&out.join("samples.npy")).unwrap();
+    assert_eq!(shape, vec![18, 4, 6]);
+    for (m, &(job, _, _, frame, _)) in want.iter().enumerate() {
+        let expect = samples(job, frame);
+        assert_eq!(index[m].sample_count, expect.len(), "row {m}");
+        for i in 0..4 {
+            for k in 0..6 {
+                let v = values[(m * 4 + i) * 6 + k];
+                match expect.get(i) {
+                    Some(xi) => assert_eq!(v.to_bits(), xi[k].to_bits(), "row {m} sample {i}"),
+                    None => assert!(v.is_nan(), "row {m} padding {i}"),
                 }
             }
         }
@@ -400,6 +430,19 @@ fn bad_inputs_are_clear_errors() {
     let msg = fail(&nan, &pre);
     assert!(
         msg.contains("hessian_covariance has a non-finite entry"),
+        "{msg}"
+    );
+
+    let mut no_samples = rows(&f);
+    no_samples[1].samples.clear();
+    let msg = fail(&no_samples, &pre);
+    assert!(msg.contains("has no Monte Carlo samples"), "{msg}");
+
+    let mut nan_sample = rows(&f);
+    nan_sample[1].samples[1][4] = f64::INFINITY;
+    let msg = fail(&nan_sample, &pre);
+    assert!(
+        msg.contains("a Monte Carlo sample has a non-finite entry"),
         "{msg}"
     );
 

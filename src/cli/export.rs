@@ -81,6 +81,7 @@ pub fn run(args: ExportArgs) -> anyhow::Result<()> {
                     frame: label.frame as usize,
                     covariance: label.covariance,
                     hessian_covariance: label.hessian_covariance,
+                    samples: label.samples,
                     label_spec,
                 });
             }

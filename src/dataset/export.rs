@@ -5,7 +5,8 @@
 //! | `points.npy` | `<f4` [M, N, 3]: each row's scan through [`Preprocess::apply`] (sensor frame, m) |
 //! | `covariance.npy` | `<f8` [M, 6, 6]: the Monte Carlo label Y_k (m², m·rad, rad²; ξ = [ρ; φ]) |
 //! | `hessian_covariance.npy` | `<f8` [M, 6, 6]: the Censi σ̂²H⁻¹ baseline at the reference pose |
-//! | `index.json` | array, row m: `{job_id, sequence, frame, split, scenario}` |
+//! | `samples.npy` | `<f8` [M, S, 6]: the Monte Carlo samples ξ_i of each label in sample order; S is the largest sample count, a row with fewer has NaN after its `sample_count` samples |
+//! | `index.json` | array, row m: `{job_id, sequence, frame, split, scenario, sample_count}` |
 //! | `manifest.json` | [`Manifest`]: preprocessing, label specs with their jobs, counts, conventions |
 //!
 //! **Row order.** Rows are sorted by (job id, sequence name, scenario name, frame); row m of every
@@ -33,12 +34,12 @@ use serde::{Deserialize, Serialize};
 use super::npy::{Dtype, NpyError, NpyWriter, write_f64};
 use crate::cloud::io::FormatError;
 use crate::cloud::io::sequence::Sequence;
-use crate::geometry::Cov6;
+use crate::geometry::{Cov6, Tangent};
 use crate::labelling::{LabelSpec, Scenario};
 use crate::model::{Preprocess, PreprocessError};
 
 /// Version of the directory layout and manifest, bumped on any incompatible change.
-pub const FORMAT_VERSION: u32 = 1;
+pub const FORMAT_VERSION: u32 = 2;
 
 /// One labelled frame to export.
 #[derive(Debug, Clone)]
@@ -54,6 +55,8 @@ pub struct ExportRow {
     pub covariance: Cov6,
     /// Censi-style σ̂²H⁻¹ at the reference pose.
     pub hessian_covariance: Cov6,
+    /// The Monte Carlo samples ξ_i behind `covariance`, in sample order (at least one).
+    pub samples: Vec<Tangent>,
     /// The spec the label was made with (its scenario must be `scenario`).
     pub label_spec: LabelSpec,
 }
@@ -151,6 +154,7 @@ pub struct Files {
     pub points: ArrayFile,
     pub covariance: ArrayFile,
     pub hessian_covariance: ArrayFile,
+    pub samples: ArrayFile,
     pub index: String,
 }
 
@@ -164,6 +168,7 @@ pub struct Conventions {
     pub layout: String,
     pub covariance: String,
     pub hessian_covariance: String,
+    pub samples: String,
 }
 
 impl Conventions {
@@ -186,6 +191,10 @@ impl Conventions {
             hessian_covariance: "Censi-style sigma^2 H^-1 of point-to-plane ICP at the reference \
                                  pose (baseline)"
                 .into(),
+            samples:
+                "the Monte Carlo samples xi_i of each label, in sample order; rows with fewer \
+                      than S samples are padded with NaN after index.json's sample_count"
+                    .into(),
         }
     }
 }
@@ -262,6 +271,8 @@ pub struct IndexEntry {
     pub frame: usize,
     pub split: Split,
     pub scenario: Scenario,
+    /// How many of the row's `samples.npy` entries are samples (the rest are NaN).
+    pub sample_count: usize,
 }
 
 /// Removes the partial directory unless the export reached its rename.
@@ -347,6 +358,14 @@ pub fn export(
         &[m, 6, 6],
         &covs(|r| &r.hessian_covariance),
     )?;
+    let s = max_samples(rows);
+    let mut samples = vec![f64::NAN; m * s * 6];
+    for (slot, &i) in samples.chunks_exact_mut(s * 6).zip(&order) {
+        for (dst, xi) in slot.chunks_exact_mut(6).zip(&rows[i].samples) {
+            dst.copy_from_slice(xi.as_slice());
+        }
+    }
+    write_f64(&partial.join("samples.npy"), &[m, s, 6], &samples)?;
 
     let index: Vec<IndexEntry> = order
         .iter()
@@ -356,6 +375,7 @@ pub fn export(
             frame: rows[i].frame,
             split: splits[i],
             scenario: rows[i].scenario,
+            sample_count: rows[i].samples.len(),
         })
         .collect();
     write_json(&partial.join("index.json"), &index)?;
@@ -417,6 +437,11 @@ fn bad_row(r: &ExportRow, reason: impl Into<String>) -> ExportError {
     }
 }
 
+/// S of `samples.npy`: the largest sample count of any row.
+fn max_samples(rows: &[ExportRow]) -> usize {
+    rows.iter().map(|r| r.samples.len()).max().unwrap_or(0)
+}
+
 /// Row indices in output order, after checking each row and rejecting duplicates.
 fn row_order(rows: &[ExportRow]) -> Result<Vec<usize>, ExportError> {
     for r in rows {
@@ -431,6 +456,12 @@ fn row_order(rows: &[ExportRow]) -> Result<Vec<usize>, ExportError> {
             if c.iter().any(|v| !v.is_finite()) {
                 return Err(bad_row(r, format!("{name} has a non-finite entry")));
             }
+        }
+        if r.samples.is_empty() {
+            return Err(bad_row(r, "has no Monte Carlo samples"));
+        }
+        if r.samples.iter().any(|xi| xi.iter().any(|v| !v.is_finite())) {
+            return Err(bad_row(r, "a Monte Carlo sample has a non-finite entry"));
         }
     }
     let key = |r: &ExportRow| (r.job_id, r.sequence.clone(), r.scenario.as_str(), r.frame);
@@ -605,6 +636,7 @@ fn manifest(
             points: array("points.npy", Dtype::F32, vec![m, preprocess.num_points, 3]),
             covariance: array("covariance.npy", Dtype::F64, vec![m, 6, 6]),
             hessian_covariance: array("hessian_covariance.npy", Dtype::F64, vec![m, 6, 6]),
+            samples: array("samples.npy", Dtype::F64, vec![m, max_samples(rows), 6]),
             index: "index.json".into(),
         },
         conventions: Conventions::current(),
