@@ -1,0 +1,93 @@
+"""`python -m scancov_train <command>`: train | evaluate | card (see --help of each)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from .models import ARCHS
+
+
+def _train(args):
+    from .train import TrainConfig, train
+
+    cfg = TrainConfig(
+        data=str(args.data), arch=args.arch, out=str(args.out), epochs=args.epochs,
+        batch_size=args.batch_size, lr=args.lr, seed=args.seed, device=args.device,
+        max_steps=args.max_steps, augment=not args.no_augment, weighted=not args.no_weighting,
+        sensor=args.sensor, trained_on=args.trained_on, threads=args.threads,
+    )
+    train(cfg, resume=args.resume)
+
+
+def _evaluate(args):
+    from .card import markdown_table, scenario_table
+
+    runs = {}
+    for spec in args.model:
+        name, _, path = spec.partition("=")
+        runs[name] = Path(path).parent if path.endswith(".onnx") else Path(path)
+    table = scenario_table(args.data, runs)
+    print(json.dumps(table, indent=2) if args.json else markdown_table(table))
+
+
+def _card(args):
+    from .card import card
+
+    scenarios = {}
+    for spec in args.scenario:
+        name, _, path = spec.partition("=")
+        scenarios[name] = Path(path)
+    card(Path(args.runs), scenarios, args.ship, Path(args.models), Path(args.times),
+         json.loads(args.recipe))
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(prog="python -m scancov_train",
+                                description="Train, evaluate and ship scancov covariance models.")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    t = sub.add_parser("train", help="train a model on a `scancov export` dataset and export ONNX",
+                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    t.add_argument("--data", required=True, type=Path, help="dataset directory (scancov export)")
+    t.add_argument("--arch", required=True, choices=ARCHS)
+    t.add_argument("--out", required=True, type=Path,
+                   help="run directory: checkpoints, training.json, model.onnx (e.g. "
+                        "models/<name>/<version>/ to serve it directly)")
+    t.add_argument("--epochs", type=int, default=100)
+    t.add_argument("--batch-size", type=int, default=32)
+    t.add_argument("--lr", type=float, default=1e-3)
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--device", choices=["cpu", "cuda"], default="cpu")
+    t.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.pt")
+    t.add_argument("--max-steps", type=int, default=None, help="stop after this many steps")
+    t.add_argument("--no-augment", action="store_true", help="no random yaw augmentation")
+    t.add_argument("--no-weighting", action="store_true", help="uniform instead of weighted sampling")
+    t.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: torch's default)")
+    t.add_argument("--sensor", default="unknown", help="scancov.sensor metadata")
+    t.add_argument("--trained-on", default="", help="scancov.trained_on metadata (default: DATA)")
+    t.set_defaults(func=_train)
+
+    e = sub.add_parser("evaluate", help="Table II of exported models on a dataset's test split")
+    e.add_argument("--data", required=True, type=Path)
+    e.add_argument("--model", action="append", required=True, metavar="ARCH=RUN_DIR|MODEL.onnx")
+    e.add_argument("--json", action="store_true")
+    e.set_defaults(func=_evaluate)
+
+    c = sub.add_parser("card", help="evaluate runs, ship one per scenario, write models/README.md")
+    c.add_argument("--runs", required=True, help="directory of <scenario>-<arch>/ run dirs")
+    c.add_argument("--scenario", action="append", required=True, metavar="NAME=DATASET_DIR")
+    c.add_argument("--ship", default="best", help="best (lowest val KL) or an arch")
+    c.add_argument("--models", default="models")
+    c.add_argument("--times", required=True, help="directory of per-stage seconds files")
+    c.add_argument("--recipe", required=True, help="JSON object describing the recipe")
+    c.set_defaults(func=_card)
+
+    args = p.parse_args(argv)
+    args.func(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

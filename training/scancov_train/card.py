@@ -1,0 +1,222 @@
+"""Evaluation of exported models on a dataset's test split (Table II), shipping the chosen model
+into the repository layout, and the model card `models/README.md`.
+
+The learned rows are computed from the exported `model.onnx` run in onnxruntime — the artefact the
+server serves — with Σ = L Lᵀ + 1e-12·I in float64, as the server forms it.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import onnxruntime as ort
+
+from . import dataset as ds
+from . import metrics
+
+SERVER_EPSILON = 1e-12
+ARCH_LABEL = {"pointnet2": "PointNet++", "pointnet": "PointNet"}
+COLUMNS = [
+    ("kl", "KL", "{:.3g}"),
+    ("kl_t", "KL trans", "{:.3g}"),
+    ("kl_r", "KL rot", "{:.3g}"),
+    ("mae_xx", "MAE σ²x (m²)", "{:.3g}"),
+    ("mae_yy", "MAE σ²y (m²)", "{:.3g}"),
+    ("mae_yawyaw", "MAE σ²yaw (rad²)", "{:.3g}"),
+    ("nll", "NLL", "{:.2f}"),
+    ("coverage95", "in 95% ellipsoid", "{:.2f}"),
+]
+
+
+def onnx_covariances(model_path, points: np.ndarray, batch_size=64) -> np.ndarray:
+    """Σ (SI, float64 [M, 6, 6]) of an exported model on preprocessed points, as the server."""
+    session = ort.InferenceSession(str(model_path), providers=["CPUExecutionProvider"])
+    out = []
+    for start in range(0, len(points), batch_size):
+        l = session.run(["cholesky"], {"points": points[start : start + batch_size]})[0]
+        l = l.astype(np.float64)
+        out.append(l @ np.swapaxes(l, -1, -2) + SERVER_EPSILON * np.eye(6))
+    return np.concatenate(out) if out else np.zeros((0, 6, 6))
+
+
+def scenario_table(data_dir, runs: dict[str, Path]) -> dict:
+    """Table II on the test split of one dataset: each run's exported model and the baselines."""
+    data = ds.load(data_dir)
+    train, test = data.subset("train"), data.subset("test")
+    rows = {}
+    for arch, run in runs.items():
+        pred = onnx_covariances(Path(run) / "model.onnx", test.points)
+        rows[ARCH_LABEL.get(arch, arch)] = metrics.covariance_metrics(pred, test)
+    for name, pred in metrics.baselines(train, test).items():
+        rows[name] = metrics.covariance_metrics(pred, test)
+    return {"test_rows": len(test), "train_rows": len(train), "rows": rows}
+
+
+def markdown_table(table: dict) -> str:
+    head = "| method | " + " | ".join(c[1] for c in COLUMNS) + " |"
+    rule = "|---|" + "---|" * len(COLUMNS)
+    lines = [head, rule]
+    for name, row in table["rows"].items():
+        cells = [fmt.format(row[key]) for key, _, fmt in COLUMNS]
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def _best_val_kl(run: Path) -> float:
+    record = json.loads((run / "training.json").read_text())
+    return min(h["val_kl"] for h in record["history"])
+
+
+def ship(run: Path, models: Path, scenario: str) -> Path:
+    """Copies run/model.onnx (and its training.json) to models/<scenario>/1/, atomically."""
+    dest = models / scenario / "1"
+    dest.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(run / "training.json", dest / "training.json")
+    tmp = dest / ".model.onnx.partial"
+    shutil.copyfile(run / "model.onnx", tmp)
+    tmp.replace(dest / "model.onnx")
+    return dest / "model.onnx"
+
+
+def card(runs_root: Path, scenarios: dict[str, Path], ship_arch: str, models: Path,
+         times: Path, recipe: dict) -> dict:
+    """Evaluates every run under runs_root/<scenario>-<arch>/, ships one per scenario (`best`:
+    the lower best validation KL — chosen on val, never on test), writes models/README.md and
+    models/metrics.json, and returns the summary."""
+    summary = {"recipe": recipe, "scenarios": {}, "times_s": {}}
+    for f in sorted(Path(times).glob("*")):
+        summary["times_s"][f.name] = int(f.read_text().strip() or 0)
+    for scenario, data_dir in scenarios.items():
+        runs = {p.name.split("-", 1)[1]: p for p in sorted(runs_root.glob(f"{scenario}-*"))
+                if (p / "model.onnx").exists()}
+        if not runs:
+            raise SystemExit(f"no trained runs for {scenario} under {runs_root}")
+        table = scenario_table(data_dir, runs)
+        if ship_arch == "best":
+            chosen = min(runs, key=lambda a: _best_val_kl(runs[a]))
+        elif ship_arch in runs:
+            chosen = ship_arch
+        else:
+            raise SystemExit(f"--ship {ship_arch}: no such run for {scenario} ({', '.join(runs)})")
+        path = ship(runs[chosen], models, scenario)
+        records = {a: json.loads((r / "training.json").read_text()) for a, r in runs.items()}
+        manifest = json.loads((Path(data_dir) / "manifest.json").read_text())
+        summary["scenarios"][scenario] = {
+            "shipped": chosen,
+            "model": str(path),
+            "sha256": records[chosen]["export"]["sha256"],
+            "size_bytes": records[chosen]["export"]["size_bytes"],
+            "table": table,
+            "training": {
+                a: {
+                    "epochs": len(r["history"]),
+                    "best_epoch": r["best_epoch"],
+                    "best_val_kl": min(h["val_kl"] for h in r["history"]),
+                    "train_seconds": r["train_seconds"],
+                    "parameters": r.get("parameters"),
+                    "config": r["config"],
+                }
+                for a, r in records.items()
+            },
+            "dataset": {
+                "rows": manifest["rows"],
+                "splits": manifest["splits"],
+                "preprocess": manifest["preprocess"],
+                "label_spec": manifest["label_specs"][0]["spec"],
+                "sequences": [s["name"] for s in manifest["sequences"]],
+            },
+        }
+    (models / "metrics.json").write_text(json.dumps(summary, indent=2) + "\n")
+    (models / "README.md").write_text(render(summary))
+    return summary
+
+
+def render(summary: dict) -> str:
+    r = summary["recipe"]
+    t = summary["times_s"]
+    lines = [
+        "# scancov default models",
+        "",
+        "Written by `make default-models` (`training/default_models.sh`); do not edit by hand —",
+        "rerun it. Machine-readable: `models/metrics.json`; per model: `<scenario>/1/training.json`.",
+        "",
+        "| model | arch | file | size | sha256 |",
+        "|---|---|---|---|---|",
+    ]
+    for scenario, s in summary["scenarios"].items():
+        lines.append(f"| `{scenario}` version 1 | {ARCH_LABEL.get(s['shipped'], s['shipped'])} | "
+                     f"`models/{scenario}/1/model.onnx` | {s['size_bytes'] / 1e6:.2f} MB | "
+                     f"`{s['sha256'][:16]}…` |")
+    lines += [
+        "",
+        "**These are small models trained on simulated data only**, with a recipe much cheaper",
+        "than the paper's so that it runs in under 2 hours on 2 CPU cores. Treat their covariances",
+        "as a starting point for your own sensor: label your sequences (`scancov label`), export",
+        "(`scancov export`) and train (`python -m scancov_train train`) with the full defaults.",
+        "",
+        "## Data",
+        "",
+        f"- Sequences: `scancov simulate` worlds {r['worlds']} × seeds {r['seeds']}, "
+        f"{r['frames']} frames each (10 Hz, the default 64-beam sensor).",
+        f"- Labels: every {r['stride']}th frame, **n = {r['samples']}** Monte Carlo ICP runs per frame "
+        "(paper and `scancov label` default: 100), the LabelSpec defaults otherwise (DESIGN §4).",
+        f"- Preprocessing: range ≤ {r['max_range']} m, {r['voxel']} m voxel, "
+        f"**N = {r['num_points']}** points by {r['sampling']} sampling.",
+        "- Split: each sequence 70/20/10 into consecutive train/test/val (`scancov export`). The",
+        "  tables below are on the **test** split; the shipped arch is chosen on **val**.",
+        "",
+        "## Training",
+        "",
+        f"- Loss: 0.01·KL(N(0,Ŷ) ‖ N(0,Ȳ_reg)) + 1.0·Σ Huber(upper triangle of Ŷ − Ȳ), scaled units",
+        "  (m, deg), Huber δ = 1.0; weighted sampling ∝ max |Ȳ_ij|; random yaw augmentation; Adam,",
+        f"  cosine schedule, **{r['epochs']} epochs** (the trainer's default: 100), device {r['device']}.",
+        "",
+        "| scenario | arch | rows train/test/val | epochs (best) | best val KL | train time |",
+        "|---|---|---|---|---|---|",
+    ]
+    for scenario, s in summary["scenarios"].items():
+        sp = s["dataset"]["splits"]
+        for arch, tr in s["training"].items():
+            lines.append(f"| {scenario} | {ARCH_LABEL.get(arch, arch)} | {sp['train']}/{sp['test']}/"
+                         f"{sp['val']} | {tr['epochs']} ({tr['best_epoch']}) | "
+                         f"{tr['best_val_kl']:.3g} | {tr['train_seconds'] / 60:.1f} min |")
+    lines += ["", "Wall-clock time of each stage of the last run (seconds, summed over resumed runs):", ""]
+    lines += [f"- {k}: {v} s" for k, v in t.items()]
+    lines += [
+        "",
+        "## Test-split metrics (paper Table II)",
+        "",
+        "KL = KL(N(0,Ŷ_reg) ‖ N(0,Ȳ_reg)), both regularised with diag(1e-6 m² ×3, 1e-8 rad² ×3);",
+        "NLL: mean −ln N(ξ_i; 0, Ŷ_reg) of the stored Monte Carlo samples (SI units); the last",
+        "column is the fraction of those samples inside Ŷ's 95% ellipsoid (0.95 when calibrated).",
+        "Learned rows are the exported ONNX files run in onnxruntime. Baselines: the train split's",
+        "mean label for every scan; the raw Censi σ̂²H⁻¹; the same times one factor s fitted on the",
+        "train split (definitions in `training/scancov_train/metrics.py`).",
+        "",
+    ]
+    for scenario, s in summary["scenarios"].items():
+        tab = s["table"]
+        lines += [f"### {scenario} ({tab['test_rows']} test scans)", "", markdown_table(tab), ""]
+        lines += [verdict(tab), ""]
+    return "\n".join(lines) + "\n"
+
+
+def verdict(table: dict) -> str:
+    """One sentence per learned row: does it beat the constant mean and the scaled Hessian on KL."""
+    rows = table["rows"]
+    mean = rows["constant mean"]["kl"]
+    scaled = next(v["kl"] for k, v in rows.items() if k.startswith("scaled hessian"))
+    out = []
+    for name in ARCH_LABEL.values():
+        if name not in rows:
+            continue
+        kl = rows[name]["kl"]
+        out.append(
+            f"{name}: KL {kl:.3g} — {'beats' if kl < mean else 'does NOT beat'} the constant mean "
+            f"({mean:.3g}) and {'beats' if kl < scaled else 'does NOT beat'} the scaled Hessian "
+            f"({scaled:.3g})."
+        )
+    return " ".join(out)

@@ -1,0 +1,122 @@
+"""Covariance arithmetic of the training recipe (DESIGN §3–§4), in one place.
+
+Conventions: ξ = [ρ; φ] (translation first), right (body-frame) perturbations, sensor frame.
+Arrays are SI (m², m·rad, rad²) everywhere outside the loss. The loss works in **scaled units**:
+translation in metres, rotation in degrees, so that σ²_x ≈ 0.06 m² and σ²_yaw ≈ 0.1 deg² weigh
+alike (in SI, Huber would ignore rotation). Y_scaled = S Y_SI S with S = diag(1, 1, 1, d, d, d),
+d = 180/π; the lower Cholesky factor scales the same way, L_SI = S⁻¹ L_scaled.
+
+The KL needs Ȳ⁻¹, so labels are regularised: Ȳ_reg = Ȳ + diag(λ_t I₃, λ_r I₃) with
+λ_t = 1e-6 m² and λ_r = 1e-8 rad² (≈ 3.3e-5 deg²), in SI; the same definition as the Rust metrics.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+
+DEG_PER_RAD = 180.0 / math.pi
+#: Per-axis factors from SI to scaled units (translation m, rotation deg).
+SCALE = np.array([1.0, 1.0, 1.0, DEG_PER_RAD, DEG_PER_RAD, DEG_PER_RAD])
+LAMBDA_T = 1e-6  # m²
+LAMBDA_R = 1e-8  # rad²
+#: Loss weights of the paper (§III-C).
+ALPHA = 0.01
+BETA = 1.0
+#: Huber threshold on an entry of Ŷ − Ȳ in scaled units (m², m·deg, deg²). 1.0 keeps the loss
+#: quadratic for nearly every label (σ² ≲ 1) and linear for the few degenerate ones (tunnels),
+#: whose entries reach 10–100 and would otherwise dominate every batch.
+HUBER_DELTA = 1.0
+#: Added to L Lᵀ in training (scaled units) so Ŷ stays invertible in float32.
+TRAIN_EPSILON = 1e-9
+#: Index pairs (i, j) with i ≤ j: the 21 entries of the upper triangle, diagonal included.
+UPPER = np.triu_indices(6)
+LOWER = np.tril_indices(6)
+
+
+def _scale(like):
+    if torch.is_tensor(like):
+        return torch.as_tensor(SCALE, dtype=like.dtype, device=like.device)
+    return SCALE
+
+
+def to_scaled(cov_si):
+    """SI → scaled units: Y_ij · s_i s_j (numpy or torch, any leading batch shape)."""
+    s = _scale(like=cov_si)
+    return cov_si * s[:, None] * s[None, :]
+
+
+def to_si(cov_scaled):
+    """Scaled units → SI."""
+    s = _scale(like=cov_scaled)
+    return cov_scaled / (s[:, None] * s[None, :])
+
+
+def regularize(cov_si):
+    """Ȳ_reg = Ȳ + diag(λ_t I₃, λ_r I₃), SI in and out."""
+    lam = np.array([LAMBDA_T] * 3 + [LAMBDA_R] * 3)
+    if torch.is_tensor(cov_si):
+        lam = torch.as_tensor(lam, dtype=cov_si.dtype, device=cov_si.device)
+        return cov_si + torch.diag_embed(lam.expand(cov_si.shape[:-1]))
+    return cov_si + np.diag(lam)
+
+
+def kl_gaussian(p, q):
+    """KL(N(0, P) ‖ N(0, Q)) = ½ [tr(Q⁻¹P) − d + ln det Q − ln det P], batched over the leading
+    dimensions (torch). P and Q must be SPD; uses Cholesky factors for the solve and the logdets."""
+    d = p.shape[-1]
+    lq = torch.linalg.cholesky(q)
+    lp = torch.linalg.cholesky(p)
+    # tr(Q⁻¹P) = ‖Lq⁻¹ Lp‖²_F
+    m = torch.linalg.solve_triangular(lq, lp, upper=False)
+    trace = (m * m).sum(dim=(-2, -1))
+    logdet_q = 2.0 * torch.log(torch.diagonal(lq, dim1=-2, dim2=-1)).sum(-1)
+    logdet_p = 2.0 * torch.log(torch.diagonal(lp, dim1=-2, dim2=-1)).sum(-1)
+    return 0.5 * (trace - d + logdet_q - logdet_p)
+
+
+def huber_upper(pred, target, delta=HUBER_DELTA):
+    """Σ over the 21 upper-triangle entries (i ≤ j) of Huber_δ(Ŷ − Ȳ), per batch row."""
+    i, j = UPPER
+    r = (pred - target)[..., i, j]
+    a = r.abs()
+    h = torch.where(a <= delta, 0.5 * r * r, delta * (a - 0.5 * delta))
+    return h.sum(-1)
+
+
+def covariance_from_cholesky(chol, epsilon=TRAIN_EPSILON):
+    """Ŷ = L Lᵀ + εI (torch, batched)."""
+    eye = torch.eye(chol.shape[-1], dtype=chol.dtype, device=chol.device)
+    return chol @ chol.transpose(-1, -2) + epsilon * eye
+
+
+def loss_terms(chol_scaled, label_scaled, label_reg_scaled, alpha=ALPHA, beta=BETA):
+    """(loss, kl, huber) per batch row, all in scaled units: α·KL(N(0,Ŷ) ‖ N(0,Ȳ_reg)) +
+    β·Σ Huber(upper triangle of Ŷ − Ȳ). KL is evaluated in float64 (the labels span 10 orders of
+    magnitude; float32 Cholesky of Ȳ_reg loses its smallest directions)."""
+    pred = covariance_from_cholesky(chol_scaled)
+    kl = kl_gaussian(pred.double(), label_reg_scaled.double()).to(pred.dtype)
+    hub = huber_upper(pred, label_scaled)
+    return alpha * kl + beta * hub, kl, hub
+
+
+def yaw_adjoint(yaw):
+    """Ad = blockdiag(R_z, R_z) for rotations about the sensor's z axis by `yaw` (rad), numpy
+    [..., 6, 6]: rotating a scan's points by R_z maps its registration error ξ to Ad ξ."""
+    yaw = np.asarray(yaw, dtype=np.float64)
+    c, s = np.cos(yaw), np.sin(yaw)
+    ad = np.zeros(yaw.shape + (6, 6))
+    for o in (0, 3):
+        ad[..., o, o] = c
+        ad[..., o, o + 1] = -s
+        ad[..., o + 1, o] = s
+        ad[..., o + 1, o + 1] = c
+        ad[..., o + 2, o + 2] = 1.0
+    return ad
+
+
+def rotate_covariance(cov, ad):
+    """Ad Y Adᵀ (numpy, batched)."""
+    return ad @ cov @ np.swapaxes(ad, -1, -2)
