@@ -8,6 +8,8 @@
 #   make simulate  a 100-frame mixed-world sequence in out/sim-mixed, with a preview PNG
 #   make loadtest  the covariance service under load (benches/loadtest.sh), figures in the README
 #   make fixtures  regenerate tests/fixtures/models with training/'s generator
+#   make default-models  the shipped models/localization/1, models/slam/1 and models/README.md, from
+#               nothing (simulate, label, export, train, evaluate; < 2 h on 2 cores; see models/README.md)
 
 CARGO ?= cargo
 DEMO  ?= out/demo
@@ -19,7 +21,7 @@ ORT_VERSION := 1.31.1
 ORT_LIB     := .ort/libonnxruntime.so.$(ORT_VERSION)
 export ORT_DYLIB_PATH ?= $(CURDIR)/$(ORT_LIB)
 
-.PHONY: run test lint bench bench-native demo simulate onnxruntime fixtures loadtest
+.PHONY: run test lint bench bench-native demo simulate onnxruntime fixtures loadtest default-models
 
 onnxruntime: $(ORT_LIB)
 
@@ -42,6 +44,11 @@ $(VENV_STAMP): training/pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(VENV)/bin/pip install --quiet -e 'training[test]'
 	touch $@
+
+# Resumable: each stage keeps its output in out/default-models/ (knobs: training/default_models.sh).
+default-models: $(ORT_LIB) $(VENV_STAMP)
+	$(CARGO) build --release --locked --quiet
+	training/default_models.sh
 
 fixtures: $(VENV_STAMP)
 	$(VENV)/bin/python -m scancov_train.fixtures fixtures

@@ -1,0 +1,143 @@
+#!/usr/bin/env bash
+# The shipped default models, from nothing: simulate → label (both scenarios) → export → train
+# PointNet and PointNet++ → evaluate (Table II) → models/localization/1, models/slam/1 and the model
+# card models/README.md. `make default-models` runs it; see models/README.md for what it did last.
+#
+# Every stage leaves its output under $WORK and is skipped when that output is already there, so
+# a run that was interrupted goes on where it stopped (a labelling job cut off midway is redone).
+#
+# This is a *cheaper* recipe than the paper's (which stay the defaults of `scancov label` and
+# `python -m scancov_train train`), sized to finish in under 2 hours on 2 CPU cores:
+# n = $SAMPLES Monte Carlo runs per frame instead of 100, every $STRIDE-th frame of short simulated
+# sequences, N = $NUM_POINTS points, few epochs. Each knob is an environment variable below.
+set -euo pipefail
+
+cd "$(dirname "$0")/.."
+
+WORK=${WORK:-out/default-models}
+SCANCOV=${SCANCOV:-target/release/scancov}
+PYTHON=${PYTHON:-.venv/bin/python}
+WORLDS=${WORLDS:-"urban tunnel highway open mixed"}
+SEEDS=${SEEDS:-"1 2"}
+FRAMES=${FRAMES:-300}
+STRIDE=${STRIDE:-6}
+SAMPLES=${SAMPLES:-20}
+SCENARIOS=${SCENARIOS:-"localization slam"}
+NUM_POINTS=${NUM_POINTS:-1024}
+VOXEL=${VOXEL:-0.4}
+MAX_RANGE=${MAX_RANGE:-80}
+SAMPLING=${SAMPLING:-fps}
+EPOCHS=${EPOCHS:-60}
+ARCHS=${ARCHS:-"pointnet2 pointnet"}
+SHIP_ARCH=${SHIP_ARCH:-best}   # best: the arch with the lower test KL; or pointnet / pointnet2
+DEVICE=${DEVICE:-cpu}
+MODELS=${MODELS:-models}
+
+mkdir -p "$WORK/data" "$WORK/jobs" "$WORK/times"
+
+stage() { echo "== $(date -u +%H:%M:%S) $*" >&2; }
+# Seconds a stage took, kept for the model card (summed over interrupted and resumed runs).
+timed() {
+    local name=$1
+    shift
+    local t0 before
+    t0=$(date +%s)
+    "$@"
+    before=$(cat "$WORK/times/$name" 2>/dev/null || echo 0)
+    echo $((before + $(date +%s) - t0)) >"$WORK/times/$name"
+}
+
+simulate() {
+    for world in $WORLDS; do
+        for seed in $SEEDS; do
+            local dir="$WORK/data/$world-$seed"
+            [ -f "$dir/poses.txt" ] && continue
+            rm -rf "$dir"
+            stage "simulate $world seed $seed ($FRAMES frames)"
+            "$SCANCOV" simulate --world "$world" --frames "$FRAMES" --seed "$seed" --out "$dir"
+        done
+    done
+}
+
+label() {
+    for scenario in $SCENARIOS; do
+        for world in $WORLDS; do
+            for seed in $SEEDS; do
+                local out="$WORK/jobs/$world-$seed-$scenario.json"
+                [ -s "$out" ] && continue
+                stage "label $world-$seed $scenario (every ${STRIDE}th frame, n = $SAMPLES)"
+                "$SCANCOV" label --sequence "$WORK/data/$world-$seed" --scenario "$scenario" \
+                    --stride "$STRIDE" --samples "$SAMPLES" --seed 0 --db "$WORK/labels.db" \
+                    --json >"$out.partial"
+                mv "$out.partial" "$out"
+            done
+        done
+    done
+}
+
+export_sets() {
+    for scenario in $SCENARIOS; do
+        local out="$WORK/dataset-$scenario"
+        [ -f "$out/manifest.json" ] && continue
+        local jobs=()
+        for world in $WORLDS; do
+            for seed in $SEEDS; do
+                jobs+=(--job "$("$PYTHON" -c 'import json,sys; print(json.load(open(sys.argv[1]))["job_id"])' \
+                    "$WORK/jobs/$world-$seed-$scenario.json")")
+            done
+        done
+        stage "export $scenario dataset"
+        "$SCANCOV" export --db "$WORK/labels.db" "${jobs[@]}" --out "$out" \
+            --num-points "$NUM_POINTS" --voxel "$VOXEL" --max-range "$MAX_RANGE" --sampling "$SAMPLING"
+    done
+}
+
+train() {
+    for scenario in $SCENARIOS; do
+        for arch in $ARCHS; do
+            local out="$WORK/runs/$scenario-$arch"
+            [ -f "$out/model.onnx" ] && continue
+            stage "train $arch on $scenario"
+            "$PYTHON" -m scancov_train train --data "$WORK/dataset-$scenario" --arch "$arch" \
+                --out "$out" --epochs "$EPOCHS" --seed 0 --device "$DEVICE" \
+                --sensor "scancov simulate, default sensor (64 beams, 2000 steps, 10 Hz)" \
+                --trained-on "default-models recipe: worlds $WORLDS, seeds $SEEDS, $FRAMES frames, every ${STRIDE}th frame, n = $SAMPLES"
+        done
+    done
+}
+
+evaluate_and_ship() {
+    local runs=()
+    for scenario in $SCENARIOS; do
+        runs+=(--scenario "$scenario=$WORK/dataset-$scenario")
+    done
+    stage "evaluate, ship and write the model card"
+    "$PYTHON" -m scancov_train card --runs "$WORK/runs" "${runs[@]}" --ship "$SHIP_ARCH" \
+        --models "$MODELS" --times "$WORK/times" --recipe "$(recipe)"
+}
+
+recipe() {
+    cat <<EOF
+{"worlds": "$WORLDS", "seeds": "$SEEDS", "frames": $FRAMES, "stride": $STRIDE, "samples": $SAMPLES,
+ "num_points": $NUM_POINTS, "voxel": $VOXEL, "max_range": $MAX_RANGE, "sampling": "$SAMPLING",
+ "epochs": $EPOCHS, "archs": "$ARCHS", "device": "$DEVICE"}
+EOF
+}
+
+case "${1:-all}" in
+data)
+    timed simulate simulate
+    timed label label
+    ;;
+all)
+    timed simulate simulate
+    timed label label
+    timed export export_sets
+    timed train train
+    evaluate_and_ship
+    ;;
+*)
+    echo "usage: $0 [all|data]" >&2
+    exit 2
+    ;;
+esac
