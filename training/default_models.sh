@@ -27,7 +27,12 @@ NUM_POINTS=${NUM_POINTS:-1024}
 VOXEL=${VOXEL:-0.4}
 MAX_RANGE=${MAX_RANGE:-80}
 SAMPLING=${SAMPLING:-fps}
-EPOCHS=${EPOCHS:-60}
+EPOCHS=${EPOCHS:-100}
+# Sampling weight = (largest |label entry|)^WEIGHT_POWER. The paper's is 1; the simulated labels
+# span 1e-6 (streets) to 1e4 (open field), so with 1 nearly every draw is an open-field or tunnel
+# scan. 0 (uniform) measured a lower validation KL on the first 300 rows (7.1 vs 18 after 30
+# PointNet epochs); the model card states which was used.
+WEIGHT_POWER=${WEIGHT_POWER:-0}
 ARCHS=${ARCHS:-"pointnet2 pointnet"}
 SHIP_ARCH=${SHIP_ARCH:-best}   # best: the arch with the lower test KL; or pointnet / pointnet2
 DEVICE=${DEVICE:-cpu}
@@ -100,6 +105,7 @@ train() {
             stage "train $arch on $scenario"
             "$PYTHON" -m scancov_train train --data "$WORK/dataset-$scenario" --arch "$arch" \
                 --out "$out" --epochs "$EPOCHS" --seed 0 --device "$DEVICE" \
+                --weight-power "$WEIGHT_POWER" \
                 --sensor "scancov simulate, default sensor (64 beams, 2000 steps, 10 Hz)" \
                 --trained-on "default-models recipe: worlds $WORLDS, seeds $SEEDS, $FRAMES frames, every ${STRIDE}th frame, n = $SAMPLES"
         done
@@ -120,7 +126,7 @@ recipe() {
     cat <<EOF
 {"worlds": "$WORLDS", "seeds": "$SEEDS", "frames": $FRAMES, "stride": $STRIDE, "samples": $SAMPLES,
  "num_points": $NUM_POINTS, "voxel": $VOXEL, "max_range": $MAX_RANGE, "sampling": "$SAMPLING",
- "epochs": $EPOCHS, "archs": "$ARCHS", "device": "$DEVICE"}
+ "epochs": $EPOCHS, "weight_power": $WEIGHT_POWER, "archs": "$ARCHS", "device": "$DEVICE"}
 EOF
 }
 

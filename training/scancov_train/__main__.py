@@ -17,6 +17,7 @@ def _train(args):
         data=str(args.data), arch=args.arch, out=str(args.out), epochs=args.epochs,
         batch_size=args.batch_size, lr=args.lr, seed=args.seed, device=args.device,
         max_steps=args.max_steps, augment=not args.no_augment, weighted=not args.no_weighting,
+        weight_power=args.weight_power,
         sensor=args.sensor, trained_on=args.trained_on, threads=args.threads,
     )
     train(cfg, resume=args.resume)
@@ -65,6 +66,9 @@ def main(argv=None):
     t.add_argument("--max-steps", type=int, default=None, help="stop after this many steps")
     t.add_argument("--no-augment", action="store_true", help="no random yaw augmentation")
     t.add_argument("--no-weighting", action="store_true", help="uniform instead of weighted sampling")
+    t.add_argument("--weight-power", type=float, default=1.0,
+                   help="sampling weight = (largest |label entry|, scaled units) ** POWER; 1 is "
+                        "the paper's, smaller evens out heavy-tailed labels")
     t.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: torch's default)")
     t.add_argument("--sensor", default="unknown", help="scancov.sensor metadata")
     t.add_argument("--trained-on", default="", help="scancov.trained_on metadata (default: DATA)")

@@ -120,3 +120,12 @@ def yaw_adjoint(yaw):
 def rotate_covariance(cov, ad):
     """Ad Y Adᵀ (numpy, batched)."""
     return ad @ cov @ np.swapaxes(ad, -1, -2)
+
+
+def log_euclidean_mean(covs: np.ndarray) -> np.ndarray:
+    """exp(mean(log Y_k)) of SPD matrices (numpy [M, 6, 6]): the geometric mean, which sits in the
+    middle of labels that span orders of magnitude (the arithmetic mean is the largest ones')."""
+    w, v = np.linalg.eigh(covs)
+    logs = (v * np.log(w)[..., None, :]) @ np.swapaxes(v, -1, -2)
+    w, v = np.linalg.eigh(logs.mean(axis=0))
+    return (v * np.exp(w)) @ v.T

@@ -103,14 +103,14 @@ def load(root) -> Dataset:
     return Dataset(index=index, manifest=manifest, root=root, **arrays)
 
 
-def sampling_weights(covariance_si: np.ndarray) -> np.ndarray:
-    """The paper's weighted sampling: a row's weight is its largest |Ȳ_ij| in scaled units,
-    normalised to sum to 1 (a row whose label is all zeros gets the smallest positive weight, so
-    every row stays reachable)."""
+def sampling_weights(covariance_si: np.ndarray, power: float = 1.0) -> np.ndarray:
+    """The paper's weighted sampling: a row's weight is its largest |Ȳ_ij| in scaled units (raised
+    to `power`; 1 is the paper, 0 uniform), normalised to sum to 1. A row whose label is all zeros
+    gets the smallest positive weight, so every row stays reachable."""
     w = np.abs(to_scaled(covariance_si)).reshape(len(covariance_si), -1).max(axis=1)
     positive = w[w > 0]
     floor = positive.min() if positive.size else 1.0
-    w = np.where(w > 0, w, floor)
+    w = np.where(w > 0, w, floor) ** power
     return w / w.sum()
 
 

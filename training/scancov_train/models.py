@@ -31,36 +31,47 @@ def _mlp(widths, last_activation=True):
 
 
 class CholeskyHead(nn.Module):
-    """features → 21 numbers → lower-triangular L with softplus(·) + MIN_DIAGONAL on the diagonal.
-    The 21 → 36 placement is a constant matrix product, so it exports as one MatMul."""
+    """features → 21 numbers → L = M·D, lower-triangular with a positive diagonal: M unit lower
+    triangular with the 15 free entries below the diagonal, D = diag(exp(v) + MIN_DIAGONAL) from
+    the other 6 (so Ŷ = M D² Mᵀ, an LDLᵀ factorisation). The diagonal lives in log space, where
+    the labels spread over ten orders of magnitude (1e-6 m² in a street, 10 m² in a tunnel) and a
+    step moves every scale alike; M is dimensionless. Two constant matrix products place the
+    numbers, so it exports as plain MatMul/Exp/Mul."""
 
     def __init__(self, width):
         super().__init__()
         self.mlp = _mlp([width, 128, 64], last_activation=True)
         self.out = nn.Linear(64, 21)
         rows, cols = LOWER
-        place = torch.zeros(21, 36)
-        place[torch.arange(21), torch.as_tensor(rows * 6 + cols)] = 1.0
-        self.register_buffer("place", place)
-        self.register_buffer("diagonal", torch.as_tensor(rows == cols, dtype=torch.bool))
+        diag = np.flatnonzero(rows == cols)
+        off = np.flatnonzero(rows != cols)
+        self.register_buffer("diag_index", torch.as_tensor(diag))
+        place_off = torch.zeros(15, 36)
+        place_off[torch.arange(15), torch.as_tensor(rows[off] * 6 + cols[off])] = 1.0
+        self.register_buffer("place_off", place_off)
+        self.register_buffer("off_index", torch.as_tensor(off))
+        self.register_buffer("eye", torch.eye(6))
 
-    def init_from(self, mean_scaled: np.ndarray):
-        """Starts the network at the Cholesky factor of the training labels' mean (scaled), with
-        a small last layer, so the first epochs refine a sensible covariance."""
-        l = np.linalg.cholesky(mean_scaled)
+    def init_from(self, target_scaled: np.ndarray):
+        """Starts the network at `target_scaled` (an SPD 6×6 in scaled units), with a small last
+        layer, so the first epochs refine a sensible covariance."""
+        l = np.linalg.cholesky(target_scaled)
+        d = np.diagonal(l).copy()
+        m = l / d[None, :]
         rows, cols = LOWER
-        v = l[rows, cols].copy()
-        d = rows == cols
-        target = np.maximum(v[d] - MIN_DIAGONAL, 1e-6)
-        v[d] = target + np.log(-np.expm1(-target))  # softplus⁻¹
+        v = np.zeros(21)
+        diag = rows == cols
+        v[diag] = np.log(np.maximum(d - MIN_DIAGONAL, 1e-12))
+        v[~diag] = m[rows[~diag], cols[~diag]]
         with torch.no_grad():
             self.out.weight.mul_(0.01)
             self.out.bias.copy_(torch.as_tensor(v, dtype=self.out.bias.dtype))
 
     def forward(self, features):
         v = self.out(self.mlp(features))
-        v = torch.where(self.diagonal, F.softplus(v) + MIN_DIAGONAL, v)
-        return (v @ self.place).reshape(-1, 6, 6)
+        d = torch.exp(torch.clamp(v.index_select(1, self.diag_index), max=30.0)) + MIN_DIAGONAL
+        m = (v.index_select(1, self.off_index) @ self.place_off).reshape(-1, 6, 6) + self.eye
+        return m * d.unsqueeze(1)
 
 
 class PointNet(nn.Module):

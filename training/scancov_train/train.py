@@ -23,7 +23,7 @@ import torch
 from . import dataset as ds
 from . import export as onnx_export
 from . import metrics
-from .covariance import loss_terms, regularize, to_scaled
+from .covariance import log_euclidean_mean, loss_terms, regularize, to_scaled
 from .models import build
 
 CHECKPOINT = "checkpoint.pt"
@@ -45,6 +45,8 @@ class TrainConfig:
     max_steps: int | None = None
     augment: bool = True
     weighted: bool = True
+    #: Exponent on the sampling weights max |Ȳ_ij| (1: the paper).
+    weight_power: float = 1.0
     sensor: str = "unknown"
     trained_on: str = ""
     threads: int = 0
@@ -64,7 +66,7 @@ def _epoch_batches(train: ds.Dataset, cfg: TrainConfig, epoch: int):
     rng = _rng(cfg.seed, epoch, 0)
     m = len(train)
     if cfg.weighted:
-        rows = rng.choice(m, size=m, replace=True, p=ds.sampling_weights(train.covariance))
+        rows = rng.choice(m, size=m, replace=True, p=ds.sampling_weights(train.covariance, cfg.weight_power))
     else:
         rows = rng.permutation(m)
     yaws = rng.uniform(0.0, 2.0 * math.pi, size=m) if cfg.augment else np.zeros(m)
@@ -107,9 +109,8 @@ def train(cfg: TrainConfig, resume: bool = False, log=_log) -> dict:
 
     torch.manual_seed(cfg.seed)
     net = build(cfg.arch, float(preprocess["max_range"]), data.num_points)
-    # Start at the constant that minimises the mean KL term: the harmonic mean (mean Ȳ_reg⁻¹)⁻¹.
-    inv = np.linalg.inv(to_scaled(regularize(train_set.covariance))).mean(axis=0)
-    net.head.init_from(np.linalg.inv(inv))
+    # Start at the geometric mean of the (regularised, scaled) train labels.
+    net.head.init_from(log_euclidean_mean(to_scaled(regularize(train_set.covariance))))
     net.to(device)
     optimiser = torch.optim.Adam(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     schedule = torch.optim.lr_scheduler.CosineAnnealingLR(optimiser, T_max=max(cfg.epochs, 1))

@@ -341,6 +341,12 @@ def test_sampling_weights_max_entry_and_zero_row_floor():
     freq = np.bincount(np.random.default_rng(0).choice(len(w), size=200000, p=w), minlength=len(w))
     np.testing.assert_allclose(freq / 200000, w, atol=4e-3)
 
+    # power tempers the weights: raw ** power, normalised; 0 is uniform
+    np.testing.assert_allclose(ds.sampling_weights(cov, 0.5), np.sqrt(raw) / np.sqrt(raw).sum(),
+                               rtol=1e-12)
+    np.testing.assert_allclose(ds.sampling_weights(cov, 0.0), np.full(len(cov), 1 / len(cov)),
+                               rtol=1e-12)
+
 
 def test_epoch_batches_deterministic_weighted_and_shaped():
     """train._epoch_batches is a function of (seed, epoch): equal for the same pair, different for
@@ -800,3 +806,20 @@ def test_hessian_scale_recovers_factor_and_minimises_mean_kl():
     assert len(scaled) == 1
     np.testing.assert_allclose(scaled[0], got * h, rtol=1e-12)
     np.testing.assert_allclose(base["constant mean"], np.broadcast_to(y.mean(0), y.shape), rtol=1e-12)
+
+
+def test_log_euclidean_mean_is_the_geometric_mean():
+    """log_euclidean_mean: exp(mean log Y); for commuting (diagonal) inputs that is the entrywise
+    geometric mean, it is invariant under a common rotation, and the mean of one matrix is itself."""
+    from scancov_train.covariance import log_euclidean_mean
+
+    a = np.diag([1e-6, 1e-2, 1.0, 4.0, 9.0, 1e2])
+    b = np.diag([1e-2, 1e-4, 1e2, 1.0, 1.0, 1e-2])
+    np.testing.assert_allclose(log_euclidean_mean(np.stack([a, b])), np.sqrt(a * b), rtol=1e-10,
+                               atol=1e-300)
+    rng = np.random.default_rng(3)
+    q, _ = np.linalg.qr(rng.normal(size=(6, 6)))
+    rotated = np.stack([q @ a @ q.T, q @ b @ q.T])
+    np.testing.assert_allclose(log_euclidean_mean(rotated), q @ np.sqrt(a * b) @ q.T, rtol=1e-8,
+                               atol=1e-12)
+    np.testing.assert_allclose(log_euclidean_mean(rotated[:1]), rotated[0], rtol=1e-9, atol=1e-14)
