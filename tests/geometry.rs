@@ -5,7 +5,7 @@ use nalgebra::{Matrix3, Matrix6, Point3, Rotation3, Vector3};
 use proptest::prelude::*;
 use scancov::geometry::covariance::{
     CovarianceError, body_to_world_axes, body_to_world_origin, check_spd, floored_inverse,
-    kl_divergence, world_axes_to_body, world_origin_to_body,
+    kl_divergence, regularise_label, world_axes_to_body, world_origin_to_body,
 };
 use scancov::geometry::{Se3, Tangent, se3, so3};
 
@@ -269,4 +269,33 @@ fn floored_inverse_is_finite_on_a_singular_matrix() {
     assert!((f.inverse[(1, 1)] - 0.01).abs() < 1e-12);
     assert!(check_spd(&f.inverse).is_ok());
     assert!(floored_inverse(&Matrix6::zeros(), 1e-6).is_none());
+}
+
+/// The KL of the Rust metrics equals the training loss's (`training/scancov_train/covariance.py`)
+/// on the cases that module wrote to `tests/fixtures/kl_agreement.json` (pytest checks the file is
+/// current): one definition of KL(N(0, Ŷ) ‖ N(0, Ȳ_reg)), regulariser included. 1e-6 relative:
+/// the labels are conditioned up to 1e12, where two correct Cholesky solves differ by ~1e-8.
+#[test]
+fn kl_and_label_regulariser_agree_with_the_trainer() {
+    let path = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/fixtures/kl_agreement.json"
+    );
+    let cases: Vec<serde_json::Value> =
+        serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
+    assert_eq!(cases.len(), 8);
+    let matrix = |v: &serde_json::Value| {
+        let rows: Vec<Vec<f64>> = serde_json::from_value(v.clone()).unwrap();
+        Matrix6::from_fn(|i, j| rows[i][j])
+    };
+    for (k, case) in cases.iter().enumerate() {
+        let p = matrix(&case["prediction"]);
+        let label = matrix(&case["label"]);
+        let want = case["kl"].as_f64().unwrap();
+        let got = kl_divergence(&p, &regularise_label(&label)).unwrap();
+        assert!(
+            (got - want).abs() <= 1e-6 * want.abs().max(1.0),
+            "case {k}: Rust {got}, trainer {want}"
+        );
+    }
 }

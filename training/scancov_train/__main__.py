@@ -1,4 +1,4 @@
-"""`python -m scancov_train <command>`: train | evaluate | card (see --help of each)."""
+"""`python -m scancov_train <command>`: train | evaluate | card | kl-fixture (see --help of each)."""
 
 from __future__ import annotations
 
@@ -45,6 +45,12 @@ def _card(args):
          json.loads(args.recipe))
 
 
+def _kl_fixture(args):
+    from .covariance import kl_agreement_cases
+
+    Path(args.out).write_text(json.dumps(kl_agreement_cases(), indent=1) + "\n")
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(prog="python -m scancov_train",
                                 description="Train, evaluate and ship scancov covariance models.")
@@ -88,6 +94,10 @@ def main(argv=None):
     c.add_argument("--times", required=True, help="directory of per-stage seconds files")
     c.add_argument("--recipe", required=True, help="JSON object describing the recipe")
     c.set_defaults(func=_card)
+
+    k = sub.add_parser("kl-fixture", help="write the KL cases the Rust metrics are checked against")
+    k.add_argument("--out", default="tests/fixtures/kl_agreement.json")
+    k.set_defaults(func=_kl_fixture)
 
     args = p.parse_args(argv)
     args.func(args)

@@ -129,3 +129,27 @@ def log_euclidean_mean(covs: np.ndarray) -> np.ndarray:
     logs = (v * np.log(w)[..., None, :]) @ np.swapaxes(v, -1, -2)
     w, v = np.linalg.eigh(logs.mean(axis=0))
     return (v * np.exp(w)) @ v.T
+
+
+def kl_agreement_cases(count: int = 8, seed: int = 7) -> list[dict]:
+    """Deterministic (prediction, label, KL(N(0,P) ‖ N(0,Ȳ_reg))) triples in SI, from this
+    module's definitions, for `tests/fixtures/kl_agreement.json`: the Rust metrics
+    (`geometry::covariance`) must give the same numbers. Labels include rank-deficient ones (a
+    tunnel-like label with one large direction), where the regulariser decides the value."""
+    rng = np.random.default_rng(seed)
+    cases = []
+    for k in range(count):
+        q, _ = np.linalg.qr(rng.normal(size=(6, 6)))
+        p = q @ np.diag(10.0 ** rng.uniform(-7, 0, size=6)) @ q.T
+        if k % 2:
+            axis = rng.normal(size=6)
+            label = np.outer(axis, axis) * 10.0 ** rng.uniform(-3, 1)
+        else:
+            q, _ = np.linalg.qr(rng.normal(size=(6, 6)))
+            label = q @ np.diag(10.0 ** rng.uniform(-9, -1, size=6)) @ q.T
+        if k % 4 == 0:  # a prediction near the label: KL of order one
+            p = regularize(label) * 10.0 ** rng.uniform(-0.5, 0.5)
+        p, label = 0.5 * (p + p.T), 0.5 * (label + label.T)
+        kl = kl_gaussian(torch.as_tensor(p), regularize(torch.as_tensor(label))).item()
+        cases.append({"prediction": p.tolist(), "label": label.tolist(), "kl": kl})
+    return cases

@@ -823,3 +823,21 @@ def test_log_euclidean_mean_is_the_geometric_mean():
     np.testing.assert_allclose(log_euclidean_mean(rotated), q @ np.sqrt(a * b) @ q.T, rtol=1e-8,
                                atol=1e-12)
     np.testing.assert_allclose(log_euclidean_mean(rotated[:1]), rotated[0], rtol=1e-9, atol=1e-14)
+
+
+def test_kl_agreement_fixture_is_current():
+    """tests/fixtures/kl_agreement.json (which tests/geometry.rs checks the Rust KL against) holds
+    exactly what covariance.kl_gaussian + regularize give now: one KL definition for both."""
+    import json
+    from pathlib import Path
+
+    from scancov_train.covariance import kl_agreement_cases
+
+    path = Path(__file__).resolve().parents[2] / "tests/fixtures/kl_agreement.json"
+    stored = json.loads(path.read_text())
+    fresh = kl_agreement_cases()
+    assert len(stored) == len(fresh)
+    for s, f in zip(stored, fresh):
+        np.testing.assert_array_equal(np.array(s["prediction"]), np.array(f["prediction"]))
+        np.testing.assert_array_equal(np.array(s["label"]), np.array(f["label"]))
+        assert s["kl"] == pytest.approx(f["kl"], rel=1e-12), "regenerate: python -m scancov_train kl-fixture"
