@@ -204,6 +204,7 @@ def render(summary: dict) -> str:
         tab = s["table"]
         lines += [f"### {scenario} ({tab['test_rows']} test scans)", "", markdown_table(tab), ""]
         lines += [verdict(tab), ""]
+        lines += calibration(tab)
     return "\n".join(lines) + "\n"
 
 
@@ -223,3 +224,24 @@ def verdict(table: dict) -> str:
             f"({scaled:.3g})."
         )
     return " ".join(out)
+
+
+def calibration(table: dict) -> list[str]:
+    """A warning paragraph for each learned row whose 95% ellipsoid holds under half the samples."""
+    out = []
+    for name in ARCH_LABEL.values():
+        row = table["rows"].get(name)
+        if row is None or not row["coverage95"] < 0.5:
+            continue
+        out += [
+            f"**{name} is overconfident here**: its 95% ellipsoid holds {row['coverage95']:.0%} of the "
+            f"Monte Carlo samples (MAE σ²x {row['mae_xx']:.3g} m²). The likely cause: the training KL, "
+            "KL(N(0,Ŷ) ‖ N(0,Ȳ)), grows linearly in Ŷ/Ȳ where Ŷ is too large but only "
+            "logarithmically where it is too small, and the degenerate labels (tunnels, open "
+            "ground) are nearly rank one — large along the unconstrained axis, at the 1e-6 m² / "
+            "1e-8 rad² floor across it — so any error in the predicted axis costs more than "
+            "predicting small everywhere. Do not fuse these covariances in degenerate scenes "
+            "without checking them against your own labels.",
+            "",
+        ]
+    return out
