@@ -30,8 +30,8 @@ SAMPLING=${SAMPLING:-fps}
 EPOCHS=${EPOCHS:-100}
 # Sampling weight = (largest |label entry|)^WEIGHT_POWER. The paper's is 1; the simulated labels
 # span 1e-6 (streets) to 1e4 (open field), so with 1 nearly every draw is an open-field or tunnel
-# scan. 0 (uniform) measured a lower validation KL on the first 300 rows (7.1 vs 18 after 30
-# PointNet epochs); the model card states which was used.
+# scan. On the first 300 localization rows (PointNet) 0 (uniform) gave validation KL 6.9 after 100
+# epochs, 1 gave 7.4-7.7 after 60; the model card states which was used.
 WEIGHT_POWER=${WEIGHT_POWER:-0}
 ARCHS=${ARCHS:-"pointnet2 pointnet"}
 SHIP_ARCH=${SHIP_ARCH:-best}   # best: the arch with the lower test KL; or pointnet / pointnet2
