@@ -26,7 +26,7 @@ COLUMNS = [
     ("mae_xx", "MAE σ²x (m²)", "{:.3g}"),
     ("mae_yy", "MAE σ²y (m²)", "{:.3g}"),
     ("mae_yawyaw", "MAE σ²yaw (rad²)", "{:.3g}"),
-    ("nll", "NLL", "{:.2f}"),
+    ("nll", "NLL", "{:.3g}"),
     ("coverage95", "in 95% ellipsoid", "{:.2f}"),
 ]
 
@@ -46,13 +46,21 @@ def scenario_table(data_dir, runs: dict[str, Path]) -> dict:
     """Table II on the test split of one dataset: each run's exported model and the baselines."""
     data = ds.load(data_dir)
     train, test = data.subset("train"), data.subset("test")
-    rows = {}
-    for arch, run in runs.items():
-        pred = onnx_covariances(Path(run) / "model.onnx", test.points)
-        rows[ARCH_LABEL.get(arch, arch)] = metrics.covariance_metrics(pred, test)
-    for name, pred in metrics.baselines(train, test).items():
-        rows[name] = metrics.covariance_metrics(pred, test)
-    return {"test_rows": len(test), "train_rows": len(train), "rows": rows}
+    preds = {ARCH_LABEL.get(a, a): onnx_covariances(Path(r) / "model.onnx", test.points)
+             for a, r in runs.items()}
+    preds.update(metrics.baselines(train, test))
+    rows = {name: metrics.covariance_metrics(p, test) for name, p in preds.items()}
+    # The same per test sequence (KL and 95% coverage), to show where each method wins.
+    names = np.array([Path(e["sequence"]).name for e in test.index])
+    by_sequence = {}
+    for seq in dict.fromkeys(names):
+        keep = np.flatnonzero(names == seq)
+        sub = ds.Dataset(test.points[keep], test.covariance[keep], test.hessian_covariance[keep],
+                         test.samples[keep], [test.index[i] for i in keep], test.manifest, test.root)
+        by_sequence[seq] = {n: {k: v for k, v in metrics.covariance_metrics(p[keep], sub).items()
+                                if k in ("kl", "coverage95")} for n, p in preds.items()}
+    return {"test_rows": len(test), "train_rows": len(train), "rows": rows,
+            "by_sequence": by_sequence}
 
 
 def markdown_table(table: dict) -> str:
@@ -62,6 +70,16 @@ def markdown_table(table: dict) -> str:
     for name, row in table["rows"].items():
         cells = [fmt.format(row[key]) for key, _, fmt in COLUMNS]
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def sequence_table(table: dict) -> str:
+    """KL (and 95% coverage) per test sequence and method."""
+    methods = list(table["rows"])
+    lines = ["| test sequence | " + " | ".join(methods) + " |", "|---|" + "---|" * len(methods)]
+    for seq, row in table["by_sequence"].items():
+        cells = [f"{row[m]['kl']:.3g} ({row[m]['coverage95']:.2f})" for m in methods]
+        lines.append(f"| {seq} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
@@ -204,6 +222,8 @@ def render(summary: dict) -> str:
         tab = s["table"]
         lines += [f"### {scenario} ({tab['test_rows']} test scans)", "", markdown_table(tab), ""]
         lines += [verdict(tab), ""]
+        lines += ["KL per test sequence (in parentheses: the fraction of samples inside the 95% "
+                  "ellipsoid):", "", sequence_table(tab), ""]
         lines += calibration(tab)
     return "\n".join(lines) + "\n"
 
@@ -227,15 +247,15 @@ def verdict(table: dict) -> str:
 
 
 def calibration(table: dict) -> list[str]:
-    """A warning paragraph for each learned row whose 95% ellipsoid holds under half the samples."""
-    out = []
-    for name in ARCH_LABEL.values():
-        row = table["rows"].get(name)
-        if row is None or not row["coverage95"] < 0.5:
-            continue
-        out += [
-            f"**{name} is overconfident here**: its 95% ellipsoid holds {row['coverage95']:.0%} of the "
-            f"Monte Carlo samples (MAE σ²x {row['mae_xx']:.3g} m²). The likely cause: the training KL, "
+    """A warning paragraph when a learned row's 95% ellipsoid holds under half the samples."""
+    bad = [(n, table["rows"][n]) for n in ARCH_LABEL.values()
+           if n in table["rows"] and table["rows"][n]["coverage95"] < 0.5]
+    if not bad:
+        return []
+    held = ", ".join(f"{n} {r['coverage95']:.0%}" for n, r in bad)
+    return [
+            f"**Overconfident**: the 95% ellipsoid holds only part of the Monte Carlo samples "
+            f"({held}). The likely cause: the training KL, "
             "KL(N(0,Ŷ) ‖ N(0,Ȳ)), grows linearly in Ŷ/Ȳ where Ŷ is too large but only "
             "logarithmically where it is too small, and the degenerate labels (tunnels, open "
             "ground) are nearly rank one — large along the unconstrained axis, at the 1e-6 m² / "
@@ -243,5 +263,4 @@ def calibration(table: dict) -> list[str]:
             "predicting small everywhere. Do not fuse these covariances in degenerate scenes "
             "without checking them against your own labels.",
             "",
-        ]
-    return out
+    ]
