@@ -37,6 +37,11 @@ ARCHS=${ARCHS:-"pointnet2 pointnet"}
 SHIP_ARCH=${SHIP_ARCH:-best}   # best: the arch with the lower test KL; or pointnet / pointnet2
 DEVICE=${DEVICE:-cpu}
 MODELS=${MODELS:-models}
+# Real data for evaluation only (never trained on): riverside02 from $SCANCOV_REAL_DATA, frames
+# REAL_FRAMES every REAL_STRIDE-th (from ~216 on its poses have diverged; see the README).
+REAL_DATA=${REAL_DATA:-${SCANCOV_REAL_DATA:-}}
+REAL_FRAMES=${REAL_FRAMES:-10..210}
+REAL_STRIDE=${REAL_STRIDE:-5}
 
 mkdir -p "$WORK/data" "$WORK/jobs" "$WORK/times"
 
@@ -112,10 +117,33 @@ train() {
     done
 }
 
+# Labels and exports riverside02 per scenario into $WORK/real-<scenario> (skipped without data).
+real_data() {
+    [ -n "$REAL_DATA" ] && [ -d "$REAL_DATA/riverside02" ] || return 0
+    for scenario in $SCENARIOS; do
+        local job="$WORK/jobs/riverside02-$scenario.json"
+        if [ ! -s "$job" ]; then
+            stage "label riverside02 $scenario (frames $REAL_FRAMES every ${REAL_STRIDE}th, n = $SAMPLES)"
+            "$SCANCOV" label --sequence "$REAL_DATA/riverside02" --scenario "$scenario" \
+                --frames "$REAL_FRAMES" --stride "$REAL_STRIDE" --samples "$SAMPLES" --seed 0 \
+                --db "$WORK/labels.db" --json >"$job.partial"
+            mv "$job.partial" "$job"
+        fi
+        local out="$WORK/real-$scenario"
+        [ -f "$out/manifest.json" ] && continue
+        stage "export riverside02 $scenario"
+        "$SCANCOV" export --db "$WORK/labels.db" \
+            --job "$("$PYTHON" -c 'import json,sys; print(json.load(open(sys.argv[1]))["job_id"])' "$job")" \
+            --out "$out" --num-points "$NUM_POINTS" --voxel "$VOXEL" --max-range "$MAX_RANGE" \
+            --sampling "$SAMPLING"
+    done
+}
+
 evaluate_and_ship() {
     local runs=()
     for scenario in $SCENARIOS; do
         runs+=(--scenario "$scenario=$WORK/dataset-$scenario")
+        [ -f "$WORK/real-$scenario/manifest.json" ] && runs+=(--heldout "$scenario=$WORK/real-$scenario")
     done
     stage "evaluate, ship and write the model card"
     "$PYTHON" -m scancov_train card --runs "$WORK/runs" "${runs[@]}" --ship "$SHIP_ARCH" \
@@ -126,7 +154,8 @@ recipe() {
     cat <<EOF
 {"worlds": "$WORLDS", "seeds": "$SEEDS", "frames": $FRAMES, "stride": $STRIDE, "samples": $SAMPLES,
  "num_points": $NUM_POINTS, "voxel": $VOXEL, "max_range": $MAX_RANGE, "sampling": "$SAMPLING",
- "epochs": $EPOCHS, "weight_power": $WEIGHT_POWER, "archs": "$ARCHS", "device": "$DEVICE"}
+ "epochs": $EPOCHS, "weight_power": $WEIGHT_POWER, "archs": "$ARCHS", "device": "$DEVICE",
+ "real_frames": "$([ -f "$WORK/real-localization/manifest.json" ] && echo "$REAL_FRAMES")", "real_stride": $REAL_STRIDE}
 EOF
 }
 
@@ -140,6 +169,7 @@ all)
     timed label label
     timed export export_sets
     timed train train
+    timed real real_data
     evaluate_and_ship
     ;;
 *)

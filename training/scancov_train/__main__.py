@@ -41,8 +41,12 @@ def _card(args):
     for spec in args.scenario:
         name, _, path = spec.partition("=")
         scenarios[name] = Path(path)
+    heldout = {}
+    for spec in args.heldout or []:
+        name, _, path = spec.partition("=")
+        heldout[name] = Path(path)
     card(Path(args.runs), scenarios, args.ship, Path(args.models), Path(args.times),
-         json.loads(args.recipe))
+         json.loads(args.recipe), heldout)
 
 
 def _kl_fixture(args):
@@ -90,6 +94,8 @@ def main(argv=None):
     c.add_argument("--runs", required=True, help="directory of <scenario>-<arch>/ run dirs")
     c.add_argument("--scenario", action="append", required=True, metavar="NAME=DATASET_DIR")
     c.add_argument("--ship", default="best", help="best (lowest val KL) or an arch")
+    c.add_argument("--heldout", action="append", metavar="NAME=DATASET_DIR",
+                   help="also evaluate on every row of this dataset (real data, never trained on)")
     c.add_argument("--models", default="models")
     c.add_argument("--times", required=True, help="directory of per-stage seconds files")
     c.add_argument("--recipe", required=True, help="JSON object describing the recipe")

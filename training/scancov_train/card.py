@@ -42,10 +42,16 @@ def onnx_covariances(model_path, points: np.ndarray, batch_size=64) -> np.ndarra
     return np.concatenate(out) if out else np.zeros((0, 6, 6))
 
 
-def scenario_table(data_dir, runs: dict[str, Path]) -> dict:
-    """Table II on the test split of one dataset: each run's exported model and the baselines."""
+def scenario_table(data_dir, runs: dict[str, Path], heldout_dir=None) -> dict:
+    """Table II on the test split of one dataset — or, with `heldout_dir`, on every row of that
+    other dataset (data never trained on) — for each run's exported model and the baselines,
+    whose mean and Hessian scale always come from `data_dir`'s train split."""
     data = ds.load(data_dir)
     train, test = data.subset("train"), data.subset("test")
+    if heldout_dir is not None:
+        test = ds.load(heldout_dir)
+        if test.manifest["preprocess"] != data.manifest["preprocess"]:
+            raise SystemExit(f"{heldout_dir}: preprocessed differently from {data_dir}")
     preds = {ARCH_LABEL.get(a, a): onnx_covariances(Path(r) / "model.onnx", test.points)
              for a, r in runs.items()}
     preds.update(metrics.baselines(train, test))
@@ -100,7 +106,7 @@ def ship(run: Path, models: Path, scenario: str) -> Path:
 
 
 def card(runs_root: Path, scenarios: dict[str, Path], ship_arch: str, models: Path,
-         times: Path, recipe: dict) -> dict:
+         times: Path, recipe: dict, heldout: dict[str, Path] | None = None) -> dict:
     """Evaluates every run under runs_root/<scenario>-<arch>/, ships one per scenario (`best`:
     the lower best validation KL — chosen on val, never on test), writes models/README.md and
     models/metrics.json, and returns the summary."""
@@ -113,6 +119,10 @@ def card(runs_root: Path, scenarios: dict[str, Path], ship_arch: str, models: Pa
         if not runs:
             raise SystemExit(f"no trained runs for {scenario} under {runs_root}")
         table = scenario_table(data_dir, runs)
+        real = None
+        if heldout and scenario in heldout:
+            real = scenario_table(data_dir, runs, heldout[scenario])
+            real["dataset"] = str(heldout[scenario])
         if ship_arch == "best":
             chosen = min(runs, key=lambda a: _best_val_kl(runs[a]))
         elif ship_arch in runs:
@@ -128,6 +138,7 @@ def card(runs_root: Path, scenarios: dict[str, Path], ship_arch: str, models: Pa
             "sha256": records[chosen]["export"]["sha256"],
             "size_bytes": records[chosen]["export"]["size_bytes"],
             "table": table,
+            "heldout": real,
             "training": {
                 a: {
                     "epochs": len(r["history"]),
@@ -183,6 +194,9 @@ def render(summary: dict) -> str:
         "(paper and `scancov label` default: 100), the LabelSpec defaults otherwise (DESIGN §4).",
         f"- Preprocessing: range ≤ {r['max_range']} m, {r['voxel']} m voxel, "
         f"**N = {r['num_points']}** points by {r['sampling']} sampling.",
+        *([f"- Real data (evaluation only): riverside02 frames {r['real_frames']} every "
+           f"{r['real_stride']}th, labelled with the same n and LabelSpec."]
+          if r.get("real_frames") else []),
         "- Split: each sequence 70/20/10 into consecutive train/test/val (`scancov export`). The",
         "  tables below are on the **test** split; the shipped arch is chosen on **val**.",
         "",
@@ -225,6 +239,13 @@ def render(summary: dict) -> str:
         lines += ["KL per test sequence (in parentheses: the fraction of samples inside the 95% "
                   "ellipsoid):", "", sequence_table(tab), ""]
         lines += calibration(tab)
+        real = s.get("heldout")
+        if real:
+            lines += [f"#### {scenario} on real data never trained on: riverside02 "
+                      f"({real['test_rows']} labelled scans)", "",
+                      "Every labelled riverside02 scan (MulRan, Ouster OS1-64 on a car along a river; FAST-LIO2 keyframes, already downsampled; labelled like the "
+                      "training data, see Data; its reference poses are the keyframe poses), the same preprocessing; baselines fitted on the "
+                      "simulated train split.", "", markdown_table(real), "", verdict(real), ""]
     return "\n".join(lines) + "\n"
 
 
