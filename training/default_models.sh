@@ -46,6 +46,8 @@ REAL_STRIDE=${REAL_STRIDE:-5}
 mkdir -p "$WORK/data" "$WORK/jobs" "$WORK/times"
 
 stage() { echo "== $(date -u +%H:%M:%S) $*" >&2; }
+# The job id in a `scancov label --json` output file.
+job_id() { "$PYTHON" -c 'import json, sys; print(json.load(open(sys.argv[1]))["job_id"])' "$1"; }
 # Seconds a stage took, kept for the model card (summed over interrupted and resumed runs).
 timed() {
     local name=$1
@@ -92,8 +94,7 @@ export_sets() {
         local jobs=()
         for world in $WORLDS; do
             for seed in $SEEDS; do
-                jobs+=(--job "$("$PYTHON" -c 'import json,sys; print(json.load(open(sys.argv[1]))["job_id"])' \
-                    "$WORK/jobs/$world-$seed-$scenario.json")")
+                jobs+=(--job "$(job_id "$WORK/jobs/$world-$seed-$scenario.json")")
             done
         done
         stage "export $scenario dataset"
@@ -133,7 +134,7 @@ real_data() {
         [ -f "$out/manifest.json" ] && continue
         stage "export riverside02 $scenario"
         "$SCANCOV" export --db "$WORK/labels.db" \
-            --job "$("$PYTHON" -c 'import json,sys; print(json.load(open(sys.argv[1]))["job_id"])' "$job")" \
+            --job "$(job_id "$job")" \
             --out "$out" --num-points "$NUM_POINTS" --voxel "$VOXEL" --max-range "$MAX_RANGE" \
             --sampling "$SAMPLING"
     done

@@ -106,7 +106,16 @@ def main(argv=None):
     k.set_defaults(func=_kl_fixture)
 
     args = p.parse_args(argv)
-    args.func(args)
+    from .dataset import DatasetError
+    from .export import ExportError
+
+    try:
+        args.func(args)
+    except (DatasetError, ExportError, ValueError, FileNotFoundError) as e:
+        # Bad input (a dataset that is not an export, N too small for the arch, a failed
+        # export check): one line, no traceback, nothing written where the server looks.
+        print(f"error: {e}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -20,23 +20,17 @@ KL(N(0, s·σ̂²H⁻¹) ‖ N(0, Ȳ_reg)); the table then scores s·σ̂²H⁻�
 from __future__ import annotations
 
 import numpy as np
+import torch
 
-from .covariance import regularize
+from .covariance import kl_gaussian, regularize
 
 CHI2_6_95 = 12.591587243743977  # χ²₆ 0.95 quantile
 LOG_2PI = float(np.log(2.0 * np.pi))
 
 
 def _kl(p, q):
-    """KL(N(0,P) ‖ N(0,Q)), numpy float64, batched."""
-    d = p.shape[-1]
-    lq = np.linalg.cholesky(q)
-    lp = np.linalg.cholesky(p)
-    m = np.linalg.solve(lq, lp)
-    trace = (m * m).sum(axis=(-2, -1))
-    logdet_q = 2.0 * np.log(np.diagonal(lq, axis1=-2, axis2=-1)).sum(-1)
-    logdet_p = 2.0 * np.log(np.diagonal(lp, axis1=-2, axis2=-1)).sum(-1)
-    return 0.5 * (trace - d + logdet_q - logdet_p)
+    """The training loss's KL (covariance.kl_gaussian), float64, on numpy arrays."""
+    return kl_gaussian(torch.as_tensor(p), torch.as_tensor(q)).numpy()
 
 
 def _symmetric(c):

@@ -14,7 +14,7 @@ from __future__ import annotations
 import json
 import math
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -23,7 +23,14 @@ import torch
 from . import dataset as ds
 from . import export as onnx_export
 from . import metrics
-from .covariance import log_euclidean_mean, loss_terms, regularize, to_scaled
+from .covariance import (
+    covariance_from_cholesky,
+    log_euclidean_mean,
+    loss_terms,
+    regularize,
+    to_scaled,
+    to_si,
+)
 from .models import build
 
 CHECKPOINT = "checkpoint.pt"
@@ -50,7 +57,6 @@ class TrainConfig:
     sensor: str = "unknown"
     trained_on: str = ""
     threads: int = 0
-    extra: dict = field(default_factory=dict)
 
 
 def _log(msg):
@@ -76,8 +82,6 @@ def _epoch_batches(train: ds.Dataset, cfg: TrainConfig, epoch: int):
 
 def predict(net, points: np.ndarray, device, batch_size=64) -> np.ndarray:
     """Ŷ (SI, float64 [M, 6, 6]) of the network on `points`, no augmentation."""
-    from .covariance import covariance_from_cholesky, to_si
-
     net.eval()
     out = []
     with torch.no_grad():

@@ -841,3 +841,83 @@ def test_kl_agreement_fixture_is_current():
         np.testing.assert_array_equal(np.array(s["prediction"]), np.array(f["prediction"]))
         np.testing.assert_array_equal(np.array(s["label"]), np.array(f["label"]))
         assert s["kl"] == pytest.approx(f["kl"], rel=1e-12), "regenerate: python -m scancov_train kl-fixture"
+
+
+def _write_dataset(root, rows=6, n=8):
+    """A minimal valid export directory (format 2) with `rows` train rows."""
+    import json
+
+    root.mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng(0)
+    arrays = {
+        "points": rng.normal(size=(rows, n, 3)).astype(np.float32),
+        "covariance": np.broadcast_to(np.eye(6) * 1e-3, (rows, 6, 6)).copy(),
+        "hessian_covariance": np.broadcast_to(np.eye(6) * 1e-4, (rows, 6, 6)).copy(),
+        "samples": rng.normal(size=(rows, 3, 6)) * 0.03,
+    }
+    files = {}
+    for name, a in arrays.items():
+        np.save(root / f"{name}.npy", a)
+        files[name] = {"file": f"{name}.npy", "dtype": str(a.dtype), "shape": list(a.shape)}
+    files["index"] = "index.json"
+    index = [{"job_id": 1, "sequence": "s", "frame": i, "split": "train", "scenario": "slam",
+              "sample_count": 3} for i in range(rows)]
+    (root / "index.json").write_text(json.dumps(index))
+    manifest = {"format": "scancov-dataset", "format_version": 2, "rows": rows, "files": files,
+                "preprocess": {"num_points": n, "voxel_size": 0.0, "max_range": 50.0,
+                               "sampling": "fps", "seed": 0},
+                "label_specs": [{"job_ids": [1], "spec": {"scenario": "slam"}}]}
+    (root / "manifest.json").write_text(json.dumps(manifest))
+    return manifest
+
+
+def test_dataset_load_refuses_what_is_not_an_export(tmp_path):
+    """dataset.load names the problem: no manifest, another format version, a shape that
+    disagrees with the manifest, non-finite labels or points, an index of the wrong length."""
+    import json
+
+    with pytest.raises(ds.DatasetError, match="no manifest.json"):
+        ds.load(tmp_path / "nothing")
+    good = tmp_path / "good"
+    _write_dataset(good)
+    assert len(ds.load(good)) == 6
+
+    def broken(name, change):
+        d = tmp_path / name
+        manifest = _write_dataset(d)
+        change(d, manifest)
+        (d / "manifest.json").write_text(json.dumps(manifest))
+        return d
+
+    old = broken("old", lambda d, m: m.update(format_version=1))
+    with pytest.raises(ds.DatasetError, match="version 1"):
+        ds.load(old)
+    shape = broken("shape", lambda d, m: np.save(d / "points.npy", np.zeros((6, 9, 3), np.float32)))
+    with pytest.raises(ds.DatasetError, match="shape"):
+        ds.load(shape)
+    nan = broken("nan", lambda d, m: np.save(d / "covariance.npy", np.full((6, 6, 6), np.nan)))
+    with pytest.raises(ds.DatasetError, match="covariance.npy has non-finite"):
+        ds.load(nan)
+    short = broken("short", lambda d, m: m.update(rows=7))
+    with pytest.raises(ds.DatasetError, match="index.json has 6 rows"):
+        ds.load(short)
+    missing = broken("missing", lambda d, m: (d / "samples.npy").unlink())
+    with pytest.raises(ds.DatasetError, match="samples.npy: missing"):
+        ds.load(missing)
+
+
+def test_train_cli_bad_input_is_one_line_and_writes_nothing(tmp_path, capsys):
+    """`python -m scancov_train train` on a non-dataset, or with pointnet2 on N < 256, exits 2
+    with one `error:` line and leaves no model.onnx."""
+    from scancov_train.__main__ import main
+
+    out = tmp_path / "run"
+    assert main(["train", "--data", str(tmp_path / "nope"), "--arch", "pointnet",
+                 "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error:") and "no manifest.json" in err, err
+    data = tmp_path / "small"
+    _write_dataset(data, n=8)
+    assert main(["train", "--data", str(data), "--arch", "pointnet2", "--out", str(out)]) == 2
+    assert "pointnet2 needs at least 256 input points" in capsys.readouterr().err
+    assert not (out / "model.onnx").exists()
