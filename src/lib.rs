@@ -4,18 +4,24 @@
 //! The synchronous core: [`geometry`] (SE(3), covariances), [`cloud`] (point clouds, formats,
 //! voxel grids, normals), [`icp`] (point-to-plane ICP), [`labelling`] (Monte Carlo labels,
 //! Algorithm 1), [`model`] (preprocessing shared by export and inference), [`dataset`] (the
-//! training export) and [`sim`] (synthetic LiDAR). Around it, async and thin: [`store`] (SQLite),
-//! [`jobs`] (the durable queue and its workers), [`api`] (gRPC, REST, the server) and
-//! [`config`] (layered settings).
+//! training export), [`eval`] (APE/RPE as evo, the KITTI devkit, covariance metrics, NEES),
+//! [`sim`] (synthetic LiDAR) and [`filter`] (the SE(3) EKF over ICP poses).
+//! Around it, async and thin: [`store`] (SQLite), [`jobs`] (the durable queue and its workers),
+//! [`api`] (gRPC, REST, the server) and [`config`] (layered settings). [`plot`] draws the
+//! evaluation plots as standalone SVG.
 
 pub mod api;
 pub mod cloud;
 pub mod config;
 pub mod dataset;
+pub mod eval;
+pub mod filter;
 pub mod geometry;
 pub mod icp;
 pub mod jobs;
 pub mod labelling;
 pub mod model;
+pub mod odometry;
+pub mod plot;
 pub mod sim;
 pub mod store;

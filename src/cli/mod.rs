@@ -4,6 +4,8 @@ mod export;
 mod icp;
 mod label;
 mod loadtest;
+mod metrics;
+mod odometry;
 mod predict;
 mod serve;
 mod simulate;
@@ -57,9 +59,28 @@ enum Command {
     /// Load generator for a running server's Predict: throughput and p50/p90/p99 latency per
     /// concurrency, optionally with reloads during the run and the server's RSS.
     Loadtest(loadtest::LoadtestArgs),
+    /// Trajectory metrics of an estimate against a reference: APE and RPE exactly as evo
+    /// 1.38.1 (translation m, rotation angle), the KITTI devkit's t_err % and r_err deg/m and,
+    /// with --window, APE/RPE per window.
+    ///
+    /// Defaults: --format kitti, --align none (evo's default; origin or se3 = Umeyama without
+    /// scale), RPE --delta 1 --delta-unit frames over consecutive pairs chosen on the estimate,
+    /// TUM poses paired by nearest timestamp within 0.01 s; --window alone means 200 frames,
+    /// each window aligned at its own origin. The devkit runs on the unaligned poses. --json
+    /// prints one object (rotations in rad and deg).
+    Metrics(metrics::MetricsArgs),
     /// Write the training dataset (points.npy, covariance.npy, hessian_covariance.npy,
     /// index.json, manifest.json) from labelling jobs.
     Export(export::ExportArgs),
+    /// LiDAR odometry: register each scan to a local map of the previous --map-frames scans
+    /// (placed with estimated poses) by point-to-plane ICP from a constant-velocity guess.
+    ///
+    /// Starts at the sequence's first reference pose; writes a KITTI poses file in the frame
+    /// poses.txt uses. Defaults are the `slam` labelling parameters (map voxel 1.0 m, scan
+    /// voxel 0.1 m, normals k = 20, ICP 2.0 m / 50 iterations / 1e-4 m / 1e-5 rad): the ICP
+    /// whose error the `slam` model predicts. A failed registration keeps the prediction and is
+    /// counted in the summary.
+    Odometry(odometry::OdometryArgs),
 }
 
 pub fn run(cli: Cli) -> anyhow::Result<()> {
@@ -71,6 +92,8 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Export(args) => export::run(args),
         Command::Predict(args) => predict::run(args),
         Command::Loadtest(args) => loadtest::run(args),
+        Command::Metrics(args) => metrics::run(args),
+        Command::Odometry(args) => odometry::run(args),
     }
 }
 

@@ -1,0 +1,415 @@
+//! The error-state EKF on SO(3) × R¹⁵ (paper §IV-D, DESIGN §4): [`Ekf::predict`] with the
+//! motion model of [`super::motion`], [`Ekf::update`] with one ICP pose and its body-frame
+//! covariance.
+//!
+//! **Measurement.** T_icp = T_true·Exp(n), n ~ N(0, Σ) with Σ in the sensor frame of the scan
+//! (DESIGN §3). The residual is the body-frame relative pose `T_rel = T̂⁻¹·T_icp` of the prior
+//! T̂ = (R̂, p̂), written in the same R³ × SO(3) chart as the error state:
+//! ```text
+//!   r = [ t_rel ; Log(R_rel) ] = [ R̂ᵀ(p_icp − p̂) ; Log(R̂ᵀ R_icp) ]
+//!     = [ R̂ᵀδp ; δθ ] + G n + O(‖n‖²),    G = blockdiag(Exp(δθ), J_r(δθ)⁻¹)
+//! ```
+//! so `H = [R̂ᵀ at δp, I at δθ, 0 elsewhere]` is *exact* (not only first order) in the state, and
+//! the noise enters through G, evaluated at δθ ≈ Log(R_rel): the effective measurement noise is
+//! `G Σ Gᵀ` (= Σ to first order). To first order r equals the SE(3) `Log(T̂⁻¹·T_icp)` (they differ
+//! by J_l(φ)⁻¹ on ρ); the chart matters after a long gap, where the prior's rotation error δθ and
+//! position error δp are both large and the SE(3) log's `J_l(δθ)⁻¹R̂ᵀδp` would bias the
+//! translation correction by ≈ ½‖δθ‖‖δp‖. Measured mean NEES (6 = consistent) on the Monte
+//! Carlo scenarios of tests/filter.rs, this residual + G / SE(3) log with H = [R̂ᵀ, I] and noise
+//! Σ / this residual with G = I:
+//! - steps of 0.1 s: 6.11 / 6.40 / 6.11;
+//! - steps uniform in [0.05, 2] s: 5.96 / 128 / 6.20;
+//! - steps of 2 s, default process noise (10 frames): ≈ 5.9 / 5e13 (diverges) / 27.3.
+//!
+//! Σ is used in its own body frame: no world-origin adjoint anywhere (DESIGN §3).
+//!
+//! **Update.** `S = HPHᵀ + GΣGᵀ`, `K = PHᵀS⁻¹` (Cholesky solve), `δx = K r`, inject
+//! `x ← x ⊞ δx` (R ← R·Exp(δθ)), Joseph form `P ← (I − KH)P(I − KH)ᵀ + K(GΣGᵀ)Kᵀ` (evaluated
+//! as `AP − ((AP)Hᵀ − K GΣGᵀ)Kᵀ`, A = I − KH: the same expression, valid for any K), then the ESKF
+//! reset `δθ ← J_r(δθ̂)(δθ − δθ̂)` (so P's δθ block refers to the new R̂), and symmetrise. All
+//! products use the sparsity of H and F; no step allocates.
+
+use nalgebra::{Cholesky, Matrix3, Matrix6, Rotation3, SMatrix, Vector6};
+
+use super::error::FilterError;
+use super::motion::{ProcessNoise, Transition, add_process_noise, propagate};
+use super::state::{
+    ACCELERATION, ANGULAR_ACCELERATION, ANGULAR_VELOCITY, ErrorMatrix, ErrorVector, NominalState,
+    POSITION, ROTATION, VELOCITY,
+};
+use crate::geometry::covariance::{rotation_blockdiag, symmetrize, transform};
+use crate::geometry::{Cov6, Se3, so3};
+
+type Gain = SMatrix<f64, 18, 6>;
+
+/// Prior standard deviations (1σ, per axis) of the derivatives at the first frame; their means
+/// are zero. The pose prior is the first measurement with its covariance.
+///
+/// Defaults are for a road vehicle, and deliberately broad: the second pose pins v to
+/// ≈ σ_p·√2/dt anyway, so a broad prior costs one frame while a narrow one that misses the
+/// truth makes the first seconds overconfident. `velocity = 20 m/s` covers ±40 m/s (motorway
+/// speeds) at 2σ; `acceleration = 3 m/s²` covers normal driving (emergency braking, ~8 m/s², is
+/// 2.7σ); `angular_velocity = 0.5 rad/s` is a tight urban turn (90° in 3 s);
+/// `angular_acceleration = 0.5 rad/s²` builds that turn rate in a second. v is *not*
+/// initialised from the first two poses: that would use the second measurement twice.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct InitialUncertainty {
+    /// σ of v, world axes (m/s).
+    pub velocity: f64,
+    /// σ of a, world axes (m/s²).
+    pub acceleration: f64,
+    /// σ of ω, body axes (rad/s).
+    pub angular_velocity: f64,
+    /// σ of ω̇, body axes (rad/s²).
+    pub angular_acceleration: f64,
+}
+
+impl Default for InitialUncertainty {
+    fn default() -> Self {
+        Self {
+            velocity: 20.0,
+            acceleration: 3.0,
+            angular_velocity: 0.5,
+            angular_acceleration: 0.5,
+        }
+    }
+}
+
+/// What one [`Ekf::update`] did.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Update {
+    /// Normalised innovation squared rᵀS⁻¹r (χ²₆ when the filter is consistent).
+    pub nis: f64,
+    /// The measurement failed the NIS gate and was not applied (the state stays predicted).
+    pub gated: bool,
+}
+
+/// The filter: nominal state, 18×18 error covariance (order in [`super::state`]) and the
+/// process noise.
+#[derive(Debug, Clone)]
+pub struct Ekf {
+    state: NominalState,
+    covariance: ErrorMatrix,
+    process: ProcessNoise,
+    /// Frames seen: 1 after [`Ekf::new`], +1 per [`Ekf::update`] (gated or not).
+    frames: usize,
+}
+
+impl Ekf {
+    /// Starts at `pose` (the first measurement) with its body-frame covariance `pose_covariance`
+    /// and zero derivatives with the σ of `initial`. Inputs are not checked here
+    /// ([`super::filter`] checks them).
+    pub fn new(
+        pose: &Se3,
+        pose_covariance: &Cov6,
+        initial: &InitialUncertainty,
+        process: ProcessNoise,
+    ) -> Self {
+        let state = NominalState::at_rest(pose);
+        let mut covariance = ErrorMatrix::zeros();
+        let r = *pose.rotation.matrix();
+        // ξ = [R̂ᵀδp; δθ] ⇒ [δp; δθ] = blockdiag(R̂, I)·ξ.
+        let s = |i: usize, j: usize| pose_covariance.fixed_view::<3, 3>(i, j).into_owned();
+        let p_pp = r * s(0, 0) * r.transpose();
+        let p_pt = r * s(0, 3);
+        set_block(&mut covariance, POSITION, POSITION, &p_pp);
+        set_block(&mut covariance, POSITION, ROTATION, &p_pt);
+        set_block(&mut covariance, ROTATION, POSITION, &p_pt.transpose());
+        set_block(&mut covariance, ROTATION, ROTATION, &s(3, 3));
+        for (offset, sigma) in [
+            (VELOCITY, initial.velocity),
+            (ACCELERATION, initial.acceleration),
+            (ANGULAR_VELOCITY, initial.angular_velocity),
+            (ANGULAR_ACCELERATION, initial.angular_acceleration),
+        ] {
+            for axis in 0..3 {
+                covariance[(offset + axis, offset + axis)] = sigma * sigma;
+            }
+        }
+        Self {
+            state,
+            covariance: symmetrize(&covariance),
+            process,
+            frames: 1,
+        }
+    }
+
+    pub fn state(&self) -> &NominalState {
+        &self.state
+    }
+
+    /// The 18×18 error-state covariance (order in [`super::state`]).
+    pub fn covariance(&self) -> &ErrorMatrix {
+        &self.covariance
+    }
+
+    /// The pose estimate `world_from_sensor`.
+    pub fn pose(&self) -> Se3 {
+        self.state.pose()
+    }
+
+    /// The 6×6 covariance of the pose estimate over ξ = [ρ; φ] in its own sensor frame
+    /// (DESIGN §3): the (δp, δθ) block of P with δp mapped by R̂ᵀ.
+    pub fn pose_covariance(&self) -> Cov6 {
+        let r = *self.state.rotation.matrix();
+        let p = &self.covariance;
+        let b = |i: usize, j: usize| p.fixed_view::<3, 3>(i, j).into_owned();
+        let mut out = Cov6::zeros();
+        let rho_phi = r.transpose() * b(POSITION, ROTATION);
+        out.fixed_view_mut::<3, 3>(0, 0)
+            .copy_from(&(r.transpose() * b(POSITION, POSITION) * r));
+        out.fixed_view_mut::<3, 3>(0, 3).copy_from(&rho_phi);
+        out.fixed_view_mut::<3, 3>(3, 0)
+            .copy_from(&rho_phi.transpose());
+        out.fixed_view_mut::<3, 3>(3, 3)
+            .copy_from(&b(ROTATION, ROTATION));
+        symmetrize(&out)
+    }
+
+    /// Propagates by `dt` seconds: x ← f(x), P ← F P Fᵀ + Q(dt).
+    pub fn predict(&mut self, dt: f64) -> Result<(), FilterError> {
+        if !(dt.is_finite() && dt > 0.0) {
+            return Err(FilterError::InvalidTimeStep { dt });
+        }
+        let transition = Transition::new(&self.state, dt);
+        // F·(F·P)ᵀ = F P Fᵀ for symmetric P.
+        let mut m = self.covariance;
+        transition.left_multiply(&mut m);
+        m.transpose_mut();
+        transition.left_multiply(&mut m);
+        add_process_noise(&mut m, &self.process, dt);
+        symmetrize_in_place(&mut m);
+        self.covariance = m;
+        self.state = propagate(&self.state, dt);
+        Ok(())
+    }
+
+    /// Applies the ICP pose `world_from_sensor` with body-frame covariance `noise` (see the
+    /// module docs). With `gate_chi2 = Some(g)`, a measurement whose NIS exceeds g is not
+    /// applied and is reported as gated.
+    pub fn update(
+        &mut self,
+        world_from_sensor: &Se3,
+        noise: &Cov6,
+        gate_chi2: Option<f64>,
+    ) -> Result<Update, FilterError> {
+        let index = self.frames;
+        self.frames += 1;
+        let r_hat = *self.state.rotation.matrix();
+        let r_hat_t = r_hat.transpose();
+        let r_rel = r_hat_t * world_from_sensor.rotation.matrix();
+        let t_rel = r_hat_t * (world_from_sensor.translation - self.state.position);
+        let phi = so3::log(&Rotation3::from_matrix_unchecked(r_rel));
+        let residual = Vector6::new(t_rel.x, t_rel.y, t_rel.z, phi.x, phi.y, phi.z);
+
+        // G = blockdiag(Exp(δθ), J_r(δθ)⁻¹) at δθ ≈ Log(R_rel); Exp(Log R_rel) = R_rel.
+        let mut g = rotation_blockdiag(&r_rel);
+        g.fixed_view_mut::<3, 3>(3, 3)
+            .copy_from(&so3::right_jacobian_inverse(&phi));
+        let noise_eff = transform(noise, &g);
+
+        let p = &self.covariance;
+        let pht = times_h_transpose(p, &r_hat);
+        let s = symmetrize(&(h_times(&pht, &r_hat_t) + noise_eff));
+        let chol = Cholesky::new(s).ok_or(FilterError::InnovationNotPositiveDefinite { index })?;
+        let l = chol.l_dirty();
+        let nis = residual.dot(&cholesky_solve(l, &residual));
+        if gate_chi2.is_some_and(|g| nis > g) {
+            return Ok(Update { nis, gated: true });
+        }
+
+        // K = PHᵀS⁻¹ = (S⁻¹ (PHᵀ)ᵀ)ᵀ.
+        let gain: Gain = cholesky_solve(l, &pht.transpose()).transpose();
+        let dx: ErrorVector = gain * residual;
+
+        // Joseph form, A = I − KH, N = GΣGᵀ: A P = P − K(HP) with HP = (PHᵀ)ᵀ, and
+        // (AP)Aᵀ + KNKᵀ = AP − ((AP)Hᵀ − KN)Kᵀ, exactly (no use of K being optimal).
+        let mut p_new = *p;
+        subtract_outer(&mut p_new, &gain, &pht);
+        let z = times_h_transpose(&p_new, &r_hat) - gain * noise_eff;
+        subtract_outer(&mut p_new, &z, &gain);
+
+        // Inject, then reset δθ to the new R̂: P ← G_r P G_rᵀ, G_r = I except J_r(δθ̂) at δθ.
+        let dtheta = dx.fixed_rows::<3>(ROTATION).into_owned();
+        self.state = self.state.inject(&dx);
+        self.state.reorthonormalise();
+        let jr = so3::right_jacobian(&dtheta);
+        let rows = jr * p_new.fixed_rows::<3>(ROTATION);
+        p_new.fixed_rows_mut::<3>(ROTATION).copy_from(&rows);
+        let cols = p_new.fixed_columns::<3>(ROTATION) * jr.transpose();
+        p_new.fixed_columns_mut::<3>(ROTATION).copy_from(&cols);
+        symmetrize_in_place(&mut p_new);
+        self.covariance = p_new;
+        Ok(Update { nis, gated: false })
+    }
+}
+
+/// `X Hᵀ` for an 18×18 X: columns `X[:, δp]·R̂` and `X[:, δθ]`.
+fn times_h_transpose(x: &ErrorMatrix, r_hat: &Matrix3<f64>) -> Gain {
+    let mut out = Gain::zeros();
+    out.fixed_columns_mut::<3>(0)
+        .copy_from(&(x.fixed_columns::<3>(POSITION) * r_hat));
+    out.fixed_columns_mut::<3>(3)
+        .copy_from(&x.fixed_columns::<3>(ROTATION));
+    out
+}
+
+/// `H Y` for an 18×6 Y: rows `R̂ᵀ·Y[δp, :]` and `Y[δθ, :]`.
+fn h_times(y: &Gain, r_hat_t: &Matrix3<f64>) -> Cov6 {
+    let mut out = Cov6::zeros();
+    out.fixed_rows_mut::<3>(0)
+        .copy_from(&(r_hat_t * y.fixed_rows::<3>(POSITION)));
+    out.fixed_rows_mut::<3>(3)
+        .copy_from(&y.fixed_rows::<3>(ROTATION));
+    out
+}
+
+/// Solves `S X = B` given the lower Cholesky factor L of S (`S = L Lᵀ`; only L's lower triangle
+/// is read), by forward and back substitution per column. Plain loops: nalgebra's generic
+/// triangular solves cost more than the rest of the update for these 6×18 right-hand sides.
+fn cholesky_solve<const C: usize>(l: &Matrix6<f64>, b: &SMatrix<f64, 6, C>) -> SMatrix<f64, 6, C> {
+    let mut x = *b;
+    for mut col in x.column_iter_mut() {
+        for i in 0..6 {
+            let mut v = col[i];
+            for j in 0..i {
+                v -= l[(i, j)] * col[j];
+            }
+            col[i] = v / l[(i, i)];
+        }
+        for i in (0..6).rev() {
+            let mut v = col[i];
+            for j in i + 1..6 {
+                v -= l[(j, i)] * col[j];
+            }
+            col[i] = v / l[(i, i)];
+        }
+    }
+    x
+}
+
+/// `m ← m − a bᵀ` for 18×6 a, b, in place (column-major: the inner loop runs down contiguous
+/// columns of m and a).
+fn subtract_outer(m: &mut ErrorMatrix, a: &Gain, b: &Gain) {
+    for j in 0..18 {
+        for k in 0..6 {
+            let bjk = b[(j, k)];
+            for i in 0..18 {
+                m[(i, j)] -= a[(i, k)] * bjk;
+            }
+        }
+    }
+}
+
+/// `m ← (m + mᵀ)/2` without a copy.
+fn symmetrize_in_place(m: &mut ErrorMatrix) {
+    for j in 0..18 {
+        for i in j + 1..18 {
+            let v = 0.5 * (m[(i, j)] + m[(j, i)]);
+            m[(i, j)] = v;
+            m[(j, i)] = v;
+        }
+    }
+}
+
+fn set_block(m: &mut ErrorMatrix, i: usize, j: usize, b: &Matrix3<f64>) {
+    m.fixed_view_mut::<3, 3>(i, j).copy_from(b);
+}
+
+#[cfg(test)]
+mod tests {
+    use nalgebra::{SMatrix, Vector3};
+
+    use super::*;
+    use crate::filter::motion::{process_covariance, transition_jacobian};
+    use crate::geometry::Tangent;
+
+    fn ekf() -> Ekf {
+        let pose = Se3::exp(&Tangent::new(1000.0, -3.0, 2.0, 0.4, -0.2, 2.5));
+        let a = Cov6::from_fn(|i, j| ((i * 7 + j * 3) % 5) as f64 * 1e-3);
+        let sigma = a * a.transpose() + Cov6::identity() * 1e-3;
+        let mut ekf = Ekf::new(
+            &pose,
+            &sigma,
+            &InitialUncertainty::default(),
+            ProcessNoise::default(),
+        );
+        ekf.state.velocity = Vector3::new(10.0, 1.0, 0.0);
+        ekf.state.angular_velocity = Vector3::new(0.0, 0.1, 0.3);
+        ekf
+    }
+
+    /// predict = the textbook F P Fᵀ + Q with the dense F and Q.
+    #[test]
+    fn predict_matches_dense_form() {
+        let mut e = ekf();
+        let (x, p) = (e.state, e.covariance);
+        e.predict(0.3).unwrap();
+        let f = transition_jacobian(&x, 0.3);
+        let want = f * p * f.transpose() + process_covariance(&ProcessNoise::default(), 0.3);
+        assert!((e.covariance - want).amax() < 1e-12 * want.amax());
+    }
+
+    /// update = the textbook dense EKF: H, K = PHᵀS⁻¹ by inverse, Joseph form, reset.
+    #[test]
+    fn update_matches_dense_form() {
+        let mut e = ekf();
+        e.predict(0.5).unwrap();
+        let (x, p) = (e.state, e.covariance);
+        let meas = x.pose() * Se3::exp(&Tangent::new(0.3, -0.2, 0.1, 0.02, 0.05, -0.03));
+        let sigma = Cov6::from_diagonal(&Vector6::new(0.01, 0.02, 0.03, 1e-4, 2e-4, 3e-4));
+        let u = e.update(&meas, &sigma, None).unwrap();
+
+        let r_hat = *x.rotation.matrix();
+        let mut h = SMatrix::<f64, 6, 18>::zeros();
+        h.fixed_view_mut::<3, 3>(0, POSITION)
+            .copy_from(&r_hat.transpose());
+        h.fixed_view_mut::<3, 3>(3, ROTATION)
+            .copy_from(&Matrix3::identity());
+        let rel = x.pose().inverse() * meas;
+        let phi = so3::log(&rel.rotation);
+        let r = Vector6::new(
+            rel.translation.x,
+            rel.translation.y,
+            rel.translation.z,
+            phi.x,
+            phi.y,
+            phi.z,
+        );
+        let mut g = rotation_blockdiag(rel.rotation.matrix());
+        g.fixed_view_mut::<3, 3>(3, 3)
+            .copy_from(&so3::right_jacobian_inverse(&phi));
+        let n = g * sigma * g.transpose();
+        let s = h * p * h.transpose() + n;
+        let k = p * h.transpose() * s.try_inverse().unwrap();
+        let a = ErrorMatrix::identity() - k * h;
+        let mut want = a * p * a.transpose() + k * n * k.transpose();
+        let dx = k * r;
+        let mut reset = ErrorMatrix::identity();
+        reset
+            .fixed_view_mut::<3, 3>(ROTATION, ROTATION)
+            .copy_from(&so3::right_jacobian(
+                &dx.fixed_rows::<3>(ROTATION).into_owned(),
+            ));
+        want = reset * want * reset.transpose();
+
+        assert!((u.nis - r.dot(&(s.try_inverse().unwrap() * r))).abs() < 1e-9 * u.nis);
+        assert!((e.covariance - want).amax() < 1e-9 * want.amax());
+        let want_state = x.inject(&dx);
+        assert!(e.state.difference(&want_state).amax() < 1e-9);
+    }
+
+    /// A precise measurement after a long gap (large prior error in R and p) lands on the
+    /// measurement: the residual's R³×SO(3) chart makes H exact.
+    #[test]
+    fn precise_measurement_after_long_gap_is_reached() {
+        let mut e = ekf();
+        e.predict(2.0).unwrap();
+        let x = e.state;
+        let truth = x.pose() * Se3::exp(&Tangent::new(1.5, -1.0, 0.5, 0.3, -0.4, 0.5));
+        let sigma = Cov6::identity() * 1e-10;
+        e.update(&truth, &sigma, None).unwrap();
+        let err = (e.pose().inverse() * truth).log();
+        assert!(err.amax() < 1e-4, "{err:?}");
+    }
+}

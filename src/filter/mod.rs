@@ -1,0 +1,139 @@
+//! SE(3) error-state EKF that smooths a trajectory of ICP poses with per-frame (predicted) or
+//! fixed measurement covariances (paper §IV-D, DESIGN §4). Pure and synchronous.
+//!
+//! - [`state`]: nominal state R ∈ SO(3), [p, v, a, ω, ω̇], and the 18-dim error state
+//!   (δp, δv, δa world; δθ right/body; δω, δω̇ body).
+//! - [`motion`]: constant acceleration / constant angular acceleration, exact F, white-jerk Q.
+//! - [`ekf`]: [`Ekf::predict`] / [`Ekf::update`] (body-frame residual, Joseph form).
+//! - [`noise`]: the moving average of the last N covariances rotated into the current frame,
+//!   and the fixed baseline [`mean_covariance`].
+//! - [`filter`]: checks a whole trajectory and runs it, one [`FilteredPose`] per input.
+//!
+//! Conventions are DESIGN §3: poses `world_from_sensor`, covariances over ξ = [ρ; φ]
+//! (translation first) of a right (body-frame) perturbation, in the sensor frame of their pose.
+//! The paper maps the covariances to the world frame with the SE(3) adjoint; with the body-frame
+//! residual used here that would be wrong (a lever arm of ‖t‖ on every rotation σ), so no
+//! world-origin adjoint appears anywhere.
+//!
+//! Per-frame vs fixed: call [`filter`] twice on the same measurements, once with
+//! [`NoiseModel::PerFrame`] and once with [`NoiseModel::fixed_mean`]; each call is O(n) with no
+//! per-step allocation (≈ 27 ms per 10 000 poses on one core, `benches/filter.rs`).
+
+pub mod ekf;
+pub mod error;
+pub mod motion;
+pub mod noise;
+mod run;
+pub mod state;
+
+pub use ekf::{Ekf, InitialUncertainty, Update};
+pub use error::FilterError;
+pub use motion::ProcessNoise;
+pub use noise::{MovingAverage, mean_covariance};
+pub use run::filter;
+pub use state::NominalState;
+
+use crate::geometry::{Cov6, Se3};
+
+/// χ²₆ quantile at 0.999: a conservative NIS gate (rejects 1 in 1000 consistent frames).
+pub const CHI2_6_P999: f64 = 22.457_744_484_825_32;
+
+/// Filter settings. Defaults: [`ProcessNoise::default`], [`InitialUncertainty::default`], the
+/// paper's 5-frame average, no gating.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FilterConfig {
+    pub process: ProcessNoise,
+    pub initial: InitialUncertainty,
+    /// Frames in the measurement-noise moving average (≥ 1; 1 = each frame's own Σ).
+    /// Ignored by [`NoiseModel::Fixed`].
+    pub average_window: usize,
+    /// NIS gate: a frame with rᵀS⁻¹r above this (e.g. [`CHI2_6_P999`]) is predicted only and
+    /// flagged `gated`. `None` (default) applies every frame.
+    pub gate_chi2: Option<f64>,
+}
+
+impl Default for FilterConfig {
+    fn default() -> Self {
+        Self {
+            process: ProcessNoise::default(),
+            initial: InitialUncertainty::default(),
+            average_window: 5,
+            gate_chi2: None,
+        }
+    }
+}
+
+/// One ICP pose to filter.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Measurement {
+    /// Seconds, strictly increasing along the trajectory (any origin).
+    pub time: f64,
+    /// `world_from_sensor` from ICP.
+    pub pose: Se3,
+    /// The (predicted) covariance of this ICP pose, sensor frame, translation first. Only
+    /// [`NoiseModel::PerFrame`] reads (and checks) it.
+    pub covariance: Cov6,
+}
+
+impl Measurement {
+    /// Zips parallel arrays (as an API request carries them), checking their lengths.
+    pub fn zip(
+        times: &[f64],
+        poses: &[Se3],
+        covariances: &[Cov6],
+    ) -> Result<Vec<Measurement>, FilterError> {
+        if times.len() != poses.len() || times.len() != covariances.len() {
+            return Err(FilterError::LengthMismatch {
+                times: times.len(),
+                poses: poses.len(),
+                covariances: covariances.len(),
+            });
+        }
+        Ok(times
+            .iter()
+            .zip(poses)
+            .zip(covariances)
+            .map(|((&time, &pose), &covariance)| Measurement {
+                time,
+                pose,
+                covariance,
+            })
+            .collect())
+    }
+}
+
+/// Where the measurement noise comes from.
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[expect(
+    clippy::large_enum_variant,
+    reason = "one per filter call, passed by reference; a Box would only complicate matching"
+)]
+pub enum NoiseModel {
+    /// Each frame's covariance, averaged over the last `average_window` frames in the current
+    /// sensor frame ([`MovingAverage`]).
+    PerFrame,
+    /// One constant body-frame covariance for every frame (no averaging).
+    Fixed(Cov6),
+}
+
+impl NoiseModel {
+    /// The baseline of DESIGN §4: `Fixed` with the mean of the measurements' covariances.
+    pub fn fixed_mean(measurements: &[Measurement]) -> Self {
+        let covariances: Vec<Cov6> = measurements.iter().map(|m| m.covariance).collect();
+        Self::Fixed(mean_covariance(&covariances))
+    }
+}
+
+/// The filter's output for one input frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FilteredPose {
+    pub time: f64,
+    /// Posterior `world_from_sensor` (the prediction where `gated`).
+    pub pose: Se3,
+    /// Covariance of `pose` over ξ = [ρ; φ] in `pose`'s own sensor frame (DESIGN §3).
+    pub covariance: Cov6,
+    /// rᵀS⁻¹r of this frame's innovation; 0 for the first frame, which initialises the filter.
+    pub nis: f64,
+    /// The NIS gate rejected this frame's measurement.
+    pub gated: bool,
+}
