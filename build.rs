@@ -7,6 +7,8 @@ use prost::Message;
 const PROTOS: &[&str] = &[
     "proto/scancov/v1/labelling.proto",
     "proto/scancov/v1/covariance.proto",
+    "proto/scancov/v1/filter.proto",
+    "proto/scancov/v1/evaluation.proto",
 ];
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {

@@ -14,6 +14,7 @@ pub mod api;
 pub mod cloud;
 pub mod config;
 pub mod dataset;
+pub mod evaluation;
 pub mod eval;
 pub mod filter;
 pub mod geometry;

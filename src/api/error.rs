@@ -4,7 +4,9 @@ use axum::Json;
 use axum::http::StatusCode;
 use axum::response::{IntoResponse, Response};
 
+use crate::filter::FilterError;
 use crate::jobs::queue::QueueError;
+use crate::model::pinned::PinnedError;
 use crate::model::repository::LookupError;
 use crate::store::StoreError;
 
@@ -78,6 +80,25 @@ impl From<QueueError> for ApiError {
             QueueError::KeyConflict { .. } => ApiError::AlreadyExists(e.to_string()),
             QueueError::BadStoredSpec { .. } => ApiError::Internal(e.to_string()),
             QueueError::Store(s) => s.into(),
+        }
+    }
+}
+
+impl From<FilterError> for ApiError {
+    fn from(e: FilterError) -> Self {
+        match e {
+            FilterError::InnovationNotPositiveDefinite { .. } => ApiError::Internal(e.to_string()),
+            _ => ApiError::InvalidArgument(e.to_string()),
+        }
+    }
+}
+
+impl From<PinnedError> for ApiError {
+    fn from(e: PinnedError) -> Self {
+        match e {
+            PinnedError::Scan { .. } => ApiError::InvalidArgument(e.to_string()),
+            PinnedError::Changed { .. } => ApiError::Unavailable(e.to_string()),
+            _ => ApiError::Internal(e.to_string()),
         }
     }
 }

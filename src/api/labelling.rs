@@ -198,17 +198,17 @@ pub struct Page<T> {
     pub next_page_token: Option<String>,
 }
 
-const JOBS_PAGE: (u32, u32) = (50, 500);
+pub(super) const JOBS_PAGE: (u32, u32) = (50, 500);
 const LABELS_PAGE: (u32, u32) = (100, 1000);
 
-fn page_size(asked: Option<u32>, (default, max): (u32, u32)) -> u32 {
+pub(super) fn page_size(asked: Option<u32>, (default, max): (u32, u32)) -> u32 {
     match asked {
         None | Some(0) => default,
         Some(n) => n.min(max),
     }
 }
 
-fn page_token(token: Option<&str>) -> Result<Option<i64>, ApiError> {
+pub(super) fn page_token(token: Option<&str>) -> Result<Option<i64>, ApiError> {
     match token.filter(|t| !t.is_empty()) {
         None => Ok(None),
         Some(t) => t

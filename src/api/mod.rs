@@ -5,6 +5,8 @@
 pub mod covariance;
 pub mod data_root;
 pub mod error;
+pub mod evaluation;
+pub mod filter;
 pub mod grpc;
 pub mod http;
 pub mod labelling;

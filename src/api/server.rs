@@ -10,8 +10,12 @@ use tokio::net::TcpListener;
 use tokio::sync::{Notify, watch};
 
 use super::covariance::CovarianceService;
+use super::evaluation::EvaluationService;
+use super::filter::FilterService;
 use super::grpc::FILE_DESCRIPTOR_SET;
 use super::grpc::pb::covariance_service_server::CovarianceServiceServer;
+use super::grpc::pb::evaluation_service_server::EvaluationServiceServer;
+use super::grpc::pb::filter_service_server::FilterServiceServer;
 use super::grpc::pb::labelling_service_server::LabellingServiceServer;
 use super::http;
 use super::labelling::LabellingService;
@@ -61,7 +65,7 @@ pub async fn serve(settings: Settings) -> anyhow::Result<()> {
             "handed back work items of a crashed process on this host"
         );
     }
-    let workers = WorkerPool::start(store.clone(), worker_config, in_flight, wake);
+    let workers = WorkerPool::start(store.clone(), worker_config, in_flight, wake.clone());
 
     let repository = Arc::new(Repository::new(settings.repository(), env));
     {
@@ -80,10 +84,30 @@ pub async fn serve(settings: Settings) -> anyhow::Result<()> {
     }
     let watcher = repository.watch();
     let covariance = CovarianceService::new(repository.clone(), settings.queue_capacity);
+    // Evaluation specs store the model root: absolute, so a spec means the same file later.
+    let model_root = std::path::absolute(&settings.models).unwrap_or(settings.models.clone());
+    let filter_service = FilterService {
+        repository: repository.clone(),
+        data_root: settings.data_root.clone(),
+        model_root: model_root.clone(),
+    };
+    let evaluations = EvaluationService {
+        store: store.clone(),
+        data_root: settings.data_root.clone(),
+        model_root,
+        repository: repository.clone(),
+        wake: wake.clone(),
+    };
 
     let (health_reporter, health) = tonic_health::server::health_reporter();
     health_reporter
         .set_serving::<LabellingServiceServer<LabellingService>>()
+        .await;
+    health_reporter
+        .set_serving::<FilterServiceServer<FilterService>>()
+        .await;
+    health_reporter
+        .set_serving::<EvaluationServiceServer<EvaluationService>>()
         .await;
     // The covariance service is SERVING while the default model has a serving version.
     let health_task = {
@@ -135,6 +159,12 @@ pub async fn serve(settings: Settings) -> anyhow::Result<()> {
             CovarianceServiceServer::new(covariance.clone())
                 .max_decoding_message_size(settings.max_message_bytes),
         )
+        .add_service(
+            FilterServiceServer::new(filter_service.clone())
+                .max_decoding_message_size(settings.max_message_bytes)
+                .max_encoding_message_size(usize::MAX),
+        )
+        .add_service(EvaluationServiceServer::new(evaluations.clone()))
         .serve_with_incoming_shutdown(
             // Small responses must not wait for Nagle's algorithm (40 ms with delayed ACKs).
             tonic::transport::server::TcpIncoming::from(grpc_listener).with_nodelay(Some(true)),
@@ -142,7 +172,13 @@ pub async fn serve(settings: Settings) -> anyhow::Result<()> {
         );
     let rest = axum::serve(
         http_listener,
-        http::router(service, covariance, settings.request_timeout()),
+        http::router(
+            service,
+            covariance,
+            filter_service,
+            evaluations,
+            settings.request_timeout(),
+        ),
     )
     .with_graceful_shutdown(stopped(stop_rx));
 

@@ -63,7 +63,9 @@ pub fn run(args: ExportArgs) -> anyhow::Result<()> {
                 .get_job(id)
                 .await?
                 .with_context(|| format!("no job with id {id}"))?;
-            let JobSpec::Labelling(spec) = parse_spec(&job)?;
+            let JobSpec::Labelling(spec) = parse_spec(&job)? else {
+                anyhow::bail!("job {} is not a labelling job (kind {})", job.id, job.kind);
+            };
             let labels = store.job_labels(id).await?;
             anyhow::ensure!(
                 !labels.is_empty(),

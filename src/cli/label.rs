@@ -13,7 +13,7 @@ use scancov::api::labelling::{LabellingRequest, rows};
 use scancov::jobs::JobState;
 use scancov::jobs::queue::{self, InFlight};
 use scancov::jobs::spec::JobSpec;
-use scancov::jobs::worker::{WorkerConfig, lease_owner, run_claim};
+use scancov::jobs::worker::{ItemOutput, WorkerConfig, lease_owner, run_claim};
 use scancov::store::Store;
 
 /// Arguments of `scancov label`.
@@ -122,7 +122,7 @@ pub fn run(args: LabelArgs) -> anyhow::Result<()> {
                 Some(c) => c,
                 None => break,
             };
-            if let Some(label) = run_claim(
+            if let Some(ItemOutput::Label(label)) = run_claim(
                 &store,
                 &owner,
                 &config,

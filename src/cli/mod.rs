@@ -1,6 +1,8 @@
 //! Argument parsing and dispatch for every subcommand.
 
+mod evaluate;
 mod export;
+mod filter;
 mod icp;
 mod label;
 mod loadtest;
@@ -81,6 +83,22 @@ enum Command {
     /// whose error the `slam` model predicts. A failed registration keeps the prediction and is
     /// counted in the summary.
     Odometry(odometry::OdometryArgs),
+    /// Filter ICP poses with the SE(3) EKF (constant acceleration / angular acceleration) using
+    /// per-frame covariances, a fixed one, or both.
+    ///
+    /// Covariances come from --covariances FILE (36 numbers per line, sensor frame) or are
+    /// predicted from --sequence's scans with --model (highest version in --models). Per-frame
+    /// mode uses the 5-frame moving average rotated into the current sensor frame; fixed mode
+    /// their mean. Times: --times FILE, else the sequence's times.txt, else 10 Hz. Writes
+    /// KITTI poses (and --covariances-out) and prints each run's mean NIS.
+    Filter(filter::FilterArgs),
+    /// One evaluation in-process (paper Table III): odometry → covariances from --model → EKF
+    /// per-frame vs fixed → APE/RPE per --window frames against poses.txt, improvement %.
+    ///
+    /// The process noise is tuned on the fixed baseline (13×13 decades, lowest sum of the mean
+    /// window APE and RPE) and reused for per-frame, unless --no-tune. The server runs the same as an
+    /// `evaluation` job (POST /v1/evaluations) and stores it.
+    Evaluate(evaluate::EvaluateArgs),
 }
 
 pub fn run(cli: Cli) -> anyhow::Result<()> {
@@ -94,6 +112,8 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Loadtest(args) => loadtest::run(args),
         Command::Metrics(args) => metrics::run(args),
         Command::Odometry(args) => odometry::run(args),
+        Command::Filter(args) => filter::run(args),
+        Command::Evaluate(args) => evaluate::run(args),
     }
 }
 

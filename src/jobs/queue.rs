@@ -21,7 +21,7 @@ pub enum QueueError {
 }
 
 /// Frames done out of total, with the rate since the job started and the time left at it.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Progress {
     pub total: u64,
     pub done: u64,
@@ -30,6 +30,8 @@ pub struct Progress {
     pub rate: f64,
     /// Seconds left at `rate`; `None` until it is known, 0 once finished.
     pub eta_seconds: Option<f64>,
+    /// What the running item is doing (an evaluation's stage and frame), while it runs.
+    pub detail: Option<String>,
 }
 
 impl Progress {
@@ -56,6 +58,7 @@ impl Progress {
             failed,
             rate,
             eta_seconds,
+            detail: job.detail.clone().filter(|_| !job.state.is_finished()),
         }
     }
 }

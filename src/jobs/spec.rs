@@ -6,6 +6,7 @@ use std::str::FromStr;
 
 use serde::{Deserialize, Serialize};
 
+use crate::evaluation::EvaluationJob;
 use crate::labelling::LabelSpec;
 
 /// Default frame stride of a labelling job (paper: every 50th scan).
@@ -43,19 +44,23 @@ impl LabellingJob {
 #[serde(tag = "kind", rename_all = "lowercase")]
 pub enum JobSpec {
     Labelling(LabellingJob),
+    /// Odometry → covariances → EKF → APE/RPE of one sequence: a single work item.
+    Evaluation(EvaluationJob),
 }
 
 impl JobSpec {
     pub fn kind(&self) -> JobKind {
         match self {
             JobSpec::Labelling(_) => JobKind::Labelling,
+            JobSpec::Evaluation(_) => JobKind::Evaluation,
         }
     }
 
-    /// The work items: one per frame for labelling.
+    /// The work items: one per frame for labelling, one (item 0) for an evaluation.
     pub fn items(&self) -> Vec<i64> {
         match self {
             JobSpec::Labelling(job) => job.frames().map(|f| f as i64).collect(),
+            JobSpec::Evaluation(_) => vec![0],
         }
     }
 }
@@ -63,12 +68,14 @@ impl JobSpec {
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum JobKind {
     Labelling,
+    Evaluation,
 }
 
 impl JobKind {
     pub fn as_str(self) -> &'static str {
         match self {
             JobKind::Labelling => "labelling",
+            JobKind::Evaluation => "evaluation",
         }
     }
 }

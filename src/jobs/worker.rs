@@ -1,8 +1,8 @@
 //! Workers: claim a work item with a lease, keep the lease alive while it runs, record the
 //! outcome. A killed worker's items are taken over once their lease expires.
 
-use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use tokio::sync::{Notify, watch};
@@ -11,8 +11,12 @@ use tokio::task::JoinHandle;
 use super::queue::{InFlight, parse_spec};
 use super::spec::JobSpec;
 use crate::cloud::io::sequence::Sequence;
+use crate::evaluation::{self, EvaluationError};
 use crate::labelling::{LabelError, label_frame};
-use crate::store::{Claim, LabelRow, Store};
+use crate::store::{Claim, EvaluationRow, ItemResult, LabelRow, Store, now_ms};
+
+/// How often a running item's progress line is written to its job.
+const PROGRESS_EVERY: std::time::Duration = std::time::Duration::from_secs(1);
 
 /// How workers run. Defaults: one worker, 30 s leases, 3 attempts, idle poll every 500 ms.
 #[derive(Debug, Clone)]
@@ -55,14 +59,46 @@ pub enum ItemError {
     Permanent(String),
 }
 
-/// Runs one work item to completion on the calling (blocking) thread.
+/// What a work item produced.
+#[derive(Debug, Clone)]
+pub enum ItemOutput {
+    Label(Box<LabelRow>),
+    Evaluation(Box<EvaluationRow>),
+}
+
+impl ItemOutput {
+    fn stored(&self) -> ItemResult<'_> {
+        match self {
+            ItemOutput::Label(row) => ItemResult::Label(row),
+            ItemOutput::Evaluation(row) => ItemResult::Evaluation(row),
+        }
+    }
+}
+
+/// Runs one work item to completion on the calling (blocking) thread. `progress` receives what
+/// a long item is doing (evaluations); the caller stores the latest line with the job.
 pub fn execute(
     job_id: i64,
     spec: &JobSpec,
     item: i64,
     cancel: &AtomicBool,
-) -> Result<Option<LabelRow>, ItemError> {
+    progress: &(dyn Fn(String) + Sync),
+) -> Result<Option<ItemOutput>, ItemError> {
     match spec {
+        JobSpec::Evaluation(job) => {
+            let output = evaluation::run(job, cancel, progress).map_err(|e| match e {
+                EvaluationError::Cancelled => ItemError::Cancelled,
+                e if e.is_permanent() => ItemError::Permanent(e.to_string()),
+                e => ItemError::Failed(e.to_string()),
+            })?;
+            Ok(Some(ItemOutput::Evaluation(Box::new(EvaluationRow {
+                job_id,
+                sequence: job.sequence.clone(),
+                result: serde_json::to_value(&output.result).expect("a result serialises"),
+                series: serde_json::to_value(&output.series).expect("a series serialises"),
+                created_at: now_ms(),
+            }))))
+        }
         JobSpec::Labelling(job) => {
             let sequence =
                 Sequence::open(&job.sequence_dir).map_err(|e| ItemError::Failed(e.to_string()))?;
@@ -74,13 +110,13 @@ pub fn execute(
                 other => ItemError::Permanent(other.to_string()),
             })?;
             let label_spec = serde_json::to_string(&job.label).expect("a label spec serialises");
-            Ok(Some(LabelRow::from_label(
+            Ok(Some(ItemOutput::Label(Box::new(LabelRow::from_label(
                 job_id,
                 &job.sequence,
                 job.label.scenario.as_str(),
                 &label_spec,
                 &label,
-            )))
+            )))))
         }
     }
 }
@@ -202,7 +238,7 @@ pub async fn run_claim(
     in_flight: &InFlight,
     claim: &Claim,
     mut shutdown: Option<&mut watch::Receiver<bool>>,
-) -> Result<Option<LabelRow>, crate::store::StoreError> {
+) -> Result<Option<ItemOutput>, crate::store::StoreError> {
     let max_attempts = config.max_attempts as i64;
     let job = match store.get_job(claim.job_id).await? {
         Some(job) => job,
@@ -219,12 +255,27 @@ pub async fn run_claim(
     let flag = guard.flag();
     let (job_id, item) = (claim.job_id, claim.item);
     let task_flag = flag.clone();
-    let mut task = tokio::task::spawn_blocking(move || execute(job_id, &spec, item, &task_flag));
+    let detail: Arc<Mutex<Option<String>>> = Arc::default();
+    let task_detail = detail.clone();
+    let mut task = tokio::task::spawn_blocking(move || {
+        let progress = |line: String| *task_detail.lock().expect("detail lock") = Some(line);
+        execute(job_id, &spec, item, &task_flag, &progress)
+    });
+    let mut ticker = tokio::time::interval(PROGRESS_EVERY);
+    ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
     let beat = config.lease / 3;
     let mut shutting_down = false;
     let result = loop {
         tokio::select! {
             joined = &mut task => break joined,
+            _ = ticker.tick() => {
+                let line = detail.lock().expect("detail lock").take();
+                if let Some(line) = line
+                    && let Err(e) = store.set_detail(job_id, &line).await
+                {
+                    tracing::warn!(error = %e, "storing job progress failed");
+                }
+            }
             _ = tokio::time::sleep(beat) => {
                 match store.heartbeat(claim, owner, config.lease_ms()).await {
                     Ok(true) => {}
@@ -245,9 +296,11 @@ pub async fn run_claim(
     };
     drop(guard);
     match result {
-        Ok(Ok(label)) => {
-            let stored = store.complete(claim, owner, label.as_ref()).await?;
-            Ok(if stored { label } else { None })
+        Ok(Ok(output)) => {
+            let stored = store
+                .complete_with(claim, owner, output.as_ref().map(ItemOutput::stored))
+                .await?;
+            Ok(if stored { output } else { None })
         }
         Ok(Err(ItemError::Cancelled)) => {
             // Cancelled or deleted jobs have no leased items left, so this only hands back work

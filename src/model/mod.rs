@@ -7,6 +7,7 @@
 //! - [`onnx`]: one model file — sessions, the contract check, a batch run, Σ from the Cholesky
 //!   factor.
 //! - [`batcher`]: the session threads and the dynamic batcher in front of them.
+//! - [`pinned`]: one pinned version run synchronously over a whole sequence (evaluations).
 //! - [`repository`]: `models/<name>/<version>/model.onnx`, hot reload, the serving versions.
 //! - [`scan`]: packed float32 scans as clients send them.
 //!
@@ -15,6 +16,7 @@
 
 pub mod batcher;
 pub mod onnx;
+pub mod pinned;
 pub mod preprocess;
 pub mod repository;
 pub mod runtime;

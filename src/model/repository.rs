@@ -171,7 +171,7 @@ fn now_ms() -> i64 {
 }
 
 /// `<root>/<name>/<version>/model.onnx` files: hidden names and non-integer versions are skipped.
-fn scan(root: &Path) -> BTreeMap<String, BTreeMap<u64, PathBuf>> {
+pub(crate) fn scan(root: &Path) -> BTreeMap<String, BTreeMap<u64, PathBuf>> {
     let mut out = BTreeMap::new();
     let Ok(names) = std::fs::read_dir(root) else {
         return out;

@@ -24,10 +24,13 @@ pub struct JobRow {
     pub started_at: Option<i64>,
     pub finished_at: Option<i64>,
     pub updated_at: i64,
+    /// What the running item is doing now (evaluations: "odometry 120/281").
+    pub detail: Option<String>,
 }
 
 const COLUMNS: &str = "id, kind, spec, state, idempotency_key, total_items, done_items, \
-                       failed_items, attempts, error, created_at, started_at, finished_at, updated_at";
+                       failed_items, attempts, error, created_at, started_at, finished_at, updated_at, \
+                       detail";
 
 fn from_row(row: &SqliteRow) -> Result<JobRow, StoreError> {
     let state: String = row.try_get("state")?;
@@ -46,6 +49,7 @@ fn from_row(row: &SqliteRow) -> Result<JobRow, StoreError> {
         started_at: row.try_get("started_at")?,
         finished_at: row.try_get("finished_at")?,
         updated_at: row.try_get("updated_at")?,
+        detail: row.try_get("detail")?,
     })
 }
 
@@ -127,6 +131,25 @@ impl Store {
     ) -> Result<Vec<JobRow>, StoreError> {
         let sql = format!("SELECT {COLUMNS} FROM jobs WHERE id < ?1 ORDER BY id DESC LIMIT ?2");
         let rows = sqlx::query(&sql)
+            .bind(before.unwrap_or(i64::MAX))
+            .bind(limit as i64)
+            .fetch_all(&self.pool)
+            .await?;
+        rows.iter().map(from_row).collect()
+    }
+
+    /// Jobs of one kind, newest first, with ids below `before` when given.
+    pub async fn list_jobs_of_kind(
+        &self,
+        kind: &str,
+        before: Option<i64>,
+        limit: u32,
+    ) -> Result<Vec<JobRow>, StoreError> {
+        let sql = format!(
+            "SELECT {COLUMNS} FROM jobs WHERE kind = ?1 AND id < ?2 ORDER BY id DESC LIMIT ?3"
+        );
+        let rows = sqlx::query(&sql)
+            .bind(kind)
             .bind(before.unwrap_or(i64::MAX))
             .bind(limit as i64)
             .fetch_all(&self.pool)

@@ -2,6 +2,7 @@
 //! applied on open, WAL mode, foreign keys on. Queries are checked at run time, so a clean clone
 //! builds without a database.
 
+pub mod evaluations;
 pub mod jobs;
 pub mod labels;
 pub mod work_items;
@@ -13,9 +14,10 @@ use std::time::{Duration, SystemTime, UNIX_EPOCH};
 use sqlx::SqlitePool;
 use sqlx::sqlite::{SqliteConnectOptions, SqliteJournalMode, SqlitePoolOptions, SqliteSynchronous};
 
+pub use evaluations::EvaluationRow;
 pub use jobs::JobRow;
 pub use labels::LabelRow;
-pub use work_items::Claim;
+pub use work_items::{Claim, ItemResult};
 
 #[derive(Debug, thiserror::Error)]
 pub enum StoreError {

@@ -5,15 +5,23 @@
 
 use sqlx::{Row, SqliteConnection};
 
+use super::evaluations::insert_evaluation;
 use super::labels::insert_label;
-use super::{LabelRow, Store, StoreError, now_ms};
+use super::{EvaluationRow, LabelRow, Store, StoreError, now_ms};
+
+/// What a finished work item produced, stored in the transaction that marks it done.
+#[derive(Debug, Clone, Copy)]
+pub enum ItemResult<'a> {
+    Label(&'a LabelRow),
+    Evaluation(&'a EvaluationRow),
+}
 
 /// A work item leased to one worker.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Claim {
     pub item_id: i64,
     pub job_id: i64,
-    /// The frame, for labelling.
+    /// The frame, for labelling; 0 for an evaluation's single item.
     pub item: i64,
     /// This attempt's number, from 1.
     pub attempt: i64,
@@ -119,6 +127,17 @@ impl Store {
         owner: &str,
         label: Option<&LabelRow>,
     ) -> Result<bool, StoreError> {
+        self.complete_with(claim, owner, label.map(ItemResult::Label))
+            .await
+    }
+
+    /// [`Store::complete`] for any kind of item result.
+    pub async fn complete_with(
+        &self,
+        claim: &Claim,
+        owner: &str,
+        result: Option<ItemResult<'_>>,
+    ) -> Result<bool, StoreError> {
         let mut tx = self.begin_write().await?;
         let now = now_ms();
         let held = sqlx::query(
@@ -136,8 +155,10 @@ impl Store {
             tx.rollback().await?;
             return Ok(false);
         }
-        if let Some(label) = label {
-            insert_label(&mut tx, label, now).await?;
+        match result {
+            Some(ItemResult::Label(label)) => insert_label(&mut tx, label, now).await?,
+            Some(ItemResult::Evaluation(row)) => insert_evaluation(&mut tx, row, now).await?,
+            None => {}
         }
         sqlx::query("UPDATE jobs SET done_items = done_items + 1, updated_at = ?2 WHERE id = ?1")
             .bind(claim.job_id)

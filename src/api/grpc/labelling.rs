@@ -10,7 +10,7 @@ use crate::api::labelling::{JobView, LabelView, LabellingRequest, LabellingServi
 
 use pb::labelling_service_server::LabellingService as Grpc;
 
-fn job(view: JobView) -> pb::Job {
+pub(super) fn job(view: JobView) -> pb::Job {
     pb::Job {
         id: view.id,
         kind: view.kind,
@@ -21,6 +21,7 @@ fn job(view: JobView) -> pb::Job {
             failed: view.progress.failed,
             rate: view.progress.rate,
             eta_seconds: view.progress.eta_seconds,
+            detail: view.progress.detail.clone(),
         }),
         spec_json: view.spec.to_string(),
         idempotency_key: view.idempotency_key.unwrap_or_default(),

@@ -1,6 +1,8 @@
 //! gRPC adapters (tonic): each converts messages and calls the service functions of `api/`.
 
 pub mod covariance;
+pub mod evaluation;
+pub mod filter;
 pub mod labelling;
 
 /// Code generated from `proto/scancov/v1/*.proto`.

@@ -1,0 +1,212 @@
+//! The evaluation service: evaluations are `evaluation` jobs on the labelling queue (one work
+//! item each), their results stored in SQLite and served with plots.
+//!
+//! Submission resolves everything once: the sequence inside the data root, and the model's
+//! serving version, pinned (name, version, sha256) for the whole evaluation.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+
+use serde::{Deserialize, Serialize};
+use tokio::sync::Notify;
+
+use super::data_root;
+use super::error::ApiError;
+use super::labelling::{JOBS_PAGE, JobView, Page, page_size, page_token};
+use crate::evaluation::{self, DEFAULT_WINDOW, EvaluationJob, EvaluationSeries, Mode, ModelPin};
+use crate::jobs::JobKind;
+use crate::jobs::queue::{self, Submitted};
+use crate::jobs::spec::JobSpec;
+use crate::model::repository::Repository;
+use crate::odometry::OdometryConfig;
+use crate::store::{JobRow, Store};
+
+/// What a client asks for; absent fields take the documented defaults.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EvaluationRequest {
+    /// A sequence directory relative to the data root, with poses.txt as the reference.
+    pub sequence: String,
+    /// `slam` (default): the odometry regime of the paper's Table III.
+    pub scenario: Option<String>,
+    /// Model name in the repository; default: the scenario's name (`slam`).
+    pub model: Option<String>,
+    /// Frames per window; default 200 (use 50 for short sequences such as riverside02).
+    pub window: Option<u64>,
+    /// Filter runs to compare; default both `per_frame` and `fixed`.
+    pub modes: Option<Vec<String>>,
+    /// Previous scans in the odometry's local map; default 10.
+    pub map_frames: Option<u64>,
+    /// Tune the filter's process noise on the fixed baseline (default true); false uses the
+    /// filter's defaults for both runs.
+    pub tune: Option<bool>,
+}
+
+/// An evaluation as clients see it: the job, and its result once it succeeded.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct EvaluationView {
+    #[serde(flatten)]
+    pub job: JobView,
+    /// The stored result (per-window tables, summary, improvement %); null until it succeeded.
+    pub result: Option<serde_json::Value>,
+    /// Names for `GET /v1/evaluations/{id}/plots/{name}.svg`, once there is a result.
+    pub plots: Vec<&'static str>,
+}
+
+/// Shared state of the evaluation endpoints.
+#[derive(Clone)]
+pub struct EvaluationService {
+    pub store: Store,
+    pub data_root: PathBuf,
+    pub model_root: PathBuf,
+    pub repository: Arc<Repository>,
+    pub wake: Arc<Notify>,
+}
+
+fn not_an_evaluation(id: i64) -> ApiError {
+    ApiError::NotFound(format!("no evaluation with id {id}"))
+}
+
+impl EvaluationService {
+    /// Resolves and pins the request into a job spec.
+    pub fn resolve(&self, request: &EvaluationRequest) -> Result<EvaluationJob, ApiError> {
+        let invalid = |m: String| ApiError::InvalidArgument(m);
+        let scenario = request.scenario.clone().unwrap_or_else(|| "slam".into());
+        if scenario != "slam" {
+            return Err(invalid(format!(
+                "scenario `{scenario}` is not supported: evaluations run odometry, the `slam` \
+                 regime (scan-to-local-map ICP)"
+            )));
+        }
+        let dir = data_root::resolve(&self.data_root, &request.sequence)?;
+        let name = request.model.clone().unwrap_or_else(|| scenario.clone());
+        let served = self.repository.serving(&name)?;
+        let modes = match &request.modes {
+            None => vec![Mode::PerFrame, Mode::Fixed],
+            Some(list) => list
+                .iter()
+                .map(|m| Mode::parse(m))
+                .collect::<Result<_, _>>()
+                .map_err(invalid)?,
+        };
+        let job = EvaluationJob {
+            sequence: request.sequence.clone(),
+            sequence_dir: dir,
+            model: ModelPin {
+                name: served.info.name.clone(),
+                version: served.info.version,
+                sha256: served.info.sha256.clone(),
+                root: self.model_root.clone(),
+            },
+            scenario,
+            window: request.window.unwrap_or(DEFAULT_WINDOW as u64) as usize,
+            modes,
+            map_frames: request
+                .map_frames
+                .unwrap_or(OdometryConfig::default().map_frames as u64)
+                as usize,
+            tune: request.tune.unwrap_or(true),
+        };
+        job.validate().map_err(invalid)?;
+        Ok(job)
+    }
+
+    /// Queues an evaluation; `true` when created, `false` when an idempotent resubmission found it.
+    pub async fn submit(
+        &self,
+        request: &EvaluationRequest,
+        idempotency_key: Option<&str>,
+    ) -> Result<(EvaluationView, bool), ApiError> {
+        let key = idempotency_key.filter(|k| !k.is_empty());
+        let job = self.resolve(request)?;
+        let spec = JobSpec::Evaluation(job);
+        let submitted = queue::submit(&self.store, &spec, key).await?;
+        self.wake.notify_waiters();
+        Ok(match submitted {
+            Submitted::Created(job) => {
+                tracing::info!(job = job.id, sequence = %request.sequence, "evaluation queued");
+                (self.view(&job, false).await?, true)
+            }
+            Submitted::Existing(job) => (self.view(&job, true).await?, false),
+        })
+    }
+
+    async fn view(&self, job: &JobRow, with_result: bool) -> Result<EvaluationView, ApiError> {
+        let stored = if with_result {
+            self.store.get_evaluation(job.id).await?
+        } else {
+            None
+        };
+        let plots = if stored.is_some() {
+            evaluation::PLOTS.to_vec()
+        } else {
+            Vec::new()
+        };
+        Ok(EvaluationView {
+            job: job.into(),
+            result: stored.map(|s| s.result),
+            plots,
+        })
+    }
+
+    async fn job(&self, id: i64) -> Result<JobRow, ApiError> {
+        match self.store.get_job(id).await? {
+            Some(job) if job.kind == JobKind::Evaluation.as_str() => Ok(job),
+            _ => Err(not_an_evaluation(id)),
+        }
+    }
+
+    pub async fn get(&self, id: i64) -> Result<EvaluationView, ApiError> {
+        let job = self.job(id).await?;
+        self.view(&job, true).await
+    }
+
+    /// Evaluations newest first, without their results (fetch one for its result).
+    pub async fn list(
+        &self,
+        page_size_asked: Option<u32>,
+        token: Option<&str>,
+    ) -> Result<Page<EvaluationView>, ApiError> {
+        let size = page_size(page_size_asked, JOBS_PAGE);
+        let jobs = self
+            .store
+            .list_jobs_of_kind(JobKind::Evaluation.as_str(), page_token(token)?, size)
+            .await?;
+        let next = (jobs.len() == size as usize)
+            .then(|| jobs.last().map(|j| j.id.to_string()))
+            .flatten();
+        let mut items = Vec::with_capacity(jobs.len());
+        for job in &jobs {
+            items.push(self.view(job, false).await?);
+        }
+        Ok(Page {
+            items,
+            next_page_token: next,
+        })
+    }
+
+    /// Plot `name` of evaluation `id` as SVG.
+    pub async fn plot(&self, id: i64, name: &str) -> Result<String, ApiError> {
+        let job = self.job(id).await?;
+        if !evaluation::PLOTS.contains(&name) {
+            return Err(ApiError::NotFound(format!(
+                "no plot `{name}`: evaluations have {}",
+                evaluation::PLOTS.join(", ")
+            )));
+        }
+        let stored = self.store.get_evaluation(id).await?.ok_or_else(|| {
+            ApiError::FailedPrecondition(format!(
+                "evaluation {id} has no result yet (state {})",
+                job.state
+            ))
+        })?;
+        let series: EvaluationSeries = serde_json::from_value(stored.series)
+            .map_err(|e| ApiError::Internal(format!("evaluation {id} series: {e}")))?;
+        let sequence = stored.sequence;
+        let name = name.to_string();
+        tokio::task::spawn_blocking(move || evaluation::plot(&name, &sequence, &series))
+            .await
+            .map_err(|e| ApiError::Internal(format!("plot task: {e}")))?
+            .ok_or_else(|| ApiError::Internal("plot vanished".into()))
+    }
+}

@@ -1,0 +1,290 @@
+//! The filter service: timestamped ICP poses plus per-frame covariances (given, or predicted
+//! from a sequence's scans with one pinned model version) → the EKF's filtered poses and
+//! covariances, per-frame, fixed, or both. REST and gRPC parse their bodies into a
+//! [`FilterInput`] with the helpers here and call [`FilterService::filter`].
+
+use std::path::PathBuf;
+use std::sync::Arc;
+
+use nalgebra::{Matrix3, Matrix6, Vector3};
+use serde::{Deserialize, Serialize};
+
+use super::covariance::ModelRef;
+use super::data_root;
+use super::error::ApiError;
+use crate::cloud::io::sequence::Sequence;
+use crate::filter::{self, FilterConfig, FilteredPose, Measurement, NoiseModel, ProcessNoise};
+use crate::geometry::{Cov6, Se3};
+use crate::model::pinned::PinnedModel;
+use crate::model::repository::Repository;
+
+/// Poses one request may carry.
+pub const MAX_POSES: usize = 100_000;
+
+/// Which filter runs to return.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FilterMode {
+    PerFrame,
+    Fixed,
+    Both,
+}
+
+impl FilterMode {
+    /// `per_frame` (or `per-frame`), `fixed`, `both`; empty: per_frame.
+    pub fn parse(text: &str) -> Result<FilterMode, ApiError> {
+        match text {
+            "" | "per_frame" | "per-frame" => Ok(FilterMode::PerFrame),
+            "fixed" => Ok(FilterMode::Fixed),
+            "both" => Ok(FilterMode::Both),
+            other => Err(ApiError::InvalidArgument(format!(
+                "unknown mode `{other}`: expected per_frame, fixed or both"
+            ))),
+        }
+    }
+}
+
+/// Where the per-frame covariances come from.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Covariances {
+    /// One per pose, sensor frame.
+    Given(Vec<Cov6>),
+    /// Predicted from the scans of `sequence` (relative to the data root) with `model`'s
+    /// serving version, pinned for the whole request.
+    Predict { model: String, sequence: String },
+    /// None: only valid with mode `fixed` and a fixed covariance.
+    Absent,
+}
+
+/// Optional overrides of [`FilterConfig::default`].
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FilterSettings {
+    /// White-jerk spectral density (m²/s⁵).
+    pub jerk_psd: Option<f64>,
+    /// White angular-jerk spectral density (rad²/s⁵).
+    pub angular_jerk_psd: Option<f64>,
+    /// Frames in the measurement-noise moving average.
+    pub average_window: Option<usize>,
+    /// NIS gate (χ²₆ value); absent: no gating.
+    pub gate_chi2: Option<f64>,
+}
+
+impl FilterSettings {
+    pub fn config(&self) -> FilterConfig {
+        let d = FilterConfig::default();
+        FilterConfig {
+            process: ProcessNoise {
+                jerk_psd: self.jerk_psd.unwrap_or(d.process.jerk_psd),
+                angular_jerk_psd: self.angular_jerk_psd.unwrap_or(d.process.angular_jerk_psd),
+            },
+            average_window: self.average_window.unwrap_or(d.average_window),
+            gate_chi2: self.gate_chi2.or(d.gate_chi2),
+            ..d
+        }
+    }
+}
+
+/// One request, parsed.
+#[derive(Debug, Clone)]
+pub struct FilterInput {
+    pub times: Vec<f64>,
+    pub poses: Vec<Se3>,
+    pub covariances: Covariances,
+    pub mode: FilterMode,
+    /// The fixed mode's covariance; default: the mean of the per-frame ones.
+    pub fixed_covariance: Option<Cov6>,
+    pub config: FilterConfig,
+}
+
+/// One filter run.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FilterRun {
+    /// `per_frame` or `fixed`.
+    pub mode: &'static str,
+    pub poses: Vec<FilteredPose>,
+    /// Mean NIS over the updated frames (6 when the noise is consistent).
+    pub mean_nis: f64,
+}
+
+/// One answer.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FilterOutput {
+    /// The model version that predicted the covariances, when the request asked for that.
+    pub model: Option<ModelRef>,
+    /// The fixed mode's covariance, when it ran.
+    pub fixed_covariance: Option<Cov6>,
+    pub runs: Vec<FilterRun>,
+}
+
+/// A pose from the 12 numbers of a KITTI row: `[R | t]` row-major (world_from_sensor).
+pub fn pose_from_row(index: usize, values: &[f64]) -> Result<Se3, ApiError> {
+    let bad = |why: String| ApiError::InvalidArgument(format!("pose {index}: {why}"));
+    if values.len() != 12 {
+        return Err(bad(format!(
+            "expected 12 numbers (3×4 [R | t], row-major), got {}",
+            values.len()
+        )));
+    }
+    let r = Matrix3::from_fn(|i, j| values[4 * i + j]);
+    let t = Vector3::new(values[3], values[7], values[11]);
+    Se3::from_rotation_translation(&r, &t).map_err(|e| bad(e.to_string()))
+}
+
+/// The 12 numbers of [`pose_from_row`].
+pub fn pose_row(pose: &Se3) -> [f64; 12] {
+    let m = pose.to_matrix();
+    std::array::from_fn(|k| m[(k / 4, k % 4)])
+}
+
+/// A covariance from 36 row-major numbers; `what` names it in errors ("covariance 3").
+pub fn covariance_from_values(what: &str, values: &[f64]) -> Result<Cov6, ApiError> {
+    if values.len() != 36 {
+        return Err(ApiError::InvalidArgument(format!(
+            "{what}: expected 36 numbers (6×6 row-major), got {}",
+            values.len()
+        )));
+    }
+    Ok(Matrix6::from_fn(|i, j| values[6 * i + j]))
+}
+
+/// Shared by every connection.
+#[derive(Clone)]
+pub struct FilterService {
+    pub repository: Arc<Repository>,
+    pub data_root: PathBuf,
+    pub model_root: PathBuf,
+}
+
+impl FilterService {
+    /// Validates, predicts the covariances if asked (on a blocking thread), filters.
+    pub async fn filter(&self, input: FilterInput) -> Result<FilterOutput, ApiError> {
+        let n = input.poses.len();
+        if n > MAX_POSES {
+            return Err(ApiError::TooLarge(format!(
+                "{n} poses: at most {MAX_POSES} per request"
+            )));
+        }
+        if n < 2 {
+            return Err(filter::FilterError::TooFewMeasurements { count: n }.into());
+        }
+        if input.times.len() != n {
+            return Err(ApiError::InvalidArgument(format!(
+                "{} timestamps for {n} poses: give one timestamp per pose",
+                input.times.len()
+            )));
+        }
+        let mut model = None;
+        let covariances = match &input.covariances {
+            Covariances::Given(c) => {
+                if c.len() != n {
+                    return Err(ApiError::InvalidArgument(format!(
+                        "{} covariances for {n} poses: give one covariance per pose",
+                        c.len()
+                    )));
+                }
+                Some(c.clone())
+            }
+            Covariances::Absent => match (input.mode, input.fixed_covariance) {
+                (FilterMode::Fixed, Some(_)) => None,
+                _ => {
+                    return Err(ApiError::InvalidArgument(
+                        "no covariances: give one per pose, ask for a prediction (model and \
+                         sequence), or use mode fixed with a fixed_covariance"
+                            .into(),
+                    ));
+                }
+            },
+            Covariances::Predict {
+                model: name,
+                sequence,
+            } => {
+                let dir = data_root::resolve(&self.data_root, sequence)?;
+                let served = self.repository.serving(name)?;
+                let pin = ModelRef {
+                    name: served.info.name.clone(),
+                    version: served.info.version,
+                    sha256: served.info.sha256.clone(),
+                };
+                drop(served);
+                let root = self.model_root.clone();
+                let p = pin.clone();
+                let predicted = tokio::task::spawn_blocking(move || predict(&root, &p, &dir, n))
+                    .await
+                    .map_err(|e| ApiError::Internal(format!("prediction task: {e}")))??;
+                model = Some(pin);
+                Some(predicted)
+            }
+        };
+        let output = tokio::task::spawn_blocking(move || filter_blocking(input, covariances))
+            .await
+            .map_err(|e| ApiError::Internal(format!("filter task: {e}")))??;
+        Ok(FilterOutput { model, ..output })
+    }
+}
+
+fn predict(
+    root: &std::path::Path,
+    pin: &ModelRef,
+    dir: &std::path::Path,
+    poses: usize,
+) -> Result<Vec<Cov6>, ApiError> {
+    let sequence = Sequence::open(dir).map_err(|e| ApiError::InvalidArgument(e.to_string()))?;
+    if sequence.len() != poses {
+        return Err(ApiError::InvalidArgument(format!(
+            "the sequence has {} scans but the request has {poses} poses: give one pose per scan",
+            sequence.len()
+        )));
+    }
+    let mut model = PinnedModel::open(root, &pin.name, pin.version, &pin.sha256)?;
+    model.predict(
+        sequence.len(),
+        |i| -> Result<_, ApiError> {
+            sequence
+                .load_scan(i)
+                .map_err(|e| ApiError::InvalidArgument(e.to_string()))
+        },
+        |_| {},
+    )
+}
+
+/// The synchronous part (also `scancov filter`'s): measurements, the fixed covariance, one or
+/// two filter runs. `covariances` are the per-frame ones, when there are any.
+pub fn filter_blocking(
+    input: FilterInput,
+    covariances: Option<Vec<Cov6>>,
+) -> Result<FilterOutput, ApiError> {
+    let n = input.poses.len();
+    let given = covariances.is_some();
+    let covariances = covariances.unwrap_or_else(|| vec![Cov6::identity(); n]);
+    let measurements = Measurement::zip(&input.times, &input.poses, &covariances)?;
+    let fixed = match input.fixed_covariance {
+        Some(c) => c,
+        None if given => filter::mean_covariance(&covariances),
+        None => unreachable!("checked: fixed mode without covariances has a fixed covariance"),
+    };
+    let mut runs = Vec::new();
+    let wanted: &[(&'static str, bool)] = match input.mode {
+        FilterMode::PerFrame => &[("per_frame", true)],
+        FilterMode::Fixed => &[("fixed", false)],
+        FilterMode::Both => &[("per_frame", true), ("fixed", false)],
+    };
+    for &(mode, per_frame) in wanted {
+        let noise = if per_frame {
+            NoiseModel::PerFrame
+        } else {
+            NoiseModel::Fixed(fixed)
+        };
+        let poses = filter::filter(&measurements, &noise, &input.config)?;
+        let mean_nis = poses[1..].iter().map(|p| p.nis).sum::<f64>() / (n - 1) as f64;
+        runs.push(FilterRun {
+            mode,
+            poses,
+            mean_nis,
+        });
+    }
+    Ok(FilterOutput {
+        model: None,
+        fixed_covariance: (input.mode != FilterMode::PerFrame).then_some(fixed),
+        runs,
+    })
+}
