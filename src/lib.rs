@@ -5,10 +5,11 @@
 //! voxel grids, normals), [`icp`] (point-to-plane ICP), [`labelling`] (Monte Carlo labels,
 //! Algorithm 1), [`model`] (preprocessing shared by export and inference), [`dataset`] (the
 //! training export), [`eval`] (APE/RPE as evo, the KITTI devkit, covariance metrics, NEES),
-//! [`sim`] (synthetic LiDAR) and [`filter`] (the SE(3) EKF over ICP poses).
-//! Around it, async and thin: [`store`] (SQLite), [`jobs`] (the durable queue and its workers),
-//! [`api`] (gRPC, REST, the server) and [`config`] (layered settings). [`plot`] draws the
-//! evaluation plots as standalone SVG.
+//! [`sim`] (synthetic LiDAR), [`odometry`] (scan-to-local-map ICP), [`filter`] (the SE(3) EKF
+//! over ICP poses), [`evaluation`] (odometry → covariances → EKF → metrics, paper Table III) and
+//! [`plot`] (the evaluation plots as standalone SVG). Around it, async and thin: [`store`]
+//! (SQLite), [`jobs`] (the durable queue and its workers), [`api`] (gRPC, REST, the server) and
+//! [`config`] (layered settings).
 
 pub mod api;
 pub mod cloud;

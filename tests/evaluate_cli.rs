@@ -1,0 +1,164 @@
+//! `scancov filter` and `scancov evaluate` end to end on a small synthetic sequence with the
+//! fixture model: files written, the table printed, bad input refused with a clear message.
+
+mod support;
+
+use std::process::Command;
+
+use scancov::cloud::io::poses::{read_poses, write_poses};
+
+fn scancov(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_scancov"))
+        .args(args)
+        .output()
+        .expect("scancov runs")
+}
+
+fn stderr(out: &std::process::Output) -> String {
+    String::from_utf8_lossy(&out.stderr).into_owned()
+}
+
+#[test]
+fn filter_and_evaluate_run_on_a_room_sequence_with_the_fixture_model() {
+    let dir = tempfile::tempdir().unwrap();
+    let seq = dir.path().join("room");
+    support::room_sequence(&seq, 24);
+    let models = dir.path().join("models");
+    support::models::put_model(&models, "slam", 1, "linear.onnx");
+    let (seq_s, models_s) = (seq.to_str().unwrap(), models.to_str().unwrap());
+
+    // filter: poses (the reference itself) + predicted covariances, both modes.
+    let out = dir.path().join("filtered.txt");
+    let run = scancov(&[
+        "filter",
+        "--poses",
+        &format!("{seq_s}/poses.txt"),
+        "--model",
+        "slam",
+        "--sequence",
+        seq_s,
+        "--models",
+        models_s,
+        "--mode",
+        "both",
+        "--out",
+        out.to_str().unwrap(),
+        "--covariances-out",
+        dir.path().join("cov.txt").to_str().unwrap(),
+    ]);
+    assert!(run.status.success(), "{}", stderr(&run));
+    let log = stderr(&run);
+    assert!(log.contains("model slam v1 sha256"), "{log}");
+    for mode in ["per_frame", "fixed"] {
+        let poses = read_poses(&dir.path().join(format!("filtered.{mode}.txt"))).unwrap();
+        assert_eq!(poses.len(), 24);
+        let cov = std::fs::read_to_string(dir.path().join(format!("cov.{mode}.txt"))).unwrap();
+        assert_eq!(cov.lines().count(), 24);
+        assert!(cov.lines().all(|l| l.split_whitespace().count() == 36));
+        assert!(
+            log.contains(&format!("{mode}: 24 poses, mean NIS")),
+            "{log}"
+        );
+    }
+
+    // evaluate: the table, the JSON result and the plots.
+    let result = dir.path().join("result.json");
+    let plots = dir.path().join("plots");
+    let run = scancov(&[
+        "evaluate",
+        "--sequence",
+        seq_s,
+        "--models",
+        models_s,
+        "--window",
+        "8",
+        "--out",
+        result.to_str().unwrap(),
+        "--plots",
+        plots.to_str().unwrap(),
+    ]);
+    assert!(run.status.success(), "{}", stderr(&run));
+    let table = String::from_utf8_lossy(&run.stdout);
+    assert!(table.contains("room: 24 frames, 3 windows of 8"), "{table}");
+    assert!(
+        table.contains("improvement of per-frame over fixed"),
+        "{table}"
+    );
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&result).unwrap()).unwrap();
+    let names: Vec<&str> = json["runs"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| r["name"].as_str().unwrap())
+        .collect();
+    assert_eq!(names, ["odometry", "per_frame", "fixed"]);
+    assert_eq!(json["model"]["version"], 1);
+    assert!(json["process_noise"]["tuned"].as_bool().unwrap());
+    for name in scancov::evaluation::PLOTS {
+        let svg = std::fs::read_to_string(plots.join(format!("{name}.svg"))).unwrap();
+        assert!(svg.contains("<svg"), "{name}");
+    }
+}
+
+#[test]
+fn filter_refuses_bad_covariance_files_and_counts() {
+    let dir = tempfile::tempdir().unwrap();
+    let poses = dir.path().join("poses.txt");
+    let identity = scancov::geometry::Se3::identity();
+    let moved = scancov::geometry::Se3::from_translation([1.0, 0.0, 0.0].into());
+    write_poses(&poses, &[identity, moved, moved * moved]).unwrap();
+    let cov = dir.path().join("cov.txt");
+    let eye: Vec<String> = (0..36)
+        .map(|k| if k % 7 == 0 { "0.01" } else { "0" }.to_string())
+        .collect();
+    std::fs::write(&cov, format!("{}\n{}\n", eye.join(" "), eye.join(" "))).unwrap();
+    let out = dir.path().join("o.txt");
+    let args = |cov: &str| {
+        scancov(&[
+            "filter",
+            "--poses",
+            poses.to_str().unwrap(),
+            "--covariances",
+            cov,
+            "--out",
+            out.to_str().unwrap(),
+        ])
+    };
+    let run = args(cov.to_str().unwrap());
+    assert!(!run.status.success());
+    assert!(
+        stderr(&run).contains("2 covariances for 3 poses"),
+        "{}",
+        stderr(&run)
+    );
+
+    std::fs::write(
+        &cov,
+        format!("{}\n{}\n1 2 3\n", eye.join(" "), eye.join(" ")),
+    )
+    .unwrap();
+    let run = args(cov.to_str().unwrap());
+    assert!(!run.status.success());
+    assert!(
+        stderr(&run).contains("line 3: expected 36 numbers"),
+        "{}",
+        stderr(&run)
+    );
+
+    let mut bad = eye.clone();
+    bad[0] = "-1".into();
+    std::fs::write(
+        &cov,
+        format!("{}\n{}\n{}\n", eye.join(" "), bad.join(" "), eye.join(" ")),
+    )
+    .unwrap();
+    let run = args(cov.to_str().unwrap());
+    assert!(!run.status.success());
+    assert!(
+        stderr(&run).contains("covariance 1 is invalid"),
+        "{}",
+        stderr(&run)
+    );
+    assert!(!out.exists());
+}
