@@ -447,7 +447,7 @@ pub fn run(
     let mut runs_xy = vec![("odometry".to_string(), xy(&poses))];
     for (mode, out) in &filtered {
         let estimate: Vec<Se3> = out.iter().map(|f| f.pose).collect();
-        let nis = out[1..].iter().map(|f| f.nis).sum::<f64>() / (out.len() - 1) as f64;
+        let nis = filter::mean_nis(out);
         runs.push(evaluate_run(
             mode.as_str(),
             reference,

@@ -275,7 +275,7 @@ pub fn filter_blocking(
             NoiseModel::Fixed(fixed)
         };
         let poses = filter::filter(&measurements, &noise, &input.config)?;
-        let mean_nis = poses[1..].iter().map(|p| p.nis).sum::<f64>() / (n - 1) as f64;
+        let mean_nis = filter::mean_nis(&poses);
         runs.push(FilterRun {
             mode,
             poses,

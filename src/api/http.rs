@@ -162,10 +162,20 @@ enum MatrixBody {
 }
 
 impl MatrixBody {
-    fn values(&self) -> Vec<f64> {
+    /// The numbers row-major; rows must be `rows` × `cols` (flat lists are checked by the
+    /// caller, which names the expected count).
+    fn values(&self, what: &str, rows: usize, cols: usize) -> Result<Vec<f64>, ApiError> {
         match self {
-            MatrixBody::Flat(v) => v.clone(),
-            MatrixBody::Rows(r) => r.iter().flatten().copied().collect(),
+            MatrixBody::Flat(v) => Ok(v.clone()),
+            MatrixBody::Rows(r) if r.len() == rows && r.iter().all(|row| row.len() == cols) => {
+                Ok(r.iter().flatten().copied().collect())
+            }
+            MatrixBody::Rows(r) => Err(ApiError::InvalidArgument(format!(
+                "{what}: expected {rows} rows of {cols} numbers (or {} numbers), got rows of \
+                 lengths {:?}",
+                rows * cols,
+                r.iter().map(Vec::len).collect::<Vec<_>>()
+            ))),
         }
     }
 }
@@ -200,7 +210,7 @@ fn filter_input(body: FilterBody) -> Result<FilterInput, ApiError> {
         .poses
         .iter()
         .enumerate()
-        .map(|(i, p)| pose_from_row(i, &p.values()))
+        .map(|(i, p)| pose_from_row(i, &p.values(&format!("pose {i}"), 3, 4)?))
         .collect::<Result<Vec<Se3>, _>>()?;
     let covariances = match (body.covariances, body.predict) {
         (Some(_), Some(_)) => {
@@ -211,7 +221,10 @@ fn filter_input(body: FilterBody) -> Result<FilterInput, ApiError> {
         (Some(c), None) => Covariances::Given(
             c.iter()
                 .enumerate()
-                .map(|(i, m)| covariance_from_values(&format!("covariance {i}"), &m.values()))
+                .map(|(i, m)| {
+                    let what = format!("covariance {i}");
+                    covariance_from_values(&what, &m.values(&what, 6, 6)?)
+                })
                 .collect::<Result<Vec<Cov6>, _>>()?,
         ),
         (None, Some(p)) => Covariances::Predict {
@@ -222,7 +235,7 @@ fn filter_input(body: FilterBody) -> Result<FilterInput, ApiError> {
     };
     let fixed_covariance = body
         .fixed_covariance
-        .map(|m| covariance_from_values("fixed_covariance", &m.values()))
+        .map(|m| covariance_from_values("fixed_covariance", &m.values("fixed_covariance", 6, 6)?))
         .transpose()?;
     Ok(FilterInput {
         times: body.times,

@@ -124,6 +124,22 @@ impl NoiseModel {
     }
 }
 
+/// Mean NIS over the frames whose measurement was applied (frame 0 initialises the filter,
+/// gated frames were not applied); 0 when there are none. 6 when the noise is consistent.
+pub fn mean_nis(poses: &[FilteredPose]) -> f64 {
+    let applied: Vec<f64> = poses
+        .iter()
+        .skip(1)
+        .filter(|p| !p.gated)
+        .map(|p| p.nis)
+        .collect();
+    if applied.is_empty() {
+        0.0
+    } else {
+        applied.iter().sum::<f64>() / applied.len() as f64
+    }
+}
+
 /// The filter's output for one input frame.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FilteredPose {
