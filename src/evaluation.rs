@@ -29,7 +29,8 @@ use crate::eval::{
     improvement_percent,
 };
 use crate::filter::{self, FilterConfig, FilterError, FilteredPose, Measurement, NoiseModel};
-use crate::geometry::{Cov6, Se3};
+use crate::geometry::Se3;
+use crate::geometry::covariance::rows;
 use crate::model::pinned::{PinnedError, PinnedModel};
 use crate::odometry::{self, FrameStatus, OdometryConfig, OdometryError};
 
@@ -506,10 +507,6 @@ pub fn frame_times(sequence: &Sequence) -> Vec<f64> {
             .map(|k| k as f64 * DEFAULT_FRAME_PERIOD)
             .collect(),
     }
-}
-
-fn rows(m: &Cov6) -> [[f64; 6]; 6] {
-    std::array::from_fn(|i| std::array::from_fn(|j| m[(i, j)]))
 }
 
 fn xy(poses: &[Se3]) -> Vec<[f64; 2]> {

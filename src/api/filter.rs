@@ -158,42 +158,18 @@ pub struct FilterService {
 impl FilterService {
     /// Validates, predicts the covariances if asked (on a blocking thread), filters.
     pub async fn filter(&self, input: FilterInput) -> Result<FilterOutput, ApiError> {
+        let given = match &input.covariances {
+            Covariances::Given(c) => Some(c.len()),
+            // Checked against the scans once predicted.
+            Covariances::Predict { .. } => Some(input.poses.len()),
+            Covariances::Absent => None,
+        };
+        check(&input, given)?;
         let n = input.poses.len();
-        if n > MAX_POSES {
-            return Err(ApiError::TooLarge(format!(
-                "{n} poses: at most {MAX_POSES} per request"
-            )));
-        }
-        if n < 2 {
-            return Err(filter::FilterError::TooFewMeasurements { count: n }.into());
-        }
-        if input.times.len() != n {
-            return Err(ApiError::InvalidArgument(format!(
-                "{} timestamps for {n} poses: give one timestamp per pose",
-                input.times.len()
-            )));
-        }
         let mut model = None;
         let covariances = match &input.covariances {
-            Covariances::Given(c) => {
-                if c.len() != n {
-                    return Err(ApiError::InvalidArgument(format!(
-                        "{} covariances for {n} poses: give one covariance per pose",
-                        c.len()
-                    )));
-                }
-                Some(c.clone())
-            }
-            Covariances::Absent => match (input.mode, input.fixed_covariance) {
-                (FilterMode::Fixed, Some(_)) => None,
-                _ => {
-                    return Err(ApiError::InvalidArgument(
-                        "no covariances: give one per pose, ask for a prediction (model and \
-                         sequence), or use mode fixed with a fixed_covariance"
-                            .into(),
-                    ));
-                }
-            },
+            Covariances::Given(c) => Some(c.clone()),
+            Covariances::Absent => None,
             Covariances::Predict {
                 model: name,
                 sequence,
@@ -247,21 +223,55 @@ fn predict(
     )
 }
 
+/// The request's counts: at most [`MAX_POSES`], at least 2, one timestamp and one covariance
+/// (`covariances`: how many there are) per pose — or none, in fixed mode with a fixed covariance.
+fn check(input: &FilterInput, covariances: Option<usize>) -> Result<(), ApiError> {
+    let n = input.poses.len();
+    if n > MAX_POSES {
+        return Err(ApiError::TooLarge(format!(
+            "{n} poses: at most {MAX_POSES} per request"
+        )));
+    }
+    if n < 2 {
+        return Err(filter::FilterError::TooFewMeasurements { count: n }.into());
+    }
+    if input.times.len() != n {
+        return Err(ApiError::InvalidArgument(format!(
+            "{} timestamps for {n} poses: give one timestamp per pose",
+            input.times.len()
+        )));
+    }
+    match covariances {
+        Some(c) if c != n => Err(ApiError::InvalidArgument(format!(
+            "{c} covariances for {n} poses: give one covariance per pose"
+        ))),
+        None if !(input.mode == FilterMode::Fixed && input.fixed_covariance.is_some()) => {
+            Err(ApiError::InvalidArgument(
+                "no covariances: give one per pose, ask for a prediction (model and sequence), \
+                 or use mode fixed with a fixed_covariance"
+                    .into(),
+            ))
+        }
+        _ => Ok(()),
+    }
+}
+
 /// The synchronous part (also `scancov filter`'s): measurements, the fixed covariance, one or
 /// two filter runs. `covariances` are the per-frame ones, when there are any.
 pub fn filter_blocking(
     input: FilterInput,
     covariances: Option<Vec<Cov6>>,
 ) -> Result<FilterOutput, ApiError> {
+    check(&input, covariances.as_ref().map(Vec::len))?;
     let n = input.poses.len();
-    let given = covariances.is_some();
+    let fixed = match (input.fixed_covariance, &covariances) {
+        (Some(c), _) => c,
+        (None, Some(c)) => filter::mean_covariance(c),
+        (None, None) => unreachable!("check: no covariances only with a fixed covariance"),
+    };
+    // Fixed mode never reads the per-frame covariances; identity fills their place.
     let covariances = covariances.unwrap_or_else(|| vec![Cov6::identity(); n]);
     let measurements = Measurement::zip(&input.times, &input.poses, &covariances)?;
-    let fixed = match input.fixed_covariance {
-        Some(c) => c,
-        None if given => filter::mean_covariance(&covariances),
-        None => unreachable!("checked: fixed mode without covariances has a fixed covariance"),
-    };
     let mut runs = Vec::new();
     let wanted: &[(&'static str, bool)] = match input.mode {
         FilterMode::PerFrame => &[("per_frame", true)],

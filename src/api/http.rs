@@ -22,6 +22,7 @@ use super::filter::{
     covariance_from_values, pose_from_row,
 };
 use super::labelling::{LabellingRequest, LabellingService};
+use crate::geometry::covariance::rows;
 use crate::geometry::{Cov6, Se3};
 
 /// Largest accepted request body (a job submission is a few hundred bytes).
@@ -247,10 +248,6 @@ fn filter_input(body: FilterBody) -> Result<FilterInput, ApiError> {
     })
 }
 
-fn rows6(m: &Cov6) -> [[f64; 6]; 6] {
-    std::array::from_fn(|i| std::array::from_fn(|j| m[(i, j)]))
-}
-
 fn rows34(p: &Se3) -> [[f64; 4]; 3] {
     let m = p.to_matrix();
     std::array::from_fn(|i| std::array::from_fn(|j| m[(i, j)]))
@@ -268,7 +265,7 @@ pub fn filter_json(out: &FilterOutput) -> serde_json::Value {
                 .map(|p| {
                     serde_json::json!({
                         "time": p.time, "pose": rows34(&p.pose),
-                        "covariance": rows6(&p.covariance), "nis": p.nis, "gated": p.gated,
+                        "covariance": rows(&p.covariance), "nis": p.nis, "gated": p.gated,
                     })
                 })
                 .collect();
@@ -283,7 +280,7 @@ pub fn filter_json(out: &FilterOutput) -> serde_json::Value {
         "model": out.model.as_ref().map(|m| serde_json::json!({
             "name": m.name, "version": m.version, "sha256": m.sha256,
         })),
-        "fixed_covariance": out.fixed_covariance.as_ref().map(rows6),
+        "fixed_covariance": out.fixed_covariance.as_ref().map(rows),
         "runs": runs,
     })
 }

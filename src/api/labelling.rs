@@ -10,7 +10,7 @@ use tokio::sync::Notify;
 use super::data_root;
 use super::error::ApiError;
 use crate::cloud::io::sequence::Sequence;
-use crate::geometry::Cov6;
+use crate::geometry::covariance::rows;
 use crate::jobs::queue::{self, InFlight, Progress, Submitted};
 use crate::jobs::spec::{DEFAULT_STRIDE, JobSpec, JobState, LabellingJob};
 use crate::labelling::{LabelError, LabelSpec, Scenario, map_window};
@@ -166,10 +166,6 @@ pub struct LabelView {
     /// The ξ_i, when asked for.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub samples: Option<Vec<[f64; 6]>>,
-}
-
-pub fn rows(m: &Cov6) -> [[f64; 6]; 6] {
-    std::array::from_fn(|r| std::array::from_fn(|c| m[(r, c)]))
 }
 
 impl LabelView {

@@ -148,20 +148,6 @@ pub fn run(args: FilterArgs) -> anyhow::Result<()> {
         }
         .config(),
     };
-    anyhow::ensure!(
-        input.times.len() == input.poses.len(),
-        "{} timestamps for {} poses",
-        input.times.len(),
-        input.poses.len()
-    );
-    if let Some(c) = &covariances {
-        anyhow::ensure!(
-            c.len() == input.poses.len(),
-            "{} covariances for {} poses",
-            c.len(),
-            input.poses.len()
-        );
-    }
     let out: FilterOutput = filter_blocking(input, covariances).map_err(anyhow::Error::msg)?;
     if let Some(line) = model_line {
         eprintln!("{line}");

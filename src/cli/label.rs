@@ -9,7 +9,8 @@ use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 use tokio::sync::watch;
 
-use scancov::api::labelling::{LabellingRequest, rows};
+use scancov::api::labelling::LabellingRequest;
+use scancov::geometry::covariance::rows;
 use scancov::jobs::JobState;
 use scancov::jobs::queue::{self, InFlight};
 use scancov::jobs::spec::JobSpec;

@@ -26,6 +26,11 @@ pub enum CovarianceError {
     NotPositiveDefinite,
 }
 
+/// The 6 rows of `m` (row-major nesting, as the JSON APIs write matrices).
+pub fn rows(m: &Cov6) -> [[f64; 6]; 6] {
+    std::array::from_fn(|r| std::array::from_fn(|c| m[(r, c)]))
+}
+
 /// `(A + Aᵀ)/2`.
 pub fn symmetrize<const D: usize>(a: &SMatrix<f64, D, D>) -> SMatrix<f64, D, D> {
     (a + a.transpose()) * 0.5
