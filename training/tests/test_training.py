@@ -827,7 +827,10 @@ def test_log_euclidean_mean_is_the_geometric_mean():
 
 def test_kl_agreement_fixture_is_current():
     """tests/fixtures/kl_agreement.json (which tests/geometry.rs checks the Rust KL against) holds
-    exactly what covariance.kl_gaussian + regularize give now: one KL definition for both."""
+    what covariance.kl_gaussian + regularize give now: one KL definition for both. Not bit for bit:
+    NumPy's QR and matrix products differ by ~1e-14 relative between CPUs (AVX2 vs AVX-512), and
+    the labels are conditioned up to 1e12, so the KL is compared at 1e-6 relative like the Rust
+    side; a changed definition moves it by far more."""
     import json
     from pathlib import Path
 
@@ -838,9 +841,9 @@ def test_kl_agreement_fixture_is_current():
     fresh = kl_agreement_cases()
     assert len(stored) == len(fresh)
     for s, f in zip(stored, fresh):
-        np.testing.assert_array_equal(np.array(s["prediction"]), np.array(f["prediction"]))
-        np.testing.assert_array_equal(np.array(s["label"]), np.array(f["label"]))
-        assert s["kl"] == pytest.approx(f["kl"], rel=1e-12), "regenerate: python -m scancov_train kl-fixture"
+        np.testing.assert_allclose(np.array(s["prediction"]), np.array(f["prediction"]), rtol=1e-9, atol=1e-18)
+        np.testing.assert_allclose(np.array(s["label"]), np.array(f["label"]), rtol=1e-9, atol=1e-18)
+        assert s["kl"] == pytest.approx(f["kl"], rel=1e-6, abs=1e-6), "regenerate: python -m scancov_train kl-fixture"
 
 
 def _write_dataset(root, rows=6, n=8):
