@@ -21,7 +21,7 @@ ORT_VERSION := 1.31.1
 ORT_LIB     := .ort/libonnxruntime.so.$(ORT_VERSION)
 export ORT_DYLIB_PATH ?= $(CURDIR)/$(ORT_LIB)
 
-.PHONY: run test lint bench bench-native demo simulate onnxruntime fixtures loadtest default-models
+.PHONY: run test lint bench bench-native demo simulate onnxruntime fixtures loadtest default-models FORCE
 
 onnxruntime: $(ORT_LIB)
 
@@ -37,12 +37,13 @@ $(ORT_LIB):
 	mv $(ORT_LIB).partial $(ORT_LIB)
 	rm -rf .ort/wheel
 
-# The Python side (training/): a project-local virtual environment.
+# The Python side (training/, and the gRPC client test in tests/python/): a project-local virtual
+# environment.
 VENV       := .venv
 VENV_STAMP := $(VENV)/.installed
-$(VENV_STAMP): training/pyproject.toml
+$(VENV_STAMP): training/pyproject.toml tests/python/requirements.txt
 	$(PYTHON) -m venv $(VENV)
-	$(VENV)/bin/pip install --quiet -e 'training[test]'
+	$(VENV)/bin/pip install --quiet -e 'training[test]' -r tests/python/requirements.txt
 	touch $@
 
 # Resumable: each stage keeps its output in out/default-models/ (knobs: training/default_models.sh).
@@ -57,13 +58,26 @@ loadtest: $(ORT_LIB) $(VENV_STAMP)
 	$(CARGO) build --release --locked --quiet
 	benches/loadtest.sh
 
-run: $(ORT_LIB) out/data/urban-demo/poses.txt
-	$(CARGO) run --release --quiet --locked -- serve --db out/scancov.db --data-root out/data
+# One release build serves `make run` and `make test` alike (`cargo test --release`), so the
+# second command reuses what the first compiled. The first build takes ~15-20 min on 2 cores;
+# cargo shows its progress.
+SCANCOV := target/release/scancov
 
-out/data/urban-demo/poses.txt:
+$(SCANCOV): FORCE
+	@echo "building scancov (release profile; a first build takes ~15-20 min on 2 cores)"
+	$(CARGO) build --release --locked --bin scancov
+
+FORCE:
+
+run: $(ORT_LIB) $(SCANCOV) out/data/urban-demo/poses.txt
+	$(SCANCOV) serve --db out/scancov.db --data-root out/data
+
+# 60 frames (~40 s): long enough that mid-sequence frames have a complete localization window
+# (10 scans before, 20 after).
+out/data/urban-demo/poses.txt: | $(SCANCOV)
 	rm -rf out/data/urban-demo
-	$(CARGO) run --release --quiet --locked -- simulate --world urban --frames 30 --seed 1 \
-		--out out/data/urban-demo
+	@echo "simulating the demo sequence out/data/urban-demo (60 frames, ~40 s)"
+	$(SCANCOV) simulate --world urban --frames 60 --seed 1 --out out/data/urban-demo
 
 demo:
 	$(CARGO) run --release --quiet --example demo_pair -- $(DEMO)
@@ -78,8 +92,8 @@ lint:
 
 test: lint $(ORT_LIB) $(VENV_STAMP)
 	@[ -n "$$SCANCOV_REAL_DATA" ] || echo "note: SCANCOV_REAL_DATA is not set: the real-data tests pass without checking anything (see README)"
-	$(CARGO) test --all-targets --locked
-	$(VENV)/bin/python -m pytest training/tests -q
+	$(CARGO) test --release --all-targets --locked
+	$(VENV)/bin/python -m pytest training/tests tests/python -q
 
 bench:
 	$(CARGO) bench --locked

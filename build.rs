@@ -5,6 +5,7 @@ use std::path::PathBuf;
 use prost::Message;
 
 const PROTOS: &[&str] = &[
+    "proto/scancov/v1/types.proto",
     "proto/scancov/v1/labelling.proto",
     "proto/scancov/v1/covariance.proto",
     "proto/scancov/v1/filter.proto",

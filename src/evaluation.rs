@@ -28,9 +28,12 @@ use crate::eval::{
     self, Delta, EvalError, KittiErrors, PairsFrom, Statistics, WindowEvaluation,
     improvement_percent,
 };
-use crate::filter::{self, FilterConfig, FilterError, FilteredPose, Measurement, NoiseModel};
+use crate::filter::{
+    self, FilterConfig, FilterError, FilteredPose, Measurement, NoiseModel, RunMode,
+};
 use crate::geometry::Se3;
 use crate::geometry::covariance::rows;
+use crate::labelling::Scenario;
 use crate::model::pinned::{PinnedError, PinnedModel};
 use crate::odometry::{self, FrameStatus, OdometryConfig, OdometryError};
 
@@ -51,35 +54,6 @@ pub struct ModelPin {
     pub root: PathBuf,
 }
 
-/// Which filter runs an evaluation compares.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Mode {
-    /// Measurement noise: the 5-frame average of the predicted covariances.
-    PerFrame,
-    /// Measurement noise: one covariance, the mean of the predictions.
-    Fixed,
-}
-
-impl Mode {
-    pub fn as_str(self) -> &'static str {
-        match self {
-            Mode::PerFrame => "per_frame",
-            Mode::Fixed => "fixed",
-        }
-    }
-
-    pub fn parse(text: &str) -> Result<Mode, String> {
-        match text {
-            "per_frame" | "per-frame" => Ok(Mode::PerFrame),
-            "fixed" => Ok(Mode::Fixed),
-            other => Err(format!(
-                "unknown mode `{other}`: expected per_frame or fixed"
-            )),
-        }
-    }
-}
-
 /// Default window (frames), the paper's 200.
 pub const DEFAULT_WINDOW: usize = eval::DEFAULT_WINDOW;
 
@@ -93,11 +67,11 @@ pub struct EvaluationJob {
     pub sequence_dir: PathBuf,
     pub model: ModelPin,
     /// The model's scenario (`slam` for the odometry regime).
-    pub scenario: String,
+    pub scenario: Scenario,
     /// Frames per evaluation window (≥ 2).
     pub window: usize,
     /// Filter runs to compare; the improvement needs both.
-    pub modes: Vec<Mode>,
+    pub modes: Vec<RunMode>,
     /// Previous scans in the odometry's local map.
     pub map_frames: usize,
     /// Tune the process noise on the fixed baseline (default true).
@@ -116,7 +90,7 @@ pub const TUNING_GRID: (std::ops::RangeInclusive<i32>, std::ops::RangeInclusive<
     (-10..=2, -12..=0);
 
 /// The process noise both filter runs used.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct ProcessNoiseUsed {
     pub jerk_psd: f64,
     pub angular_jerk_psd: f64,
@@ -177,7 +151,7 @@ impl EvaluationError {
 }
 
 /// APE and RPE (translation and rotation) over a whole trajectory, aligned at its origin.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct WholeTrajectory {
     pub ape_translation: Statistics,
     pub ape_rotation: Statistics,
@@ -188,7 +162,7 @@ pub struct WholeTrajectory {
 }
 
 /// One filter run (or the raw odometry) and its metrics.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RunResult {
     /// `odometry`, `fixed` or `per_frame`.
     pub name: String,
@@ -199,7 +173,7 @@ pub struct RunResult {
 }
 
 /// Per-frame over fixed, in % (positive: per-frame is better).
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Improvement {
     pub ape_percent: f64,
     pub rpe_percent: f64,
@@ -210,7 +184,7 @@ pub struct Improvement {
     pub windows_better_rpe: usize,
 }
 
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct WindowImprovement {
     pub start: usize,
     pub len: usize,
@@ -218,7 +192,7 @@ pub struct WindowImprovement {
     pub rpe_percent: f64,
 }
 
-#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct StageSeconds {
     pub odometry: f64,
     pub prediction: f64,
@@ -227,12 +201,12 @@ pub struct StageSeconds {
 }
 
 /// The stored summary.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct EvaluationResult {
     pub sequence: String,
     pub frames: usize,
     pub window: usize,
-    pub scenario: String,
+    pub scenario: Scenario,
     pub model: ModelPin,
     /// Frames whose odometry registration failed (they keep the constant-velocity guess).
     pub odometry_failed_frames: usize,
@@ -265,17 +239,58 @@ pub struct EvaluationSeries {
     pub window_rpe: Vec<(String, Vec<f64>)>,
 }
 
-/// The plots of an evaluation, by the name in `GET /v1/evaluations/{id}/plots/{name}.svg`.
-pub const PLOTS: [&str; 5] = [
-    "trajectory",
-    "variances",
-    "variance_yaw",
-    "ape_windows",
-    "rpe_windows",
-];
+/// The plots of an evaluation, named as in `GET /v1/evaluations/{id}/plots/{name}.svg`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Plot {
+    /// The filtered path coloured by the predicted log tr(Σxy), over the map outline.
+    Trajectory,
+    /// Histograms of the predicted σ²x and σ²y.
+    Variances,
+    /// Histogram of the predicted σ²yaw.
+    VarianceYaw,
+    /// Fixed vs per-frame APE per window.
+    ApeWindows,
+    /// Fixed vs per-frame RPE per window.
+    RpeWindows,
+}
 
-/// Draws plot `name` (one of [`PLOTS`]); `None` for an unknown name.
-pub fn plot(name: &str, sequence: &str, series: &EvaluationSeries) -> Option<String> {
+impl Plot {
+    pub const ALL: [Plot; 5] = [
+        Plot::Trajectory,
+        Plot::Variances,
+        Plot::VarianceYaw,
+        Plot::ApeWindows,
+        Plot::RpeWindows,
+    ];
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Plot::Trajectory => "trajectory",
+            Plot::Variances => "variances",
+            Plot::VarianceYaw => "variance_yaw",
+            Plot::ApeWindows => "ape_windows",
+            Plot::RpeWindows => "rpe_windows",
+        }
+    }
+}
+
+impl std::str::FromStr for Plot {
+    type Err = String;
+
+    fn from_str(name: &str) -> Result<Self, String> {
+        Plot::ALL
+            .into_iter()
+            .find(|p| p.as_str() == name)
+            .ok_or_else(|| {
+                let names: Vec<&str> = Plot::ALL.iter().map(|p| p.as_str()).collect();
+                format!("no plot `{name}`: evaluations have {}", names.join(", "))
+            })
+    }
+}
+
+/// Draws `plot` of an evaluation's series as SVG.
+pub fn plot(plot: Plot, sequence: &str, series: &EvaluationSeries) -> String {
     use crate::plot::{
         BarPlot, HistogramPlot, TrajectoryPlot, grouped_bars, histogram, trajectory,
     };
@@ -304,8 +319,8 @@ pub fn plot(name: &str, sequence: &str, series: &EvaluationSeries) -> Option<Str
             groups: &groups,
         })
     };
-    Some(match name {
-        "trajectory" => {
+    match plot {
+        Plot::Trajectory => {
             let trace: Vec<f64> = series
                 .variance_x
                 .iter()
@@ -325,7 +340,7 @@ pub fn plot(name: &str, sequence: &str, series: &EvaluationSeries) -> Option<Str
                 outline: &series.outline_xy,
             })
         }
-        "variances" => histogram(&HistogramPlot {
+        Plot::Variances => histogram(&HistogramPlot {
             title: &format!("{sequence}: predicted translation variances"),
             x_label: "variance (m²)",
             series: &[
@@ -335,23 +350,22 @@ pub fn plot(name: &str, sequence: &str, series: &EvaluationSeries) -> Option<Str
             bins: 0,
             log_x: true,
         }),
-        "variance_yaw" => histogram(&HistogramPlot {
+        Plot::VarianceYaw => histogram(&HistogramPlot {
             title: &format!("{sequence}: predicted yaw variance"),
             x_label: "σ²yaw (rad²)",
             series: &[("σ²yaw", series.variance_yaw.as_slice())],
             bins: 0,
             log_x: true,
         }),
-        "ape_windows" => bars(
+        Plot::ApeWindows => bars(
             &format!("{sequence}: APE per window (aligned at each window's origin)"),
             &series.window_ape,
         ),
-        "rpe_windows" => bars(
+        Plot::RpeWindows => bars(
             &format!("{sequence}: RPE per window (delta 1 frame)"),
             &series.window_rpe,
         ),
-        _ => return None,
-    })
+    }
 }
 
 /// A finished evaluation.
@@ -430,11 +444,11 @@ pub fn run(
         };
         (d, used)
     };
-    let mut filtered: Vec<(Mode, Vec<FilteredPose>)> = Vec::new();
+    let mut filtered: Vec<(RunMode, Vec<FilteredPose>)> = Vec::new();
     for &mode in &job.modes {
         let noise = match mode {
-            Mode::PerFrame => NoiseModel::PerFrame,
-            Mode::Fixed => fixed,
+            RunMode::PerFrame => NoiseModel::PerFrame,
+            RunMode::Fixed => fixed,
         };
         filtered.push((mode, filter::filter(&measurements, &noise, &settings)?));
     }
@@ -486,7 +500,7 @@ pub fn run(
             sequence: job.sequence.clone(),
             frames: n,
             window: job.window,
-            scenario: job.scenario.clone(),
+            scenario: job.scenario,
             model: job.model.clone(),
             odometry_failed_frames,
             fixed_covariance: rows(&fixed_covariance),

@@ -20,9 +20,9 @@ mod support;
 use support::models::{
     assert_close, box_scan, fixture, linear_preprocess, linear_reference, pack, put_model,
 };
-use support::{Server, read, wait_for};
+use support::{Endpoint, Server, ServerProcess, wait_for};
 
-fn start(dir: &Path, models: &Path, extra: &[&str]) -> Server {
+fn args<'a>(models: &'a Path, extra: &[&'a str]) -> Vec<&'a str> {
     let mut args = vec![
         "--models",
         models.to_str().unwrap(),
@@ -30,10 +30,20 @@ fn start(dir: &Path, models: &Path, extra: &[&str]) -> Server {
         "100",
     ];
     args.extend_from_slice(extra);
-    Server::start(&dir.join("scancov.db"), dir, &args)
+    args
 }
 
-async fn client(server: &Server) -> CovarianceServiceClient<Channel> {
+/// The server in-process.
+fn start(dir: &Path, models: &Path, extra: &[&str]) -> Server {
+    Server::start(&dir.join("scancov.db"), dir, &args(models, extra))
+}
+
+/// The server as a child process (its log file and pid are needed).
+fn start_process(dir: &Path, models: &Path, extra: &[&str]) -> ServerProcess {
+    ServerProcess::start(&dir.join("scancov.db"), dir, &args(models, extra))
+}
+
+async fn client(server: &impl Endpoint) -> CovarianceServiceClient<Channel> {
     CovarianceServiceClient::connect(server.grpc_url())
         .await
         .unwrap()
@@ -267,6 +277,23 @@ async fn predictions_and_every_bad_input() {
         .unwrap()
         .into_inner();
     assert!(g.ready && g.serving_version == 1);
+    // Typed status fields: the serving version, its metadata and counters, version states.
+    let serving = g.serving.as_ref().expect("a typed serving model");
+    assert_eq!((serving.name.as_str(), serving.version), ("slam", 1));
+    assert_eq!(serving.sha256.len(), 64);
+    let pre = serving.preprocess.as_ref().unwrap();
+    assert!(pre.num_points > 0 && !pre.sampling.is_empty());
+    assert!(g.counters.is_some());
+    assert_eq!(
+        g.versions[0].version_state(),
+        pb::ModelVersionState::Serving
+    );
+    #[allow(deprecated)]
+    {
+        let v1: serde_json::Value = serde_json::from_str(&g.serving_json).unwrap();
+        assert_eq!(v1["sha256"].as_str().unwrap(), serving.sha256);
+        assert_eq!(g.versions[0].state, "serving");
+    }
     let e = c
         .reload_model(pb::ReloadModelRequest {
             name: "nope".into(),
@@ -404,7 +431,7 @@ async fn hot_reload_under_load_never_fails_a_request() {
     let dir = tempfile::tempdir().unwrap();
     let models = dir.path().join("models");
     put_model(&models, "localization", 1, "linear.onnx");
-    let server = start(dir.path(), &models, &[]);
+    let server = start_process(dir.path(), &models, &[]);
     let c = client(&server).await;
     let stop = Arc::new(AtomicBool::new(false));
     let scan = box_scan(1.0, 3000);
@@ -494,7 +521,7 @@ async fn hot_reload_under_load_never_fails_a_request() {
     );
     assert!(!all.contains(&3));
     assert!(
-        read(&server.log).contains("model version failed"),
+        support::read(&server.log).contains("model version failed"),
         "the failure is logged"
     );
 }
@@ -640,7 +667,7 @@ fn loadtest_reports_every_request_and_the_reloads() {
     let dir = tempfile::tempdir().unwrap();
     let models = dir.path().join("models");
     put_model(&models, "localization", 1, "linear.onnx");
-    let server = start(dir.path(), &models, &[]);
+    let server = start_process(dir.path(), &models, &[]);
     let scan_file = dir.path().join("scan.pcd");
     scancov::cloud::io::write_cloud(&scan_file, &box_scan(1.0, 3000)).unwrap();
     let out = std::process::Command::new(env!("CARGO_BIN_EXE_scancov"))

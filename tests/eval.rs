@@ -349,6 +349,29 @@ fn metrics_cli_reports_json_and_names_bad_files() {
     }
     let ref_path = write("gt.txt", &reference);
     let est_path = write("est.txt", &estimate);
+    {
+        // A reader that went away (`scancov metrics … | head` after head exits): no panic, no
+        // backtrace; the process ends as other Unix tools do (SIGPIPE) or quietly.
+        use std::os::unix::process::ExitStatusExt;
+        let (reader, writer) = std::io::pipe().unwrap();
+        drop(reader);
+        let out = Command::new(env!("CARGO_BIN_EXE_scancov"))
+            .arg("metrics")
+            .arg("--reference")
+            .arg(&ref_path)
+            .arg("--estimate")
+            .arg(&est_path)
+            .stdout(writer)
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(!stderr.contains("panicked"), "{stderr}");
+        assert!(
+            out.status.success() || out.status.signal() == Some(libc::SIGPIPE),
+            "{:?}: {stderr}",
+            out.status
+        );
+    }
     let short_path = write("short.txt", &estimate[..299]);
     let scancov = |args: &[&str]| {
         Command::new(env!("CARGO_BIN_EXE_scancov"))

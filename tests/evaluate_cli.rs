@@ -95,7 +95,8 @@ fn filter_and_evaluate_run_on_a_room_sequence_with_the_fixture_model() {
     assert_eq!(names, ["odometry", "per_frame", "fixed"]);
     assert_eq!(json["model"]["version"], 1);
     assert!(json["process_noise"]["tuned"].as_bool().unwrap());
-    for name in scancov::evaluation::PLOTS {
+    for plot in scancov::evaluation::Plot::ALL {
+        let name = plot.as_str();
         let svg = std::fs::read_to_string(plots.join(format!("{name}.svg"))).unwrap();
         assert!(svg.contains("<svg"), "{name}");
     }

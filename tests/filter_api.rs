@@ -25,7 +25,7 @@ use scancov::cloud::io::sequence::Sequence;
 use scancov::geometry::{Cov6, Se3};
 use scancov::model::onnx::sha256_hex;
 use support::models::{fixture, linear_preprocess, linear_reference, put_model};
-use support::{Server, room_sequence};
+use support::{Endpoint, Server, room_sequence};
 
 type Rng = Xoshiro256PlusPlus;
 
@@ -98,8 +98,9 @@ impl Fixture {
             .unwrap()
     }
 
-    fn log(&self) -> String {
-        support::read(&self.server.log)
+    /// The in-process server logs through the test's writer (shown with a failing test).
+    fn log(&self) -> &'static str {
+        "(in-process server: its log is the test output above)"
     }
 }
 
@@ -278,6 +279,7 @@ impl Req {
                 average_window: s.average_window,
                 gate_chi2: s.gate_chi2,
             }),
+            ..Default::default()
         }
     }
 }
@@ -375,8 +377,22 @@ fn from_grpc(r: pb::FilterResponse) -> Answer {
             .runs
             .into_iter()
             .map(|run| OutRun {
-                gated_frames: run.poses.iter().filter(|p| p.gated).count() as u64,
-                mode: run.mode,
+                gated_frames: {
+                    let counted = run.poses.iter().filter(|p| p.gated).count() as u64;
+                    assert_eq!(run.gated_frames, counted, "the typed gated count");
+                    counted
+                },
+                mode: {
+                    let typed = match run.run_mode() {
+                        pb::RunMode::PerFrame => "per_frame",
+                        pb::RunMode::Fixed => "fixed",
+                        pb::RunMode::Unspecified => panic!("a run without its typed mode"),
+                    };
+                    #[allow(deprecated)]
+                    let v1 = run.mode.clone();
+                    assert_eq!(v1, typed, "the v1 mode string and the typed one agree");
+                    v1
+                },
                 mean_nis: run.mean_nis,
                 poses: run
                     .poses
@@ -929,7 +945,7 @@ async fn every_bad_filter_request_is_refused_with_a_message_naming_the_problem()
 
     // More than 100 000 poses (small enough a body without per-frame covariances): 413 /
     // RESOURCE_EXHAUSTED.
-    let n = scancov::api::filter::MAX_POSES + 1;
+    let n = scancov::service::filter::MAX_POSES + 1;
     let many = Req {
         times: (0..n).map(|k| k as f64).collect(),
         poses: (0..n)
@@ -1312,11 +1328,67 @@ async fn evaluations_run_end_to_end_with_progress_results_plots_and_idempotency(
         .await
         .unwrap()
         .into_inner();
-    let stored: Value = serde_json::from_str(&e.result_json).unwrap();
-    assert_eq!(&stored, result);
-    assert_eq!(e.plots, plots);
+    #[allow(deprecated)]
+    {
+        let stored: Value = serde_json::from_str(&e.result_json).unwrap();
+        assert_eq!(&stored, result);
+        assert_eq!(e.plots, plots);
+    }
+    // The typed result: the REST document's numbers, no JSON parser needed.
+    let typed = e.result.as_ref().expect("a typed result");
+    assert_eq!(typed.sequence, result["sequence"].as_str().unwrap());
+    assert_eq!(typed.frames, result["frames"].as_u64().unwrap());
+    assert_eq!(typed.window, result["window"].as_u64().unwrap());
+    assert_eq!(typed.scenario(), pb::Scenario::Slam);
+    assert_eq!(
+        typed.model.as_ref().unwrap().version,
+        result["model"]["version"].as_u64().unwrap()
+    );
+    let fixed: Vec<f64> = result["fixed_covariance"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .flat_map(|row| row.as_array().unwrap().iter().map(|v| v.as_f64().unwrap()))
+        .collect();
+    assert_eq!(typed.fixed_covariance, fixed);
+    let names: Vec<&str> = typed.runs.iter().map(|r| r.name.as_str()).collect();
+    assert_eq!(names, ["odometry", "per_frame", "fixed"]);
+    for (run, want) in typed.runs.iter().zip(result["runs"].as_array().unwrap()) {
+        let w = run.windows.as_ref().unwrap();
+        assert_eq!(
+            w.mean_ape_translation_rmse,
+            want["windows"]["mean_ape_translation_rmse"]
+                .as_f64()
+                .unwrap()
+        );
+        assert_eq!(
+            w.windows.len(),
+            want["windows"]["windows"].as_array().unwrap().len()
+        );
+        let whole = run.whole.as_ref().unwrap();
+        assert_eq!(
+            whole.ape_translation.as_ref().unwrap().rmse,
+            want["whole"]["ape_translation"]["rmse"].as_f64().unwrap()
+        );
+    }
+    let improvement = typed.improvement.as_ref().unwrap();
+    assert_eq!(
+        improvement.ape_percent,
+        result["improvement"]["ape_percent"].as_f64().unwrap()
+    );
+    assert_eq!(e.plot_kinds.len(), 5);
+    assert_eq!(e.plot_kinds[0], pb::Plot::Trajectory as i32);
     let j = e.job.unwrap();
-    assert_eq!((j.id, j.state.as_str()), (id, "succeeded"));
+    assert_eq!((j.id, j.job_state()), (id, pb::JobState::Succeeded));
+    assert_eq!(j.job_kind(), pb::JobKind::Evaluation);
+    let Some(pb::job::Resolved::Evaluation(spec)) = &j.resolved else {
+        panic!("no typed evaluation spec: {:?}", j.resolved);
+    };
+    assert_eq!(
+        spec.modes,
+        [pb::RunMode::PerFrame as i32, pb::RunMode::Fixed as i32]
+    );
+    assert_eq!(spec.model.as_ref().unwrap().name, MODEL);
     let e = grpc
         .get_evaluation(pb::GetEvaluationRequest { id: label_id })
         .await

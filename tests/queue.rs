@@ -1,12 +1,19 @@
 //! The durable queue against a real SQLite file: claiming, leases, rescue, retries, exactly-once
-//! labels, cancel, delete, idempotency.
+//! labels, cancel, delete, idempotency, and workers keeping a long item's lease by heartbeats.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::time::{Duration, Instant};
 
 use nalgebra::{Matrix6, Vector6};
+use tokio::sync::Notify;
 
 use scancov::jobs::JobState;
-use scancov::jobs::queue::{Progress, QueueError, Submitted, submit};
+use scancov::jobs::queue::{InFlight, Progress, QueueError, Submitted, submit};
 use scancov::jobs::spec::{JobSpec, LabellingJob};
+use scancov::jobs::worker::{Executor, ItemError, WorkerConfig, WorkerPool};
 use scancov::labelling::{LabelSpec, MapWindow, ReferenceStats, Scenario, Timings};
+use scancov::shutdown::Shutdown;
 use scancov::store::labels::LabelStats;
 use scancov::store::{LabelRow, Store};
 
@@ -322,4 +329,160 @@ async fn reopening_keeps_everything_and_migrations_are_idempotent() {
         .await
         .unwrap();
     assert_eq!(fk, 1);
+}
+
+/// An executor whose items take `length` (checking the cancel flag every 20 ms, as labelling
+/// does between ICP runs); counts the runs started and those stopped by the flag.
+fn timed_items(length: Duration) -> (Executor, Arc<AtomicUsize>, Arc<AtomicUsize>) {
+    let (started, stopped) = (Arc::new(AtomicUsize::new(0)), Arc::new(AtomicUsize::new(0)));
+    let (s, t) = (started.clone(), stopped.clone());
+    let executor = Executor::new(move |_, _, _, cancel, _| {
+        s.fetch_add(1, Ordering::SeqCst);
+        let start = Instant::now();
+        while start.elapsed() < length {
+            if cancel.load(Ordering::Relaxed) {
+                t.fetch_add(1, Ordering::SeqCst);
+                return Err(ItemError::Cancelled);
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        Ok(None)
+    });
+    (executor, started, stopped)
+}
+
+fn pool(
+    store: &Store,
+    workers: usize,
+    lease: Duration,
+    executor: Executor,
+) -> (WorkerPool, Shutdown) {
+    let shutdown = Shutdown::new();
+    let config = WorkerConfig {
+        workers,
+        lease,
+        max_attempts: 3,
+        poll: Duration::from_millis(50),
+        executor,
+    };
+    let pool = WorkerPool::start(
+        store.clone(),
+        config,
+        InFlight::default(),
+        Arc::new(Notify::new()),
+        shutdown.clone(),
+    );
+    (pool, shutdown)
+}
+
+/// Issue 14's bug: the heartbeat timer was made anew on every turn of the item's select loop,
+/// which the 1 s progress ticker always won, so no heartbeat was ever sent and an item longer
+/// than its lease was taken over and run again. Lease 3 s, two idle-hungry workers, an item of
+/// 10 s: one attempt, done once, its lease renewed all along.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_long_item_keeps_its_lease_and_runs_exactly_once() {
+    let (_dir, store) = store().await;
+    let job = queued(&store, 1, 0).await;
+    let (executor, started, stopped) = timed_items(Duration::from_secs(10));
+    let (workers, shutdown) = pool(&store, 2, Duration::from_secs(3), executor);
+    let begun = Instant::now();
+    let done = loop {
+        let row = store.get_job(job.id).await.unwrap().unwrap();
+        if row.state.is_finished() {
+            break row;
+        }
+        assert!(
+            begun.elapsed() < Duration::from_secs(40),
+            "job still {}",
+            row.state
+        );
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    };
+    shutdown.trigger();
+    workers.join().await;
+    assert_eq!(done.state, JobState::Succeeded, "{:?}", done.error);
+    assert_eq!(
+        started.load(Ordering::SeqCst),
+        1,
+        "the item ran more than once"
+    );
+    assert_eq!(stopped.load(Ordering::SeqCst), 0);
+    assert_eq!(done.attempts, 1);
+    assert_eq!(done.done_items, 1);
+    let item = store.work_item(job.id, 0).await.unwrap().unwrap();
+    assert_eq!(item.state, "done");
+    assert_eq!(item.attempts, 1);
+    // A beat every lease/3 = 1 s over 10 s.
+    assert!(
+        (7..=11).contains(&item.heartbeats),
+        "{} heartbeats in 10 s at one a second",
+        item.heartbeats
+    );
+    assert!(item.heartbeat_at.is_some());
+}
+
+/// A worker whose heartbeat is refused (another worker holds the lease now) stops its item at
+/// the next beat instead of running it to the end, and leaves the other's lease alone.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_refused_heartbeat_stops_the_item() {
+    let (_dir, store) = store().await;
+    let job = queued(&store, 1, 0).await;
+    let (executor, started, stopped) = timed_items(Duration::from_secs(60));
+    let lease = Duration::from_secs(3);
+    let (workers, shutdown) = pool(&store, 1, lease, executor);
+    let begun = Instant::now();
+    while store.work_item(job.id, 0).await.unwrap().unwrap().state != "leased" {
+        assert!(begun.elapsed() < Duration::from_secs(10), "never claimed");
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    // Another host takes the item over (as after an expired lease), far into the future.
+    sqlx::query(
+        "UPDATE work_items SET lease_owner = 'elsewhere/1/w0', \
+         lease_expires_at = lease_expires_at + 3600000 WHERE job_id = ?1",
+    )
+    .bind(job.id)
+    .execute(store.pool())
+    .await
+    .unwrap();
+    let taken = Instant::now();
+    while stopped.load(Ordering::SeqCst) == 0 {
+        assert!(
+            taken.elapsed() < lease,
+            "the item was not stopped within one lease of losing it"
+        );
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    shutdown.trigger();
+    workers.join().await;
+    assert_eq!(started.load(Ordering::SeqCst), 1);
+    let item = store.work_item(job.id, 0).await.unwrap().unwrap();
+    assert_eq!(item.state, "leased");
+    assert_eq!(item.lease_owner.as_deref(), Some("elsewhere/1/w0"));
+    let row = store.get_job(job.id).await.unwrap().unwrap();
+    assert_eq!(row.done_items, 0);
+}
+
+/// An item handed back at shutdown is not counted as an attempt: not on the item, and not on
+/// the job's view either.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_item_handed_back_at_shutdown_is_not_counted_on_the_job() {
+    let (_dir, store) = store().await;
+    let job = queued(&store, 1, 0).await;
+    let (executor, started, stopped) = timed_items(Duration::from_secs(60));
+    let (workers, shutdown) = pool(&store, 1, Duration::from_secs(30), executor);
+    let begun = Instant::now();
+    while started.load(Ordering::SeqCst) == 0 {
+        assert!(begun.elapsed() < Duration::from_secs(10), "never started");
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    shutdown.trigger();
+    workers.join().await;
+    assert_eq!(stopped.load(Ordering::SeqCst), 1);
+    let item = store.work_item(job.id, 0).await.unwrap().unwrap();
+    assert_eq!((item.state.as_str(), item.attempts), ("pending", 0));
+    let row = store.get_job(job.id).await.unwrap().unwrap();
+    assert_eq!(
+        row.attempts, 0,
+        "the job still counts the handed-back attempt"
+    );
 }

@@ -13,7 +13,7 @@ use tokio_stream::StreamExt;
 use scancov::api::grpc::pb;
 use scancov::api::grpc::pb::labelling_service_client::LabellingServiceClient;
 use scancov::store::Store;
-use support::{Server, room_sequence, wait_for};
+use support::{Endpoint, Server, ServerProcess, room_sequence, wait_for};
 
 const FRAMES: usize = 12;
 
@@ -37,7 +37,7 @@ async fn get(client: &reqwest::Client, url: String) -> (StatusCode, Value) {
     (status, r.json().await.unwrap_or(Value::Null))
 }
 
-async fn job_state(client: &reqwest::Client, server: &Server, id: i64) -> Value {
+async fn job_state(client: &reqwest::Client, server: &impl Endpoint, id: i64) -> Value {
     get(client, server.url(&format!("/v1/jobs/{id}"))).await.1
 }
 
@@ -56,15 +56,16 @@ async fn grpc_and_rest_label_a_sequence_end_to_end() {
     let mut grpc = LabellingServiceClient::connect(server.grpc_url())
         .await
         .unwrap();
+    // The typed scenario (the v1 text field left empty).
     let spec = pb::LabellingSpec {
         sequence: "room".into(),
-        scenario: "localization".into(),
+        scenario_enum: pb::Scenario::Localization as i32,
         frame_start: Some(2),
         frame_end: Some(9),
         stride: Some(3),
         samples: Some(6),
         seed: Some(3),
-        sigma: vec![],
+        ..Default::default()
     };
     let job = grpc
         .submit_job(pb::SubmitJobRequest {
@@ -75,6 +76,40 @@ async fn grpc_and_rest_label_a_sequence_end_to_end() {
         .unwrap()
         .into_inner();
     assert_eq!(job.progress.as_ref().unwrap().total, 3, "frames 2, 5, 8");
+    // Typed fields, no JSON parser needed: kind, state and the resolved spec.
+    assert_eq!(job.job_kind(), pb::JobKind::Labelling);
+    assert_eq!(job.job_state(), pb::JobState::Queued);
+    let Some(pb::job::Resolved::Labelling(resolved)) = &job.resolved else {
+        panic!("no typed labelling spec: {:?}", job.resolved);
+    };
+    assert_eq!(
+        (resolved.frame_start, resolved.frame_end, resolved.stride),
+        (2, 9, 3)
+    );
+    let label_spec = resolved.label.as_ref().unwrap();
+    assert_eq!(label_spec.scenario(), pb::Scenario::Localization);
+    assert_eq!((label_spec.samples, label_spec.seed), (6, 3));
+    assert_eq!((label_spec.previous_scans, label_spec.next_scans), (10, 20));
+    assert_eq!(label_spec.sigma.len(), 6);
+    let icp = label_spec.icp.as_ref().unwrap();
+    assert_eq!(
+        (icp.max_correspondence_distance, icp.max_iterations),
+        (2.0, 50)
+    );
+    assert_eq!(
+        icp.kernel.as_ref().unwrap().kind(),
+        pb::robust_kernel::Kind::None
+    );
+    // The deprecated v1 strings are still filled, and agree.
+    #[allow(deprecated)]
+    {
+        assert_eq!(
+            (job.kind.as_str(), job.state.as_str()),
+            ("labelling", "queued")
+        );
+        let v1: Value = serde_json::from_str(&job.spec_json).unwrap();
+        assert_eq!(v1["label"]["samples"], 6);
+    }
     let mut watch = grpc
         .watch_job(pb::WatchJobRequest { id: job.id })
         .await
@@ -83,11 +118,11 @@ async fn grpc_and_rest_label_a_sequence_end_to_end() {
     let mut seen = Vec::new();
     while let Some(update) = watch.next().await {
         let update = update.unwrap();
-        seen.push((update.state.clone(), update.progress.unwrap().done));
+        seen.push((update.job_state(), update.progress.unwrap().done));
     }
     assert_eq!(
         seen.last().unwrap(),
-        &("succeeded".to_string(), 3),
+        &(pb::JobState::Succeeded, 3),
         "{seen:?}"
     );
     assert!(
@@ -115,8 +150,25 @@ async fn grpc_and_rest_label_a_sequence_end_to_end() {
     for i in 0..6 {
         assert!(first.covariance[i * 7] > 0.0, "Y diagonal {i} not positive");
     }
-    let stats: Value = serde_json::from_str(&first.stats_json).unwrap();
-    assert_eq!(stats["samples"].as_array().unwrap().len(), 6);
+    assert_eq!(first.scenario_enum(), pb::Scenario::Localization);
+    assert_eq!(
+        first.sample_values.len(),
+        6 * 6,
+        "n = 6 samples of 6 values"
+    );
+    assert_eq!(first.mean.len(), 6);
+    let stats = first.stats.as_ref().unwrap();
+    assert_eq!(stats.runs.len(), 6);
+    assert!(stats.runs.iter().all(|r| r.iterations >= 1));
+    assert!(stats.window.as_ref().unwrap().scans > 0);
+    assert!(stats.map_points > 0 && stats.scan_points > 0);
+    assert_eq!(first.label_spec.as_ref().unwrap().samples, 6);
+    #[allow(deprecated)]
+    {
+        let v1: Value = serde_json::from_str(&first.stats_json).unwrap();
+        assert_eq!(v1["samples"].as_array().unwrap().len(), 6);
+        assert_eq!(first.scenario, "localization");
+    }
 
     // The same labels over REST, paged with the gRPC token.
     let client = reqwest::Client::new();
@@ -172,7 +224,7 @@ async fn grpc_and_rest_label_a_sequence_end_to_end() {
     );
 }
 
-async fn channel(server: &Server) -> tonic::transport::Channel {
+async fn channel(server: &impl Endpoint) -> tonic::transport::Channel {
     tonic::transport::Endpoint::from_shared(server.grpc_url())
         .unwrap()
         .connect()
@@ -180,7 +232,7 @@ async fn channel(server: &Server) -> tonic::transport::Channel {
         .unwrap()
 }
 
-async fn reflection_services(server: &Server) -> Vec<String> {
+async fn reflection_services(server: &impl Endpoint) -> Vec<String> {
     use tonic_reflection::pb::v1::ServerReflectionRequest;
     use tonic_reflection::pb::v1::server_reflection_client::ServerReflectionClient;
     use tonic_reflection::pb::v1::server_reflection_request::MessageRequest;
@@ -569,7 +621,7 @@ async fn a_killed_server_restarts_and_labels_every_frame_exactly_once() {
     let (_dir, root, db) = setup();
     // The default 30 s lease: the restarted server hands back the dead process's frame at once
     // (same host, its pid gone) instead of waiting for the lease.
-    let server = Server::start(&db, &root, &[]);
+    let server = ServerProcess::start(&db, &root, &[]);
     let client = reqwest::Client::new();
     let body = json!({ "labelling": labelling(json!({"samples": 40})) });
     let (_, job) = post(&client, server.url("/v1/jobs"), body).await;
@@ -591,7 +643,7 @@ async fn a_killed_server_restarts_and_labels_every_frame_exactly_once() {
     );
 
     let restarted = Instant::now();
-    let server = Server::start(&db, &root, &[]);
+    let server = ServerProcess::start(&db, &root, &[]);
     let finished = wait_for(Duration::from_secs(120), "the job to finish", || async {
         let j = job_state(&client, &server, id).await;
         (j["state"] != "running" && j["state"] != "queued").then_some(j)
@@ -605,10 +657,17 @@ async fn a_killed_server_restarts_and_labels_every_frame_exactly_once() {
     frames.dedup();
     assert_eq!(frames.len(), n, "a frame was labelled twice");
     assert_eq!(frames, (1..FRAMES as i64).collect::<Vec<_>>());
+    // Handed back at start-up (not after its 30 s lease): timing alone cannot show it on a
+    // loaded 2-core machine, the restarted server's own account does.
+    let log = support::read(&server.log);
     assert!(
-        restarted.elapsed() < Duration::from_secs(25),
-        "the killed server's frame waited for its lease: {}",
-        support::read(&server.log)
+        log.contains("handed back work items of a crashed process on this host")
+            && log.contains("rescued=1"),
+        "the killed server's frame was not handed back at start-up: {log}"
+    );
+    eprintln!(
+        "restart to finish: {:.1} s",
+        restarted.elapsed().as_secs_f64()
     );
     // The frame in flight at the kill was attempted again.
     let store = Store::open(&db).await.unwrap();
@@ -624,7 +683,7 @@ async fn a_killed_server_restarts_and_labels_every_frame_exactly_once() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn sigterm_hands_running_work_back_and_a_restart_finishes_it() {
     let (_dir, root, db) = setup();
-    let server = Server::start(&db, &root, &[]);
+    let server = ServerProcess::start(&db, &root, &[]);
     let client = reqwest::Client::new();
     let body = json!({ "labelling": labelling(json!({"samples": 150, "frame_end": 3})) });
     let (_, job) = post(&client, server.url("/v1/jobs"), body).await;

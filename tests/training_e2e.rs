@@ -17,8 +17,8 @@ use scancov::cloud::io::kitti_bin;
 use scancov::model::onnx::sha256_hex;
 
 mod support;
-use support::Server;
 use support::models::{assert_close, pack};
+use support::{Endpoint, Server};
 
 fn python() -> PathBuf {
     if let Some(p) = std::env::var_os("SCANCOV_PYTHON") {

@@ -14,16 +14,19 @@ use tower_http::limit::RequestBodyLimitLayer;
 use tower_http::timeout::TimeoutLayer;
 use tower_http::trace::TraceLayer;
 
-use super::covariance::CovarianceService;
-use super::error::ApiError;
-use super::evaluation::{EvaluationRequest, EvaluationService};
-use super::filter::{
-    Covariances, FilterInput, FilterMode, FilterOutput, FilterService, FilterSettings,
-    covariance_from_values, pose_from_row,
-};
-use super::labelling::{LabellingRequest, LabellingService};
+use crate::evaluation::Plot;
+use crate::filter::RunMode;
 use crate::geometry::covariance::rows;
 use crate::geometry::{Cov6, Se3};
+use crate::labelling::Scenario;
+use crate::service::ServiceError;
+use crate::service::covariance::CovarianceService;
+use crate::service::evaluation::{EvaluationRequest, EvaluationService};
+use crate::service::filter::{
+    Covariances, FilterInput, FilterOutput, FilterService, FilterSettings, covariance_from_values,
+    pose_from_row, pose_row,
+};
+use crate::service::labelling::{LabellingRequest, LabellingService};
 
 /// Largest accepted request body (a job submission is a few hundred bytes).
 pub const MAX_BODY_BYTES: usize = 1 << 20;
@@ -46,29 +49,29 @@ struct PageQuery {
     include_samples: Option<bool>,
 }
 
-fn json_error(e: JsonRejection) -> ApiError {
+fn json_error(e: JsonRejection) -> ServiceError {
     if e.status() == StatusCode::PAYLOAD_TOO_LARGE {
-        return ApiError::TooLarge(format!(
+        return ServiceError::TooLarge(format!(
             "request body is larger than the limit ({MAX_BODY_BYTES} bytes; \
              {MAX_FILTER_BODY_BYTES} for /v1/filter)"
         ));
     }
-    ApiError::InvalidArgument(format!("malformed JSON body: {}", e.body_text()))
+    ServiceError::InvalidArgument(format!("malformed JSON body: {}", e.body_text()))
 }
 
-fn query_error(e: QueryRejection) -> ApiError {
-    ApiError::InvalidArgument(format!("malformed query: {}", e.body_text()))
+fn query_error(e: QueryRejection) -> ServiceError {
+    ServiceError::InvalidArgument(format!("malformed query: {}", e.body_text()))
 }
 
-fn job_id(text: &str) -> Result<i64, ApiError> {
+fn job_id(text: &str) -> Result<i64, ServiceError> {
     text.parse()
-        .map_err(|_| ApiError::InvalidArgument(format!("job id `{text}` is not an integer")))
+        .map_err(|_| ServiceError::InvalidArgument(format!("job id `{text}` is not an integer")))
 }
 
 async fn submit(
     State(s): State<LabellingService>,
     body: Result<Json<SubmitBody>, JsonRejection>,
-) -> Result<Response, ApiError> {
+) -> Result<Response, ServiceError> {
     let Json(body) = body.map_err(json_error)?;
     let (view, created) = s
         .submit(&body.labelling, body.idempotency_key.as_deref())
@@ -84,7 +87,7 @@ async fn submit(
 async fn list(
     State(s): State<LabellingService>,
     q: Result<Query<PageQuery>, QueryRejection>,
-) -> Result<Response, ApiError> {
+) -> Result<Response, ServiceError> {
     let Query(q) = q.map_err(query_error)?;
     let page = s.list(q.page_size, q.page_token.as_deref()).await?;
     Ok(
@@ -96,21 +99,21 @@ async fn list(
 async fn get_job(
     State(s): State<LabellingService>,
     Path(id): Path<String>,
-) -> Result<Response, ApiError> {
+) -> Result<Response, ServiceError> {
     Ok(Json(s.get(job_id(&id)?).await?).into_response())
 }
 
 async fn cancel(
     State(s): State<LabellingService>,
     Path(id): Path<String>,
-) -> Result<Response, ApiError> {
+) -> Result<Response, ServiceError> {
     Ok(Json(s.cancel(job_id(&id)?).await?).into_response())
 }
 
 async fn delete(
     State(s): State<LabellingService>,
     Path(id): Path<String>,
-) -> Result<Response, ApiError> {
+) -> Result<Response, ServiceError> {
     let id = job_id(&id)?;
     let labels = s.delete(id).await?;
     Ok(Json(serde_json::json!({ "id": id, "labels_deleted": labels })).into_response())
@@ -120,7 +123,7 @@ async fn labels(
     State(s): State<LabellingService>,
     Path(id): Path<String>,
     q: Result<Query<PageQuery>, QueryRejection>,
-) -> Result<Response, ApiError> {
+) -> Result<Response, ServiceError> {
     let Query(q) = q.map_err(query_error)?;
     let page = s
         .labels(
@@ -143,14 +146,14 @@ async fn list_models(State(s): State<CovarianceService>) -> Response {
 async fn get_model(
     State(s): State<CovarianceService>,
     Path(name): Path<String>,
-) -> Result<Response, ApiError> {
+) -> Result<Response, ServiceError> {
     Ok(Json(s.get_model(&name)?).into_response())
 }
 
 async fn reload_model(
     State(s): State<CovarianceService>,
     Path(name): Path<String>,
-) -> Result<Response, ApiError> {
+) -> Result<Response, ServiceError> {
     Ok(Json(s.reload_model(&name).await?).into_response())
 }
 
@@ -165,13 +168,13 @@ enum MatrixBody {
 impl MatrixBody {
     /// The numbers row-major; rows must be `rows` × `cols` (flat lists are checked by the
     /// caller, which names the expected count).
-    fn values(&self, what: &str, rows: usize, cols: usize) -> Result<Vec<f64>, ApiError> {
+    fn values(&self, what: &str, rows: usize, cols: usize) -> Result<Vec<f64>, ServiceError> {
         match self {
             MatrixBody::Flat(v) => Ok(v.clone()),
             MatrixBody::Rows(r) if r.len() == rows && r.iter().all(|row| row.len() == cols) => {
                 Ok(r.iter().flatten().copied().collect())
             }
-            MatrixBody::Rows(r) => Err(ApiError::InvalidArgument(format!(
+            MatrixBody::Rows(r) => Err(ServiceError::InvalidArgument(format!(
                 "{what}: expected {rows} rows of {cols} numbers (or {} numbers), got rows of \
                  lengths {:?}",
                 rows * cols,
@@ -206,7 +209,7 @@ struct FilterBody {
     settings: Option<FilterSettings>,
 }
 
-fn filter_input(body: FilterBody) -> Result<FilterInput, ApiError> {
+fn filter_input(body: FilterBody) -> Result<FilterInput, ServiceError> {
     let poses = body
         .poses
         .iter()
@@ -215,7 +218,7 @@ fn filter_input(body: FilterBody) -> Result<FilterInput, ApiError> {
         .collect::<Result<Vec<Se3>, _>>()?;
     let covariances = match (body.covariances, body.predict) {
         (Some(_), Some(_)) => {
-            return Err(ApiError::InvalidArgument(
+            return Err(ServiceError::InvalidArgument(
                 "give either covariances or predict, not both".into(),
             ));
         }
@@ -242,15 +245,16 @@ fn filter_input(body: FilterBody) -> Result<FilterInput, ApiError> {
         times: body.times,
         poses,
         covariances,
-        mode: FilterMode::parse(body.mode.as_deref().unwrap_or(""))?,
+        modes: RunMode::parse_selection(body.mode.as_deref().unwrap_or(""))
+            .map_err(ServiceError::InvalidArgument)?,
         fixed_covariance,
         config: body.settings.unwrap_or_default().config(),
     })
 }
 
 fn rows34(p: &Se3) -> [[f64; 4]; 3] {
-    let m = p.to_matrix();
-    std::array::from_fn(|i| std::array::from_fn(|j| m[(i, j)]))
+    let v = pose_row(p);
+    std::array::from_fn(|i| std::array::from_fn(|j| v[4 * i + j]))
 }
 
 /// The JSON of a filter answer: poses as 3 rows of 4, covariances as 6 rows of 6.
@@ -288,33 +292,56 @@ pub fn filter_json(out: &FilterOutput) -> serde_json::Value {
 async fn filter(
     State(s): State<FilterService>,
     body: Result<Json<FilterBody>, JsonRejection>,
-) -> Result<Response, ApiError> {
+) -> Result<Response, ServiceError> {
     let Json(body) = body.map_err(json_error)?;
     let out = s.filter(filter_input(body)?).await?;
     Ok(Json(filter_json(&out)).into_response())
 }
 
+/// `POST /v1/evaluations`: the request's fields, as text where the service takes enums.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct EvaluationBody {
+    idempotency_key: Option<String>,
+    sequence: String,
+    scenario: Option<String>,
+    model: Option<String>,
+    window: Option<u64>,
+    modes: Option<Vec<String>>,
+    map_frames: Option<u64>,
+    tune: Option<bool>,
+}
+
+impl EvaluationBody {
+    fn request(self) -> Result<(EvaluationRequest, Option<String>), ServiceError> {
+        let invalid = ServiceError::InvalidArgument;
+        let request = EvaluationRequest {
+            sequence: self.sequence,
+            scenario: self
+                .scenario
+                .map(|s| s.parse::<Scenario>())
+                .transpose()
+                .map_err(invalid)?,
+            model: self.model,
+            window: self.window,
+            modes: self
+                .modes
+                .map(|list| list.iter().map(|m| m.parse::<RunMode>()).collect())
+                .transpose()
+                .map_err(invalid)?,
+            map_frames: self.map_frames,
+            tune: self.tune,
+        };
+        Ok((request, self.idempotency_key))
+    }
+}
+
 async fn submit_evaluation(
     State(s): State<EvaluationService>,
-    body: Result<Json<serde_json::Value>, JsonRejection>,
-) -> Result<Response, ApiError> {
-    let Json(value) = body.map_err(json_error)?;
-    let mut value = value;
-    let key = match value.as_object_mut() {
-        Some(map) => map.remove("idempotency_key"),
-        None => None,
-    };
-    let key = match key {
-        None | Some(serde_json::Value::Null) => None,
-        Some(serde_json::Value::String(k)) => Some(k),
-        Some(_) => {
-            return Err(ApiError::InvalidArgument(
-                "idempotency_key must be a string".into(),
-            ));
-        }
-    };
-    let request: EvaluationRequest = serde_json::from_value(value)
-        .map_err(|e| ApiError::InvalidArgument(format!("malformed evaluation request: {e}")))?;
+    body: Result<Json<EvaluationBody>, JsonRejection>,
+) -> Result<Response, ServiceError> {
+    let Json(body) = body.map_err(json_error)?;
+    let (request, key) = body.request()?;
     let (view, created) = s.submit(&request, key.as_deref()).await?;
     let status = if created {
         StatusCode::CREATED
@@ -327,7 +354,7 @@ async fn submit_evaluation(
 async fn list_evaluations(
     State(s): State<EvaluationService>,
     q: Result<Query<PageQuery>, QueryRejection>,
-) -> Result<Response, ApiError> {
+) -> Result<Response, ServiceError> {
     let Query(q) = q.map_err(query_error)?;
     let page = s.list(q.page_size, q.page_token.as_deref()).await?;
     Ok(Json(serde_json::json!({
@@ -339,18 +366,19 @@ async fn list_evaluations(
 async fn get_evaluation(
     State(s): State<EvaluationService>,
     Path(id): Path<String>,
-) -> Result<Response, ApiError> {
+) -> Result<Response, ServiceError> {
     Ok(Json(s.get(job_id(&id)?).await?).into_response())
 }
 
 async fn evaluation_plot(
     State(s): State<EvaluationService>,
     Path((id, file)): Path<(String, String)>,
-) -> Result<Response, ApiError> {
+) -> Result<Response, ServiceError> {
     let name = file.strip_suffix(".svg").ok_or_else(|| {
-        ApiError::NotFound(format!("no plot `{file}`: plots are served as NAME.svg"))
+        ServiceError::NotFound(format!("no plot `{file}`: plots are served as NAME.svg"))
     })?;
-    let svg = s.plot(job_id(&id)?, name).await?;
+    let plot: Plot = name.parse().map_err(ServiceError::NotFound)?;
+    let svg = s.plot(job_id(&id)?, plot).await?;
     Ok((
         [(
             axum::http::header::CONTENT_TYPE,
@@ -366,16 +394,52 @@ async fn healthz() -> &'static str {
 }
 
 /// Ready when the database answers.
-async fn readyz(State(s): State<LabellingService>) -> Result<&'static str, ApiError> {
+async fn readyz(State(s): State<LabellingService>) -> Result<&'static str, ServiceError> {
     sqlx::query("SELECT 1")
         .execute(s.store.pool())
         .await
-        .map_err(|e| ApiError::Unavailable(format!("database: {e}")))?;
+        .map_err(|e| ServiceError::Unavailable(format!("database: {e}")))?;
     Ok("ready\n")
 }
 
-async fn no_route() -> ApiError {
-    ApiError::NotFound("no such endpoint (see the README's REST table)".into())
+async fn no_route() -> ServiceError {
+    ServiceError::NotFound("no such endpoint (see the README's REST table)".into())
+}
+
+/// `{"error": {code, message}}` for what the transport itself answers before any handler runs
+/// (tower-http's 413 for a body over the limit, the router's 405, the timeout's 504), which
+/// would otherwise be plain text or empty.
+async fn plain_errors_as_json(response: Response) -> Response {
+    let json = response
+        .headers()
+        .get(axum::http::header::CONTENT_TYPE)
+        .is_some_and(|v| v.as_bytes().starts_with(b"application/json"));
+    if json || !(response.status().is_client_error() || response.status().is_server_error()) {
+        return response;
+    }
+    let (code, message) = match response.status() {
+        StatusCode::PAYLOAD_TOO_LARGE => (
+            "RESOURCE_EXHAUSTED",
+            format!(
+                "request body is larger than the limit ({MAX_BODY_BYTES} bytes; \
+                 {MAX_FILTER_BODY_BYTES} for /v1/filter)"
+            ),
+        ),
+        StatusCode::METHOD_NOT_ALLOWED => (
+            "UNIMPLEMENTED",
+            "this endpoint does not take that method (see the README's REST table)".into(),
+        ),
+        StatusCode::GATEWAY_TIMEOUT | StatusCode::REQUEST_TIMEOUT => (
+            "DEADLINE_EXCEEDED",
+            "the request took longer than request_timeout_seconds".into(),
+        ),
+        other => return (other, error_body("UNKNOWN", other.to_string())).into_response(),
+    };
+    (response.status(), error_body(code, message)).into_response()
+}
+
+fn error_body(code: &str, message: String) -> Json<serde_json::Value> {
+    Json(serde_json::json!({ "error": { "code": code, "message": message } }))
 }
 
 pub fn router(
@@ -422,5 +486,6 @@ pub fn router(
             StatusCode::GATEWAY_TIMEOUT,
             timeout,
         ))
+        .layer(axum::middleware::map_response(plain_errors_as_json))
         .layer(TraceLayer::new_for_http())
 }

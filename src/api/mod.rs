@@ -1,15 +1,6 @@
-//! The service layer: gRPC ([`grpc`]) and REST ([`http`]) adapters over the same service
-//! functions ([`labelling`], [`covariance`]), errors mapped in one place ([`error`]), and the server process
-//! ([`server`]).
+//! The transports: gRPC ([`grpc`]) and REST ([`http`]) render the results of the use cases in
+//! `service/`; [`error`] maps a `ServiceError` to a gRPC status and an HTTP response, once each.
 
-pub mod covariance;
-pub mod data_root;
 pub mod error;
-pub mod evaluation;
-pub mod filter;
 pub mod grpc;
 pub mod http;
-pub mod labelling;
-pub mod server;
-
-pub use error::ApiError;

@@ -8,7 +8,8 @@ use anyhow::Context;
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 
-use scancov::evaluation::{self, EvaluationJob, Mode, ModelPin, PLOTS};
+use scancov::evaluation::{self, EvaluationJob, ModelPin, Plot};
+use scancov::filter::RunMode;
 use scancov::model::pinned::PinnedModel;
 use scancov::odometry::OdometryConfig;
 
@@ -61,9 +62,11 @@ pub fn run(args: EvaluateArgs) -> anyhow::Result<()> {
             sha256: info.sha256.clone(),
             root: args.models.clone(),
         },
-        scenario: info.scenario.clone(),
+        scenario: info.scenario.parse().map_err(|e| {
+            anyhow::anyhow!("model {} v{}: its scenario: {e}", info.name, info.version)
+        })?,
         window: args.window,
-        modes: vec![Mode::PerFrame, Mode::Fixed],
+        modes: RunMode::BOTH.to_vec(),
         map_frames: args.map_frames,
         tune: !args.no_tune,
     };
@@ -85,10 +88,9 @@ pub fn run(args: EvaluateArgs) -> anyhow::Result<()> {
     }
     if let Some(dir) = &args.plots {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-        for name in PLOTS {
-            let svg = evaluation::plot(name, &result.sequence, &output.series)
-                .expect("a listed plot draws");
-            let path = dir.join(format!("{name}.svg"));
+        for plot in Plot::ALL {
+            let svg = evaluation::plot(plot, &result.sequence, &output.series);
+            let path = dir.join(format!("{}.svg", plot.as_str()));
             std::fs::write(&path, svg).with_context(|| format!("writing {}", path.display()))?;
         }
     }

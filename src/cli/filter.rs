@@ -6,15 +6,16 @@ use std::path::{Path, PathBuf};
 use anyhow::Context;
 use clap::Args;
 
-use scancov::api::filter::{
-    Covariances, FilterInput, FilterMode, FilterOutput, FilterSettings, covariance_from_values,
-    filter_blocking,
-};
 use scancov::cloud::io::poses::{read_poses, read_times, write_poses};
 use scancov::cloud::io::sequence::Sequence;
 use scancov::evaluation::DEFAULT_FRAME_PERIOD;
+use scancov::filter::RunMode;
+use scancov::geometry::covariance::row_major;
 use scancov::geometry::{Cov6, Se3};
 use scancov::model::pinned::PinnedModel;
+use scancov::service::filter::{
+    Covariances, FilterInput, FilterOutput, FilterSettings, covariance_from_values, filter_blocking,
+};
 
 /// Arguments of `scancov filter`.
 #[derive(Args, Debug)]
@@ -94,7 +95,7 @@ fn with_stem_suffix(path: &Path, suffix: &str) -> PathBuf {
 }
 
 pub fn run(args: FilterArgs) -> anyhow::Result<()> {
-    let mode = FilterMode::parse(&args.mode).map_err(anyhow::Error::msg)?;
+    let modes = RunMode::parse_selection(&args.mode).map_err(anyhow::Error::msg)?;
     let poses: Vec<Se3> =
         read_poses(&args.poses).with_context(|| format!("poses {}", args.poses.display()))?;
     let sequence = args
@@ -138,7 +139,7 @@ pub fn run(args: FilterArgs) -> anyhow::Result<()> {
         times,
         poses,
         covariances: Covariances::Absent,
-        mode,
+        modes,
         fixed_covariance: None,
         config: FilterSettings {
             jerk_psd: args.jerk_psd,
@@ -154,7 +155,7 @@ pub fn run(args: FilterArgs) -> anyhow::Result<()> {
     }
     for run in &out.runs {
         let path = if out.runs.len() > 1 {
-            with_stem_suffix(&args.out, run.mode)
+            with_stem_suffix(&args.out, run.mode.as_str())
         } else {
             args.out.clone()
         };
@@ -162,15 +163,13 @@ pub fn run(args: FilterArgs) -> anyhow::Result<()> {
         write_poses(&path, &poses)?;
         if let Some(cov_path) = &args.covariances_out {
             let cov_path = if out.runs.len() > 1 {
-                with_stem_suffix(cov_path, run.mode)
+                with_stem_suffix(cov_path, run.mode.as_str())
             } else {
                 cov_path.clone()
             };
             write_rows(
                 &cov_path,
-                run.poses
-                    .iter()
-                    .map(|p| p.covariance.transpose().iter().copied().collect()),
+                run.poses.iter().map(|p| row_major(&p.covariance).to_vec()),
             )?;
         }
         let gated = run.poses.iter().filter(|p| p.gated).count();

@@ -7,14 +7,14 @@ use std::path::PathBuf;
 use anyhow::Context;
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
-use tokio::sync::watch;
 
-use scancov::api::labelling::LabellingRequest;
 use scancov::geometry::covariance::rows;
 use scancov::jobs::JobState;
 use scancov::jobs::queue::{self, InFlight};
 use scancov::jobs::spec::JobSpec;
 use scancov::jobs::worker::{ItemOutput, WorkerConfig, lease_owner, run_claim};
+use scancov::service::labelling::LabellingRequest;
+use scancov::shutdown::Shutdown;
 use scancov::store::Store;
 
 /// Arguments of `scancov label`.
@@ -102,12 +102,8 @@ pub fn run(args: LabelArgs) -> anyhow::Result<()> {
         if args.json {
             bar.set_draw_target(indicatif::ProgressDrawTarget::stderr());
         }
-        let (stop_tx, mut stop_rx) = watch::channel(false);
-        tokio::spawn(async move {
-            if tokio::signal::ctrl_c().await.is_ok() {
-                let _ = stop_tx.send(true);
-            }
-        });
+        let shutdown = Shutdown::new();
+        shutdown.on_signals();
         let owner = lease_owner("cli");
         let config = WorkerConfig {
             max_attempts: 1,
@@ -115,7 +111,7 @@ pub fn run(args: LabelArgs) -> anyhow::Result<()> {
         };
         let in_flight = InFlight::default();
         let mut frames = Vec::new();
-        while !*stop_rx.borrow() {
+        while !shutdown.is_triggered() {
             let claim = match store
                 .claim(&owner, config.lease.as_millis() as i64, 1, Some(job.id))
                 .await?
@@ -123,15 +119,8 @@ pub fn run(args: LabelArgs) -> anyhow::Result<()> {
                 Some(c) => c,
                 None => break,
             };
-            if let Some(ItemOutput::Label(label)) = run_claim(
-                &store,
-                &owner,
-                &config,
-                &in_flight,
-                &claim,
-                Some(&mut stop_rx),
-            )
-            .await?
+            if let Some(ItemOutput::Label(label)) =
+                run_claim(&store, &owner, &config, &in_flight, &claim, Some(&shutdown)).await?
             {
                 let t = label.stats.timings;
                 bar.set_message(format!(
@@ -150,7 +139,7 @@ pub fn run(args: LabelArgs) -> anyhow::Result<()> {
         }
         bar.finish_and_clear();
         let job = store.get_job(job.id).await?.context("the job vanished")?;
-        if *stop_rx.borrow() {
+        if shutdown.is_triggered() {
             anyhow::bail!(
                 "interrupted: job {} keeps its {} labelled frame(s); its remaining frames are \
                  queued for a server on this database",

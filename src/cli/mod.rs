@@ -101,6 +101,24 @@ enum Command {
     Evaluate(evaluate::EvaluateArgs),
 }
 
+impl Cli {
+    /// Subcommands that serve or hold network connections rather than print a report.
+    pub fn is_long_running(&self) -> bool {
+        match self.command {
+            Command::Serve(_) | Command::Loadtest(_) => true,
+            Command::Icp(_)
+            | Command::Simulate(_)
+            | Command::Label(_)
+            | Command::Export(_)
+            | Command::Predict(_)
+            | Command::Metrics(_)
+            | Command::Odometry(_)
+            | Command::Filter(_)
+            | Command::Evaluate(_) => false,
+        }
+    }
+}
+
 pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Icp(args) => icp::run(args),

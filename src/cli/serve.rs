@@ -5,6 +5,8 @@ use std::path::PathBuf;
 use clap::Args;
 
 use scancov::config::Settings;
+use scancov::server::Server;
+use scancov::shutdown::Shutdown;
 
 /// Arguments of `scancov serve`; each flag overrides the config file and `SCANCOV_*` variables.
 #[derive(Args, Debug)]
@@ -102,9 +104,22 @@ pub fn run(args: ServeArgs) -> anyhow::Result<()> {
                 .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
         )
         .with_writer(std::io::stderr)
+        // Colour only on a terminal: a log file gets plain `key=value` fields.
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .init();
     tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .build()?
-        .block_on(scancov::api::server::serve(settings))
+        .block_on(async move {
+            let server = Server::build(settings).await?;
+            let shutdown = Shutdown::new();
+            shutdown.on_signals();
+            // One machine-readable line for scripts and tests.
+            println!(
+                "scancov serving grpc={} http={}",
+                server.grpc_addr(),
+                server.http_addr()
+            );
+            server.run(shutdown).await
+        })
 }

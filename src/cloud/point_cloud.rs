@@ -74,12 +74,6 @@ impl PointCloud {
         self.normals.as_deref()
     }
 
-    /// Drops the normals (e.g. after a transform that would invalidate their orientation rule).
-    pub fn without_normals(mut self) -> Self {
-        self.normals = None;
-        self
-    }
-
     /// Keeps the points (and their attributes) for which `keep(i)` is true, in order.
     pub fn filter_indices(&self, mut keep: impl FnMut(usize) -> bool) -> Self {
         let idx: Vec<usize> = (0..self.len()).filter(|&i| keep(i)).collect();

@@ -38,7 +38,7 @@ pub struct KittiSegment {
 }
 
 /// The averages over the segments of one length.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, serde::Deserialize)]
 pub struct KittiLengthErrors {
     pub length: f64,
     pub t_err_percent: f64,
@@ -47,7 +47,7 @@ pub struct KittiLengthErrors {
 }
 
 /// The devkit's result for one sequence.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, serde::Deserialize)]
 pub struct KittiErrors {
     /// Mean over all segments of ‖t(E)‖/L, in %.
     pub t_err_percent: f64,

@@ -7,7 +7,7 @@ use super::EvalError;
 /// evo's statistics of an error series `e` (n values):
 /// `rmse = √(Σe²/n)`, `mean`, `median` (mean of the two middle values when n is even), `std`
 /// (population, numpy's default `ddof = 0`), `min`, `max`, `sse = Σe²`, and `count = n`.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, serde::Deserialize)]
 pub struct Statistics {
     pub rmse: f64,
     pub mean: f64,

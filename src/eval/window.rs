@@ -19,7 +19,7 @@ use crate::geometry::Se3;
 pub const DEFAULT_WINDOW: usize = 200;
 
 /// One window's statistics.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, serde::Deserialize)]
 pub struct WindowMetrics {
     /// First frame of the window.
     pub start: usize,
@@ -32,7 +32,7 @@ pub struct WindowMetrics {
 }
 
 /// All windows and the means over them of each window's RMSE.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, serde::Deserialize)]
 pub struct WindowEvaluation {
     pub window: usize,
     pub windows: Vec<WindowMetrics>,

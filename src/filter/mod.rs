@@ -21,6 +21,7 @@
 
 pub mod ekf;
 pub mod error;
+mod mode;
 pub mod motion;
 pub mod noise;
 mod run;
@@ -28,6 +29,7 @@ pub mod state;
 
 pub use ekf::{Ekf, InitialUncertainty, Update};
 pub use error::FilterError;
+pub use mode::RunMode;
 pub use motion::ProcessNoise;
 pub use noise::{MovingAverage, mean_covariance};
 pub use run::filter;

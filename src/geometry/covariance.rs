@@ -31,6 +31,11 @@ pub fn rows(m: &Cov6) -> [[f64; 6]; 6] {
     std::array::from_fn(|r| std::array::from_fn(|c| m[(r, c)]))
 }
 
+/// The 36 entries of `m` row-major, as the proto fields and the store write matrices.
+pub fn row_major(m: &Cov6) -> [f64; 36] {
+    std::array::from_fn(|k| m[(k / 6, k % 6)])
+}
+
 /// `(A + Aᵀ)/2`.
 pub fn symmetrize<const D: usize>(a: &SMatrix<f64, D, D>) -> SMatrix<f64, D, D> {
     (a + a.transpose()) * 0.5

@@ -14,15 +14,6 @@ pub fn hat(v: &Vector3<f64>) -> Matrix3<f64> {
     Matrix3::new(0.0, -v.z, v.y, v.z, 0.0, -v.x, -v.y, v.x, 0.0)
 }
 
-/// Inverse of [`hat`]: reads the vector back from the skew-symmetric part of `m`.
-pub fn vee(m: &Matrix3<f64>) -> Vector3<f64> {
-    Vector3::new(
-        0.5 * (m[(2, 1)] - m[(1, 2)]),
-        0.5 * (m[(0, 2)] - m[(2, 0)]),
-        0.5 * (m[(1, 0)] - m[(0, 1)]),
-    )
-}
-
 /// The Rodrigues coefficients (sinθ/θ, (1−cosθ)/θ², (θ − sinθ)/θ³) with their series near zero.
 fn coefficients(theta: f64) -> (f64, f64, f64) {
     if theta < SMALL_ANGLE {

@@ -49,9 +49,4 @@ impl Target {
     pub fn is_empty(&self) -> bool {
         self.points.is_empty()
     }
-
-    /// How many target points have a normal flagged planar.
-    pub fn planar_count(&self) -> usize {
-        self.planar.iter().filter(|&&p| p).count()
-    }
 }

@@ -5,20 +5,23 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
-use tokio::sync::{Notify, watch};
+use tokio::sync::Notify;
 use tokio::task::JoinHandle;
+use tokio::time::MissedTickBehavior;
 
 use super::queue::{InFlight, parse_spec};
 use super::spec::JobSpec;
 use crate::cloud::io::sequence::Sequence;
 use crate::evaluation::{self, EvaluationError};
 use crate::labelling::{LabelError, label_frame};
+use crate::shutdown::Shutdown;
 use crate::store::{Claim, EvaluationRow, ItemResult, LabelRow, Store, now_ms};
 
 /// How often a running item's progress line is written to its job.
 const PROGRESS_EVERY: std::time::Duration = std::time::Duration::from_secs(1);
 
-/// How workers run. Defaults: one worker, 30 s leases, 3 attempts, idle poll every 500 ms.
+/// How workers run. Defaults: one worker, 30 s leases, 3 attempts, idle poll every 500 ms, items
+/// run by [`execute`].
 #[derive(Debug, Clone)]
 pub struct WorkerConfig {
     /// Items worked on at once in this process (each labelling item already uses every core).
@@ -29,6 +32,8 @@ pub struct WorkerConfig {
     pub max_attempts: u32,
     /// How often an idle worker looks for work (it is also woken by submissions).
     pub poll: Duration,
+    /// What runs an item.
+    pub executor: Executor,
 }
 
 impl Default for WorkerConfig {
@@ -38,6 +43,7 @@ impl Default for WorkerConfig {
             lease: Duration::from_secs(30),
             max_attempts: 3,
             poll: Duration::from_millis(500),
+            executor: Executor::default(),
         }
     }
 }
@@ -46,17 +52,113 @@ impl WorkerConfig {
     fn lease_ms(&self) -> i64 {
         self.lease.as_millis() as i64
     }
+
+    /// How often a running item renews its lease: three times a lease, so one late or failed
+    /// beat does not lose it.
+    fn heartbeat_every(&self) -> Duration {
+        (self.lease / 3).max(Duration::from_millis(10))
+    }
+}
+
+/// The signature of [`execute`]: (job id, spec, item, cancel flag, progress sink).
+type ExecuteFn = dyn Fn(
+        i64,
+        &JobSpec,
+        i64,
+        &AtomicBool,
+        &(dyn Fn(String) + Sync),
+    ) -> Result<Option<ItemOutput>, ItemError>
+    + Send
+    + Sync;
+
+/// What runs one work item on a blocking thread: [`execute`] in the server and `scancov label`;
+/// the queue tests substitute items of a known duration.
+#[derive(Clone)]
+pub struct Executor(Arc<ExecuteFn>);
+
+impl Executor {
+    pub fn new(
+        run: impl Fn(
+            i64,
+            &JobSpec,
+            i64,
+            &AtomicBool,
+            &(dyn Fn(String) + Sync),
+        ) -> Result<Option<ItemOutput>, ItemError>
+        + Send
+        + Sync
+        + 'static,
+    ) -> Self {
+        Executor(Arc::new(run))
+    }
+}
+
+impl Default for Executor {
+    fn default() -> Self {
+        Executor::new(execute)
+    }
+}
+
+impl std::fmt::Debug for Executor {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("Executor")
+    }
 }
 
 /// Why an item did not produce a result.
-#[derive(Debug)]
+#[derive(Debug, thiserror::Error)]
 pub enum ItemError {
     /// The cancel flag was raised (job cancelled or deleted, lease lost, shutdown).
+    #[error("cancelled")]
     Cancelled,
-    /// Worth another attempt (a file that could not be read, say).
-    Failed(String),
-    /// Fails the same way every time (an invalid spec, a frame out of range): not retried.
-    Permanent(String),
+    #[error("sequence: {0}")]
+    Sequence(#[from] crate::cloud::io::FormatError),
+    #[error("frame {0} is negative")]
+    NegativeFrame(i64),
+    #[error(transparent)]
+    Label(LabelError),
+    #[error(transparent)]
+    Evaluation(EvaluationError),
+}
+
+impl ItemError {
+    /// Worth another attempt: only what a retry can change (a file that could not be read).
+    /// An invalid spec, a frame out of range or an empty map window fail the same way every
+    /// time and are not retried.
+    pub fn is_retryable(&self) -> bool {
+        match self {
+            ItemError::Cancelled => false,
+            ItemError::Sequence(_) => true,
+            ItemError::NegativeFrame(_) => false,
+            ItemError::Label(e) => match e {
+                LabelError::Format(_) => true,
+                LabelError::Cancelled
+                | LabelError::InvalidSpec(_)
+                | LabelError::FrameOutOfRange { .. }
+                | LabelError::EmptyWindow { .. }
+                | LabelError::Icp { .. } => false,
+            },
+            ItemError::Evaluation(e) => !e.is_permanent(),
+        }
+    }
+}
+
+impl From<LabelError> for ItemError {
+    fn from(e: LabelError) -> Self {
+        match e {
+            LabelError::Cancelled => ItemError::Cancelled,
+            other => ItemError::Label(other),
+        }
+    }
+}
+
+impl From<EvaluationError> for ItemError {
+    fn from(e: EvaluationError) -> Self {
+        match e {
+            EvaluationError::Cancelled => ItemError::Cancelled,
+            other => ItemError::Evaluation(other),
+        }
+    }
 }
 
 /// What a work item produced.
@@ -86,29 +188,19 @@ pub fn execute(
 ) -> Result<Option<ItemOutput>, ItemError> {
     match spec {
         JobSpec::Evaluation(job) => {
-            let output = evaluation::run(job, cancel, progress).map_err(|e| match e {
-                EvaluationError::Cancelled => ItemError::Cancelled,
-                e if e.is_permanent() => ItemError::Permanent(e.to_string()),
-                e => ItemError::Failed(e.to_string()),
-            })?;
+            let output = evaluation::run(job, cancel, progress)?;
             Ok(Some(ItemOutput::Evaluation(Box::new(EvaluationRow {
                 job_id,
                 sequence: job.sequence.clone(),
-                result: serde_json::to_value(&output.result).expect("a result serialises"),
-                series: serde_json::to_value(&output.series).expect("a series serialises"),
+                result: output.result,
+                series: output.series,
                 created_at: now_ms(),
             }))))
         }
         JobSpec::Labelling(job) => {
-            let sequence =
-                Sequence::open(&job.sequence_dir).map_err(|e| ItemError::Failed(e.to_string()))?;
-            let frame = usize::try_from(item)
-                .map_err(|_| ItemError::Permanent(format!("frame {item} is negative")))?;
-            let label = label_frame(&sequence, frame, &job.label, cancel).map_err(|e| match e {
-                LabelError::Cancelled => ItemError::Cancelled,
-                LabelError::Format(_) => ItemError::Failed(e.to_string()),
-                other => ItemError::Permanent(other.to_string()),
-            })?;
+            let sequence = Sequence::open(&job.sequence_dir)?;
+            let frame = usize::try_from(item).map_err(|_| ItemError::NegativeFrame(item))?;
+            let label = label_frame(&sequence, frame, &job.label, cancel)?;
             let label_spec = serde_json::to_string(&job.label).expect("a label spec serialises");
             Ok(Some(ItemOutput::Label(Box::new(LabelRow::from_label(
                 job_id,
@@ -123,21 +215,20 @@ pub fn execute(
 
 /// The running workers of a server.
 pub struct WorkerPool {
-    shutdown: watch::Sender<bool>,
     in_flight: InFlight,
     handles: Vec<JoinHandle<()>>,
 }
 
 impl WorkerPool {
     /// Starts `config.workers` workers. `wake` is notified on submission so idle workers start
-    /// at once.
+    /// at once; `shutdown` stops them (see [`WorkerPool::join`]).
     pub fn start(
         store: Store,
         config: WorkerConfig,
         in_flight: InFlight,
         wake: Arc<Notify>,
+        shutdown: Shutdown,
     ) -> Self {
-        let (shutdown, watch_rx) = watch::channel(false);
         let handles = (0..config.workers.max(1))
             .map(|i| {
                 let worker = Worker {
@@ -146,22 +237,17 @@ impl WorkerPool {
                     config: config.clone(),
                     in_flight: in_flight.clone(),
                     wake: wake.clone(),
-                    shutdown: watch_rx.clone(),
+                    shutdown: shutdown.clone(),
                 };
                 tokio::spawn(worker.run())
             })
             .collect();
-        WorkerPool {
-            shutdown,
-            in_flight,
-            handles,
-        }
+        WorkerPool { in_flight, handles }
     }
 
-    /// Graceful shutdown: stop claiming, stop in-flight items and hand them back to the queue
-    /// (a later start picks them up), then wait for every worker to exit.
-    pub async fn shutdown(self) {
-        let _ = self.shutdown.send(true);
+    /// Waits for every worker to exit once the shutdown was triggered: they stop claiming,
+    /// in-flight items stop and are handed back to the queue (a later start picks them up).
+    pub async fn join(self) {
         self.in_flight.cancel_all();
         for handle in self.handles {
             let _ = handle.await;
@@ -175,12 +261,12 @@ struct Worker {
     config: WorkerConfig,
     in_flight: InFlight,
     wake: Arc<Notify>,
-    shutdown: watch::Receiver<bool>,
+    shutdown: Shutdown,
 }
 
 impl Worker {
-    async fn run(mut self) {
-        while !*self.shutdown.borrow() {
+    async fn run(self) {
+        while !self.shutdown.is_triggered() {
             let claimed = self
                 .store
                 .claim(
@@ -202,22 +288,22 @@ impl Worker {
         tracing::debug!(worker = %self.owner, "worker stopped");
     }
 
-    async fn idle(&mut self) {
+    async fn idle(&self) {
         tokio::select! {
             _ = tokio::time::sleep(self.config.poll) => {}
             _ = self.wake.notified() => {}
-            _ = self.shutdown.changed() => {}
+            _ = self.shutdown.wait() => {}
         }
     }
 
-    async fn work(&mut self, claim: Claim) {
+    async fn work(&self, claim: Claim) {
         let outcome = run_claim(
             &self.store,
             &self.owner,
             &self.config,
             &self.in_flight,
             &claim,
-            Some(&mut self.shutdown),
+            Some(&self.shutdown),
         )
         .await;
         if let Err(e) = outcome {
@@ -237,7 +323,7 @@ pub async fn run_claim(
     config: &WorkerConfig,
     in_flight: &InFlight,
     claim: &Claim,
-    mut shutdown: Option<&mut watch::Receiver<bool>>,
+    shutdown: Option<&Shutdown>,
 ) -> Result<Option<ItemOutput>, crate::store::StoreError> {
     let max_attempts = config.max_attempts as i64;
     let job = match store.get_job(claim.job_id).await? {
@@ -257,13 +343,18 @@ pub async fn run_claim(
     let task_flag = flag.clone();
     let detail: Arc<Mutex<Option<String>>> = Arc::default();
     let task_detail = detail.clone();
+    let executor = config.executor.clone();
     let mut task = tokio::task::spawn_blocking(move || {
         let progress = |line: String| *task_detail.lock().expect("detail lock") = Some(line);
-        execute(job_id, &spec, item, &task_flag, &progress)
+        (executor.0)(job_id, &spec, item, &task_flag, &progress)
     });
     let mut ticker = tokio::time::interval(PROGRESS_EVERY);
-    ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
-    let beat = config.lease / 3;
+    ticker.set_missed_tick_behavior(MissedTickBehavior::Skip);
+    // One interval for the whole item, first beat one period in: a timer made anew inside the
+    // loop would restart every time the progress ticker won the select, and never fire.
+    let beat = config.heartbeat_every();
+    let mut heartbeat = tokio::time::interval_at(tokio::time::Instant::now() + beat, beat);
+    heartbeat.set_missed_tick_behavior(MissedTickBehavior::Delay);
     let mut shutting_down = false;
     let result = loop {
         tokio::select! {
@@ -276,16 +367,20 @@ pub async fn run_claim(
                     tracing::warn!(error = %e, "storing job progress failed");
                 }
             }
-            _ = tokio::time::sleep(beat) => {
+            _ = heartbeat.tick() => {
                 match store.heartbeat(claim, owner, config.lease_ms()).await {
                     Ok(true) => {}
-                    Ok(false) => flag.store(true, Ordering::Relaxed),
+                    Ok(false) => {
+                        tracing::warn!(job = job_id, item, "lease lost (taken over, cancelled \
+                                       or deleted): stopping the item");
+                        flag.store(true, Ordering::Relaxed);
+                    }
                     Err(e) => tracing::warn!(error = %e, "heartbeat failed; retrying"),
                 }
             }
             _ = async {
-                match shutdown.as_deref_mut() {
-                    Some(rx) => { let _ = rx.wait_for(|stop| *stop).await; }
+                match shutdown {
+                    Some(s) => s.wait().await,
                     None => std::future::pending::<()>().await,
                 }
             }, if !shutting_down => {
@@ -308,16 +403,11 @@ pub async fn run_claim(
             store.release(claim, owner).await?;
             Ok(None)
         }
-        Ok(Err(ItemError::Failed(error))) => {
-            let retry = claim.attempt < max_attempts;
+        Ok(Err(error)) => {
+            let retry = error.is_retryable() && claim.attempt < max_attempts;
             tracing::warn!(job = job_id, item, %error, attempt = claim.attempt, retry,
-                           "work item failed");
-            store.fail(claim, owner, &error, retry).await?;
-            Ok(None)
-        }
-        Ok(Err(ItemError::Permanent(error))) => {
-            tracing::warn!(job = job_id, item, %error, "work item failed (not retried)");
-            store.fail(claim, owner, &error, false).await?;
+                           retryable = error.is_retryable(), "work item failed");
+            store.fail(claim, owner, &error.to_string(), retry).await?;
             Ok(None)
         }
         Err(panic) => {

@@ -77,6 +77,17 @@ pub enum VersionState {
     Failed,
 }
 
+impl VersionState {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            VersionState::Pending => "pending",
+            VersionState::Serving => "serving",
+            VersionState::Standby => "standby",
+            VersionState::Failed => "failed",
+        }
+    }
+}
+
 /// One version as the API reports it.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct VersionStatus {
@@ -164,11 +175,7 @@ pub struct Repository {
     polled: AtomicBool,
 }
 
-fn now_ms() -> i64 {
-    SystemTime::now()
-        .duration_since(SystemTime::UNIX_EPOCH)
-        .map_or(0, |d| d.as_millis() as i64)
-}
+use crate::time::now_ms;
 
 /// `<root>/<name>/<version>/model.onnx` files: hidden names and non-integer versions are skipped.
 pub(crate) fn scan(root: &Path) -> BTreeMap<String, BTreeMap<u64, PathBuf>> {

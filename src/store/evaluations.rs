@@ -4,16 +4,17 @@
 use sqlx::{Row, SqliteConnection};
 
 use super::{Store, StoreError, now_ms};
+use crate::evaluation::{EvaluationResult, EvaluationSeries};
 
-/// One stored evaluation.
+/// One stored evaluation; the columns hold `result` and `series` as JSON.
 #[derive(Debug, Clone, PartialEq)]
 pub struct EvaluationRow {
     pub job_id: i64,
     pub sequence: String,
-    /// The summary clients fetch (JSON object).
-    pub result: serde_json::Value,
-    /// Per-frame data for the plots (JSON object).
-    pub series: serde_json::Value,
+    /// The summary clients fetch.
+    pub result: EvaluationResult,
+    /// Per-frame data for the plots.
+    pub series: EvaluationSeries,
     pub created_at: i64,
 }
 
@@ -28,8 +29,8 @@ pub(super) async fn insert_evaluation(
     )
     .bind(row.job_id)
     .bind(&row.sequence)
-    .bind(row.result.to_string())
-    .bind(row.series.to_string())
+    .bind(serde_json::to_string(&row.result).expect("a result serialises"))
+    .bind(serde_json::to_string(&row.series).expect("a series serialises"))
     .bind(now)
     .execute(&mut *tx)
     .await?;
@@ -47,16 +48,20 @@ impl Store {
         .fetch_optional(&self.pool)
         .await?;
         let Some(row) = row else { return Ok(None) };
-        let json = |column: &str| -> Result<serde_json::Value, StoreError> {
+        fn json<T: serde::de::DeserializeOwned>(
+            row: &sqlx::sqlite::SqliteRow,
+            job_id: i64,
+            column: &str,
+        ) -> Result<T, StoreError> {
             let text: String = row.try_get(column)?;
             serde_json::from_str(&text)
                 .map_err(|e| StoreError::Corrupt(format!("evaluation {job_id} {column}: {e}")))
-        };
+        }
         Ok(Some(EvaluationRow {
             job_id: row.try_get("job_id")?,
             sequence: row.try_get("sequence")?,
-            result: json("result")?,
-            series: json("series")?,
+            result: json(&row, job_id, "result")?,
+            series: json(&row, job_id, "series")?,
             created_at: row.try_get("created_at")?,
         }))
     }

@@ -133,7 +133,7 @@ fn from_row(row: &SqliteRow) -> Result<LabelRow, StoreError> {
 }
 
 fn row_major(m: &Cov6) -> Vec<u8> {
-    encode_f64s((0..6).flat_map(|r| (0..6).map(move |c| m[(r, c)])))
+    encode_f64s(crate::geometry::covariance::row_major(m))
 }
 
 /// Inserts a label unless the job already has one for that frame (then nothing changes).

@@ -9,7 +9,7 @@ pub mod work_items;
 
 use std::path::Path;
 use std::str::FromStr;
-use std::time::{Duration, SystemTime, UNIX_EPOCH};
+use std::time::Duration;
 
 use sqlx::SqlitePool;
 use sqlx::sqlite::{SqliteConnectOptions, SqliteJournalMode, SqlitePoolOptions, SqliteSynchronous};
@@ -17,7 +17,7 @@ use sqlx::sqlite::{SqliteConnectOptions, SqliteJournalMode, SqlitePoolOptions, S
 pub use evaluations::EvaluationRow;
 pub use jobs::JobRow;
 pub use labels::LabelRow;
-pub use work_items::{Claim, ItemResult};
+pub use work_items::{Claim, ItemResult, WorkItemRow};
 
 #[derive(Debug, thiserror::Error)]
 pub enum StoreError {
@@ -103,13 +103,7 @@ impl Store {
     }
 }
 
-/// Unix time in milliseconds, the unit of every timestamp column.
-pub fn now_ms() -> i64 {
-    SystemTime::now()
-        .duration_since(UNIX_EPOCH)
-        .map(|d| d.as_millis() as i64)
-        .unwrap_or(0)
-}
+pub use crate::time::now_ms;
 
 /// Little-endian f64s, the encoding of every matrix column.
 pub(crate) fn encode_f64s(values: impl IntoIterator<Item = f64>) -> Vec<u8> {

@@ -16,6 +16,20 @@ pub enum ItemResult<'a> {
     Evaluation(&'a EvaluationRow),
 }
 
+/// A work item as stored (for operators and tests).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct WorkItemRow {
+    /// pending | leased | done | failed | cancelled
+    pub state: String,
+    pub lease_owner: Option<String>,
+    /// Attempts so far (an attempt handed back at shutdown is not counted).
+    pub attempts: i64,
+    /// Heartbeats of the current (or last) attempt.
+    pub heartbeats: i64,
+    pub heartbeat_at: Option<i64>,
+    pub error: Option<String>,
+}
+
 /// A work item leased to one worker.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Claim {
@@ -58,7 +72,7 @@ impl Store {
         }
         let claimed = sqlx::query(
             "UPDATE work_items SET state = 'leased', lease_owner = ?1, lease_expires_at = ?2, \
-             attempts = attempts + 1 \
+             attempts = attempts + 1, heartbeats = 0, heartbeat_at = NULL \
              WHERE id = (SELECT w.id FROM work_items w JOIN jobs j ON j.id = w.job_id \
                          WHERE j.state IN ('queued', 'running') \
                            AND (?4 IS NULL OR j.id = ?4) \
@@ -105,13 +119,16 @@ impl Store {
         owner: &str,
         lease_ms: i64,
     ) -> Result<bool, StoreError> {
+        let now = now_ms();
         let held = sqlx::query(
-            "UPDATE work_items SET lease_expires_at = ?3 \
+            "UPDATE work_items SET lease_expires_at = ?3, heartbeats = heartbeats + 1, \
+             heartbeat_at = ?4 \
              WHERE id = ?1 AND lease_owner = ?2 AND state = 'leased'",
         )
         .bind(claim.item_id)
         .bind(owner)
-        .bind(now_ms() + lease_ms)
+        .bind(now + lease_ms)
+        .bind(now)
         .execute(&self.pool)
         .await?
         .rows_affected();
@@ -209,18 +226,58 @@ impl Store {
         Ok(())
     }
 
-    /// Hands an unfinished item back to the queue without counting the attempt (shutdown).
+    /// Hands an unfinished item back to the queue without counting the attempt (shutdown): the
+    /// item's count and its job's go back down together.
     pub async fn release(&self, claim: &Claim, owner: &str) -> Result<(), StoreError> {
-        sqlx::query(
+        let mut tx = self.begin_write().await?;
+        let released = sqlx::query(
             "UPDATE work_items SET state = 'pending', lease_owner = NULL, lease_expires_at = NULL, \
              attempts = MAX(attempts - 1, 0) \
              WHERE id = ?1 AND lease_owner = ?2 AND state = 'leased'",
         )
         .bind(claim.item_id)
         .bind(owner)
-        .execute(&self.pool)
-        .await?;
+        .execute(&mut *tx)
+        .await?
+        .rows_affected();
+        if released > 0 {
+            sqlx::query(
+                "UPDATE jobs SET attempts = MAX(attempts - 1, 0), updated_at = ?2 WHERE id = ?1",
+            )
+            .bind(claim.job_id)
+            .bind(now_ms())
+            .execute(&mut *tx)
+            .await?;
+        }
+        tx.commit().await?;
         Ok(())
+    }
+
+    /// One work item as stored, by job and item (frame); `None` when there is no such item.
+    pub async fn work_item(
+        &self,
+        job_id: i64,
+        item: i64,
+    ) -> Result<Option<WorkItemRow>, StoreError> {
+        let row = sqlx::query(
+            "SELECT state, lease_owner, attempts, heartbeats, heartbeat_at, error \
+             FROM work_items WHERE job_id = ?1 AND item = ?2",
+        )
+        .bind(job_id)
+        .bind(item)
+        .fetch_optional(&self.pool)
+        .await?;
+        row.map(|r| -> Result<WorkItemRow, StoreError> {
+            Ok(WorkItemRow {
+                state: r.try_get("state")?,
+                lease_owner: r.try_get("lease_owner")?,
+                attempts: r.try_get("attempts")?,
+                heartbeats: r.try_get("heartbeats")?,
+                heartbeat_at: r.try_get("heartbeat_at")?,
+                error: r.try_get("error")?,
+            })
+        })
+        .transpose()
     }
 
     /// Distinct owners of leased items.

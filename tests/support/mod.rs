@@ -1,5 +1,6 @@
-//! Shared by the integration tests: a small synthetic sequence on disk and a real `scancov
-//! serve` process on free ports.
+//! Shared by the integration tests: a small synthetic sequence on disk, and the real server on
+//! free ports — in-process ([`Server`]: `spawn_app` in zero-to-production's words) or as a
+//! `scancov serve` child process ([`ServerProcess`]) where a test needs signals or `kill -9`.
 #![allow(dead_code)]
 
 use std::io::{BufRead, BufReader};
@@ -13,7 +14,9 @@ use nalgebra::Vector3;
 use scancov::cloud::io::poses::write_poses;
 use scancov::cloud::io::write_cloud;
 use scancov::cloud::synthetic::{room, sample};
+use scancov::config::Settings;
 use scancov::geometry::Se3;
+use scancov::shutdown::Shutdown;
 
 pub mod models;
 
@@ -31,17 +34,142 @@ pub fn room_sequence(dir: &Path, frames: usize) {
     write_poses(&dir.join("poses.txt"), &poses).unwrap();
 }
 
-/// A `scancov serve` child process.
+/// The addresses of a running server, in-process or not.
+pub trait Endpoint {
+    fn http_addr(&self) -> SocketAddr;
+    fn grpc_addr(&self) -> SocketAddr;
+
+    fn url(&self, path: &str) -> String {
+        format!("http://{}{path}", self.http_addr())
+    }
+
+    fn grpc_url(&self) -> String {
+        format!("http://{}", self.grpc_addr())
+    }
+}
+
+/// The real server (`Server::build` + `run`, as `scancov serve` runs it) in this process, on
+/// free ports, on a runtime of its own (so a test may block its own thread freely). `extra` are
+/// `scancov serve` flags (`--models DIR`, …). Dropping it triggers the shutdown and waits for the
+/// server to stop: running items are handed back, the database is closed.
 pub struct Server {
+    pub grpc: SocketAddr,
+    pub http: SocketAddr,
+    shutdown: Shutdown,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl Server {
+    pub fn start(db: &Path, data_root: &Path, extra: &[&str]) -> Server {
+        let _ = tracing_subscriber::fmt()
+            .with_env_filter(
+                tracing_subscriber::EnvFilter::try_from_default_env()
+                    .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn")),
+            )
+            .with_test_writer()
+            .try_init();
+        let mut flags: Vec<(&str, String)> = vec![
+            ("grpc_addr", "127.0.0.1:0".into()),
+            ("http_addr", "127.0.0.1:0".into()),
+            ("db", db.display().to_string()),
+            ("data_root", data_root.display().to_string()),
+        ];
+        let keys: Vec<String> = extra
+            .chunks(2)
+            .map(|pair| {
+                assert!(pair.len() == 2, "flags come in pairs: {extra:?}");
+                let key = pair[0].strip_prefix("--").expect("a --flag");
+                key.replace('-', "_")
+            })
+            .collect();
+        for (key, pair) in keys.iter().zip(extra.chunks(2)) {
+            flags.push((key.as_str(), pair[1].to_string()));
+        }
+        let settings = Settings::load(None, Vec::<(String, String)>::new(), &flags)
+            .unwrap_or_else(|e| panic!("settings {flags:?}: {e}"));
+        let shutdown = Shutdown::new();
+        let stop = shutdown.clone();
+        let (tx, rx) = std::sync::mpsc::channel();
+        let thread = std::thread::spawn(move || {
+            let runtime = tokio::runtime::Builder::new_multi_thread()
+                .worker_threads(2)
+                .enable_all()
+                .build()
+                .expect("a runtime");
+            runtime.block_on(async move {
+                let server = match scancov::server::Server::build(settings).await {
+                    Ok(server) => server,
+                    Err(e) => {
+                        let _ = tx.send(Err(format!("{e:#}")));
+                        return;
+                    }
+                };
+                let _ = tx.send(Ok((server.grpc_addr(), server.http_addr())));
+                if let Err(e) = server.run(stop).await {
+                    panic!("the server failed: {e:#}");
+                }
+            });
+        });
+        let (grpc, http) = rx
+            .recv()
+            .expect("the server thread ended before it started")
+            .unwrap_or_else(|e| panic!("the server did not start: {e}"));
+        Server {
+            grpc,
+            http,
+            shutdown,
+            thread: Some(thread),
+        }
+    }
+
+    /// Stops the server as SIGTERM would and waits until it has.
+    pub fn stop(mut self) {
+        self.shutdown.trigger();
+        if let Some(t) = self.thread.take() {
+            t.join().expect("the server thread panicked");
+        }
+    }
+}
+
+impl Drop for Server {
+    fn drop(&mut self) {
+        self.shutdown.trigger();
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+impl Endpoint for Server {
+    fn http_addr(&self) -> SocketAddr {
+        self.http
+    }
+    fn grpc_addr(&self) -> SocketAddr {
+        self.grpc
+    }
+}
+
+impl Endpoint for ServerProcess {
+    fn http_addr(&self) -> SocketAddr {
+        self.http
+    }
+    fn grpc_addr(&self) -> SocketAddr {
+        self.grpc
+    }
+}
+
+/// A `scancov serve` child process, for what needs a process of its own: signals, `kill -9`,
+/// the start-up refusals, the server's RSS.
+pub struct ServerProcess {
     pub child: Child,
     pub grpc: SocketAddr,
     pub http: SocketAddr,
     pub log: PathBuf,
 }
 
-impl Server {
+impl ServerProcess {
     /// Starts the server on free ports and waits for its `scancov serving` line.
-    pub fn start(db: &Path, data_root: &Path, extra: &[&str]) -> Server {
+    pub fn start(db: &Path, data_root: &Path, extra: &[&str]) -> ServerProcess {
         let log = db.with_extension(format!("{}.log", std::process::id()));
         let log = unique(log);
         let stderr = std::fs::File::create(&log).unwrap();
@@ -69,20 +197,12 @@ impl Server {
             field.parse().unwrap()
         };
         let (grpc, http) = (addr("grpc="), addr("http="));
-        Server {
+        ServerProcess {
             child,
             grpc,
             http,
             log,
         }
-    }
-
-    pub fn url(&self, path: &str) -> String {
-        format!("http://{}{path}", self.http)
-    }
-
-    pub fn grpc_url(&self) -> String {
-        format!("http://{}", self.grpc)
     }
 
     /// SIGKILL: no chance to release anything.
@@ -109,7 +229,7 @@ impl Server {
     }
 }
 
-impl Drop for Server {
+impl Drop for ServerProcess {
     fn drop(&mut self) {
         let _ = self.child.kill();
         let _ = self.child.wait();

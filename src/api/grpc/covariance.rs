@@ -8,12 +8,12 @@ use tokio_stream::wrappers::ReceiverStream;
 use tokio_stream::{Stream, StreamExt};
 use tonic::{Request, Response, Status};
 
-use super::pb;
-use crate::api::ApiError;
-use crate::api::covariance::{CovarianceService, PredictInput, Prediction};
+use super::{convert, pb};
 use crate::geometry::{Cov6, Se3};
 use crate::model::repository::ModelStatus;
 use crate::model::scan;
+use crate::service::ServiceError;
+use crate::service::covariance::{CovarianceService, PredictInput, Prediction};
 
 use pb::covariance_service_server::CovarianceService as Grpc;
 
@@ -26,11 +26,11 @@ const QUATERNION_TOLERANCE: f64 = 1e-3;
 const STREAM_IN_FLIGHT: usize = 16;
 
 /// The request's `grpc-timeout` (e.g. `250m`, `1S`), if any.
-fn grpc_timeout(metadata: &tonic::metadata::MetadataMap) -> Result<Option<Duration>, ApiError> {
+fn grpc_timeout(metadata: &tonic::metadata::MetadataMap) -> Result<Option<Duration>, ServiceError> {
     let Some(v) = metadata.get("grpc-timeout") else {
         return Ok(None);
     };
-    let bad = || ApiError::InvalidArgument(format!("malformed grpc-timeout header {v:?}"));
+    let bad = || ServiceError::InvalidArgument(format!("malformed grpc-timeout header {v:?}"));
     let text = v.to_str().map_err(|_| bad())?;
     if text.len() < 2 {
         return Err(bad());
@@ -56,17 +56,17 @@ fn deadline(received: Instant, timeout: Option<Duration>) -> Option<Instant> {
     timeout.map(|t| received + t.saturating_sub((t / 10).min(Duration::from_millis(10))))
 }
 
-fn pose(p: &pb::Pose) -> Result<Se3, ApiError> {
+fn pose(p: &pb::Pose) -> Result<Se3, ServiceError> {
     let values = [p.x, p.y, p.z, p.qx, p.qy, p.qz, p.qw];
     if !values.iter().all(|v| v.is_finite()) {
-        return Err(ApiError::InvalidArgument(
+        return Err(ServiceError::InvalidArgument(
             "pose has a non-finite value".into(),
         ));
     }
     let q = Quaternion::new(p.qw, p.qx, p.qy, p.qz);
     let norm = q.norm();
     if (norm - 1.0).abs() > QUATERNION_TOLERANCE {
-        return Err(ApiError::InvalidArgument(format!(
+        return Err(ServiceError::InvalidArgument(format!(
             "pose quaternion (qx, qy, qz, qw) has norm {norm}, expected a unit quaternion"
         )));
     }
@@ -74,8 +74,8 @@ fn pose(p: &pb::Pose) -> Result<Se3, ApiError> {
     Ok(Se3::new(rotation, Vector3::new(p.x, p.y, p.z)))
 }
 
-fn input(r: pb::PredictRequest, deadline: Option<Instant>) -> Result<PredictInput, ApiError> {
-    let invalid = ApiError::InvalidArgument;
+fn input(r: pb::PredictRequest, deadline: Option<Instant>) -> Result<PredictInput, ServiceError> {
+    let invalid = ServiceError::InvalidArgument;
     let s = r
         .scan
         .ok_or_else(|| invalid("the request has no scan".into()))?;
@@ -102,10 +102,7 @@ fn input(r: pb::PredictRequest, deadline: Option<Instant>) -> Result<PredictInpu
 }
 
 fn flat(c: &Cov6) -> Vec<f64> {
-    // Row-major.
-    (0..6)
-        .flat_map(|i| (0..6).map(move |j| c[(i, j)]))
-        .collect()
+    convert::matrix(c)
 }
 
 fn ms(d: Duration) -> f64 {
@@ -145,23 +142,24 @@ fn response(p: Prediction, request_id: String) -> pb::PredictResponse {
 }
 
 fn status(s: ModelStatus) -> pb::ModelStatus {
+    #[allow(deprecated)]
     pb::ModelStatus {
         name: s.name,
         ready: s.ready,
         serving_version: s.serving_version.unwrap_or(0),
         serving_json: s
             .serving
-            .map(|i| serde_json::to_string(&i).expect("serialisable"))
+            .as_ref()
+            .map(|i| serde_json::to_string(i).expect("serialisable"))
             .unwrap_or_default(),
+        serving: s.serving.as_ref().map(convert::serving_model),
         versions: s
             .versions
             .into_iter()
             .map(|v| pb::ModelVersion {
                 version: v.version,
-                state: serde_json::to_value(v.state)
-                    .ok()
-                    .and_then(|s| s.as_str().map(str::to_string))
-                    .unwrap_or_default(),
+                state: v.state.as_str().into(),
+                version_state: convert::version_state(v.state) as i32,
                 path: v.path.display().to_string(),
                 file_present: v.file_present,
                 sha256: v.sha256.unwrap_or_default(),
@@ -172,8 +170,10 @@ fn status(s: ModelStatus) -> pb::ModelStatus {
         message: s.message.unwrap_or_default(),
         counters_json: s
             .counters
-            .map(|c| serde_json::to_string(&c).expect("serialisable"))
+            .as_ref()
+            .map(|c| serde_json::to_string(c).expect("serialisable"))
             .unwrap_or_default(),
+        counters: s.counters.as_ref().map(convert::counters),
     }
 }
 
@@ -181,7 +181,7 @@ async fn predict_one(
     service: &CovarianceService,
     r: pb::PredictRequest,
     deadline: Option<Instant>,
-) -> Result<pb::PredictResponse, ApiError> {
+) -> Result<pb::PredictResponse, ServiceError> {
     let id = r.request_id.clone();
     let prediction = service.predict(input(r, deadline)?).await?;
     Ok(response(prediction, id))

@@ -4,16 +4,30 @@
 use tonic::{Request, Response, Status};
 
 use super::labelling::job;
-use super::pb;
-use crate::api::evaluation::{EvaluationRequest, EvaluationService, EvaluationView};
+use super::{convert, pb};
+use crate::filter::RunMode;
+use crate::labelling::Scenario;
+use crate::service::ServiceError;
+use crate::service::evaluation::{EvaluationRequest, EvaluationService, EvaluationView};
 
 use pb::evaluation_service_server::EvaluationService as Grpc;
 
 fn evaluation(view: EvaluationView) -> pb::Evaluation {
+    #[allow(deprecated)]
     pb::Evaluation {
         job: Some(job(view.job)),
-        result_json: view.result.map(|r| r.to_string()).unwrap_or_default(),
-        plots: view.plots.iter().map(|p| p.to_string()).collect(),
+        result_json: view
+            .result
+            .as_ref()
+            .map(|r| serde_json::to_string(r).expect("a result serialises"))
+            .unwrap_or_default(),
+        result: view.result.as_ref().map(convert::evaluation_result),
+        plots: view.plots.iter().map(|p| p.as_str().to_string()).collect(),
+        plot_kinds: view
+            .plots
+            .iter()
+            .map(|&p| convert::plot(p) as i32)
+            .collect(),
     }
 }
 
@@ -28,12 +42,38 @@ impl Grpc for EvaluationService {
         request: Request<pb::SubmitEvaluationRequest>,
     ) -> Result<Response<pb::Evaluation>, Status> {
         let r = request.into_inner();
+        let invalid = ServiceError::InvalidArgument;
+        let scenario = match convert::scenario_from(r.scenario_enum)? {
+            Some(s) => Some(s),
+            None => non_empty(r.scenario)
+                .map(|s| s.parse::<Scenario>())
+                .transpose()
+                .map_err(invalid)?,
+        };
+        let modes = if !r.run_modes.is_empty() {
+            Some(
+                r.run_modes
+                    .iter()
+                    .map(|&m| convert::run_mode_from(m))
+                    .collect::<Result<Vec<_>, _>>()?,
+            )
+        } else if !r.modes.is_empty() {
+            Some(
+                r.modes
+                    .iter()
+                    .map(|m| m.parse::<RunMode>())
+                    .collect::<Result<Vec<_>, _>>()
+                    .map_err(invalid)?,
+            )
+        } else {
+            None
+        };
         let request = EvaluationRequest {
             sequence: r.sequence,
-            scenario: non_empty(r.scenario),
+            scenario,
             model: non_empty(r.model),
             window: r.window,
-            modes: (!r.modes.is_empty()).then_some(r.modes),
+            modes,
             map_frames: r.map_frames,
             tune: r.tune,
         };

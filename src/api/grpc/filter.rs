@@ -2,16 +2,17 @@
 
 use tonic::{Request, Response, Status};
 
-use super::pb;
-use crate::api::error::ApiError;
-use crate::api::filter::{
-    Covariances, FilterInput, FilterMode, FilterService, FilterSettings, covariance_from_values,
-    pose_from_row, pose_row,
+use super::{convert, pb};
+use crate::filter::RunMode;
+use crate::service::ServiceError;
+use crate::service::filter::{
+    Covariances, FilterInput, FilterService, FilterSettings, covariance_from_values, pose_from_row,
+    pose_row,
 };
 
 use pb::filter_service_server::FilterService as Grpc;
 
-fn input(r: pb::FilterRequest) -> Result<FilterInput, ApiError> {
+fn input(r: pb::FilterRequest) -> Result<FilterInput, ServiceError> {
     let poses = r
         .poses
         .iter()
@@ -48,14 +49,21 @@ fn input(r: pb::FilterRequest) -> Result<FilterInput, ApiError> {
         times: r.times,
         poses,
         covariances,
-        mode: FilterMode::parse(&r.mode)?,
+        modes: if r.run_modes.is_empty() {
+            RunMode::parse_selection(&r.mode).map_err(ServiceError::InvalidArgument)?
+        } else {
+            r.run_modes
+                .iter()
+                .map(|&m| convert::run_mode_from(m))
+                .collect::<Result<_, _>>()?
+        },
         fixed_covariance,
         config: settings.config(),
     })
 }
 
 fn row_major(m: &crate::geometry::Cov6) -> Vec<f64> {
-    m.transpose().iter().copied().collect()
+    crate::geometry::covariance::row_major(m).to_vec()
 }
 
 #[tonic::async_trait]
@@ -79,20 +87,25 @@ impl Grpc for FilterService {
             runs: out
                 .runs
                 .iter()
-                .map(|run| pb::FilterRun {
-                    mode: run.mode.to_string(),
-                    mean_nis: run.mean_nis,
-                    poses: run
-                        .poses
-                        .iter()
-                        .map(|p| pb::FilteredPose {
-                            time: p.time,
-                            pose: pose_row(&p.pose).to_vec(),
-                            covariance: row_major(&p.covariance),
-                            nis: p.nis,
-                            gated: p.gated,
-                        })
-                        .collect(),
+                .map(|run| {
+                    #[allow(deprecated)]
+                    pb::FilterRun {
+                        mode: run.mode.as_str().into(),
+                        run_mode: convert::run_mode(run.mode) as i32,
+                        gated_frames: run.poses.iter().filter(|p| p.gated).count() as u64,
+                        mean_nis: run.mean_nis,
+                        poses: run
+                            .poses
+                            .iter()
+                            .map(|p| pb::FilteredPose {
+                                time: p.time,
+                                pose: pose_row(&p.pose).to_vec(),
+                                covariance: row_major(&p.covariance),
+                                nis: p.nis,
+                                gated: p.gated,
+                            })
+                            .collect(),
+                    }
                 })
                 .collect(),
         }))

@@ -5,16 +5,19 @@ use std::pin::Pin;
 use tokio_stream::{Stream, StreamExt};
 use tonic::{Request, Response, Status};
 
-use super::pb;
-use crate::api::labelling::{JobView, LabelView, LabellingRequest, LabellingService};
+use super::{convert, pb};
+use crate::service::labelling::{JobView, LabelView, LabellingRequest, LabellingService};
 
 use pb::labelling_service_server::LabellingService as Grpc;
 
 pub(super) fn job(view: JobView) -> pb::Job {
+    #[allow(deprecated)]
     pb::Job {
         id: view.id,
-        kind: view.kind,
-        state: view.state,
+        kind: view.kind.as_str().into(),
+        state: view.state.as_str().into(),
+        job_kind: convert::job_kind(view.kind) as i32,
+        job_state: convert::job_state(view.state) as i32,
         progress: Some(pb::Progress {
             total: view.progress.total,
             done: view.progress.done,
@@ -23,7 +26,8 @@ pub(super) fn job(view: JobView) -> pb::Job {
             eta_seconds: view.progress.eta_seconds,
             detail: view.progress.detail.clone(),
         }),
-        spec_json: view.spec.to_string(),
+        spec_json: serde_json::to_string(&view.spec).expect("a job spec serialises"),
+        resolved: Some(convert::resolved(&view.spec)),
         idempotency_key: view.idempotency_key.unwrap_or_default(),
         error: view.error.unwrap_or_default(),
         attempts: view.attempts.max(0) as u64,
@@ -34,22 +38,35 @@ pub(super) fn job(view: JobView) -> pb::Job {
 }
 
 fn label(view: LabelView) -> pb::Label {
-    let stats = serde_json::json!({
+    // The v1 JSON field, kept for one release.
+    let stats_json = serde_json::json!({
         "stats": view.stats,
         "mean": view.mean,
         "label_spec": view.label_spec,
         "samples": view.samples,
-    });
+    })
+    .to_string();
+    #[allow(deprecated)]
     pb::Label {
         job_id: view.job_id,
         sequence: view.sequence,
         frame: view.frame.max(0) as u64,
-        scenario: view.scenario,
+        scenario: view.scenario.as_str().into(),
+        scenario_enum: convert::scenario(view.scenario) as i32,
         covariance: view.covariance.iter().flatten().copied().collect(),
         hessian_covariance: view.hessian_covariance.iter().flatten().copied().collect(),
         samples: view.sample_count as u64,
         converged_fraction: view.converged_fraction,
-        stats_json: stats.to_string(),
+        stats_json,
+        stats: Some(convert::label_stats(&view.stats)),
+        mean: view.mean.to_vec(),
+        label_spec: Some(convert::label_spec(&view.label_spec)),
+        sample_values: view
+            .samples
+            .iter()
+            .flatten()
+            .flat_map(|s| s.iter().copied())
+            .collect(),
     }
 }
 
@@ -72,9 +89,13 @@ impl Grpc for LabellingService {
                 ));
             }
         };
+        let scenario = match convert::scenario_from(spec.scenario_enum)? {
+            Some(s) => s.as_str().to_string(),
+            None => spec.scenario,
+        };
         let request = LabellingRequest {
             sequence: spec.sequence,
-            scenario: spec.scenario,
+            scenario,
             frame_start: spec.frame_start,
             frame_end: spec.frame_end,
             stride: spec.stride,

@@ -1,5 +1,6 @@
 //! gRPC adapters (tonic): each converts messages and calls the service functions of `api/`.
 
+pub mod convert;
 pub mod covariance;
 pub mod evaluation;
 pub mod filter;

@@ -7,34 +7,35 @@
 use std::path::PathBuf;
 use std::sync::Arc;
 
-use serde::{Deserialize, Serialize};
+use serde::Serialize;
 use tokio::sync::Notify;
 
 use super::data_root;
-use super::error::ApiError;
+use super::error::ServiceError;
 use super::labelling::{JOBS_PAGE, JobView, Page, page_size, page_token};
-use crate::evaluation::{self, DEFAULT_WINDOW, EvaluationJob, EvaluationSeries, Mode, ModelPin};
+use crate::evaluation::{self, DEFAULT_WINDOW, EvaluationJob, EvaluationResult, ModelPin, Plot};
+use crate::filter::RunMode;
 use crate::jobs::JobKind;
 use crate::jobs::queue::{self, Submitted};
 use crate::jobs::spec::JobSpec;
+use crate::labelling::Scenario;
 use crate::model::repository::Repository;
 use crate::odometry::OdometryConfig;
 use crate::store::{JobRow, Store};
 
 /// What a client asks for; absent fields take the documented defaults.
-#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[derive(Debug, Clone, Default, PartialEq)]
 pub struct EvaluationRequest {
     /// A sequence directory relative to the data root, with poses.txt as the reference.
     pub sequence: String,
     /// `slam` (default): the odometry regime of the paper's Table III.
-    pub scenario: Option<String>,
+    pub scenario: Option<Scenario>,
     /// Model name in the repository; default: the scenario's name (`slam`).
     pub model: Option<String>,
     /// Frames per window; default 200 (use 50 for short sequences such as riverside02).
     pub window: Option<u64>,
     /// Filter runs to compare; default both `per_frame` and `fixed`.
-    pub modes: Option<Vec<String>>,
+    pub modes: Option<Vec<RunMode>>,
     /// Previous scans in the odometry's local map; default 10.
     pub map_frames: Option<u64>,
     /// Tune the filter's process noise on the fixed baseline (default true); false uses the
@@ -48,9 +49,9 @@ pub struct EvaluationView {
     #[serde(flatten)]
     pub job: JobView,
     /// The stored result (per-window tables, summary, improvement %); null until it succeeded.
-    pub result: Option<serde_json::Value>,
-    /// Names for `GET /v1/evaluations/{id}/plots/{name}.svg`, once there is a result.
-    pub plots: Vec<&'static str>,
+    pub result: Option<EvaluationResult>,
+    /// What `GET /v1/evaluations/{id}/plots/{name}.svg` serves, once there is a result.
+    pub plots: Vec<Plot>,
 }
 
 /// Shared state of the evaluation endpoints.
@@ -63,32 +64,31 @@ pub struct EvaluationService {
     pub wake: Arc<Notify>,
 }
 
-fn not_an_evaluation(id: i64) -> ApiError {
-    ApiError::NotFound(format!("no evaluation with id {id}"))
+fn not_an_evaluation(id: i64) -> ServiceError {
+    ServiceError::NotFound(format!("no evaluation with id {id}"))
 }
 
 impl EvaluationService {
     /// Resolves and pins the request into a job spec.
-    pub fn resolve(&self, request: &EvaluationRequest) -> Result<EvaluationJob, ApiError> {
-        let invalid = |m: String| ApiError::InvalidArgument(m);
-        let scenario = request.scenario.clone().unwrap_or_else(|| "slam".into());
-        if scenario != "slam" {
-            return Err(invalid(format!(
-                "scenario `{scenario}` is not supported: evaluations run odometry, the `slam` \
-                 regime (scan-to-local-map ICP)"
-            )));
+    pub fn resolve(&self, request: &EvaluationRequest) -> Result<EvaluationJob, ServiceError> {
+        let invalid = |m: String| ServiceError::InvalidArgument(m);
+        let scenario = request.scenario.unwrap_or(Scenario::Slam);
+        match scenario {
+            Scenario::Slam => {}
+            Scenario::Localization => {
+                return Err(invalid(format!(
+                    "scenario `{scenario}` is not supported: evaluations run odometry, the \
+                     `slam` regime (scan-to-local-map ICP)"
+                )));
+            }
         }
         let dir = data_root::resolve(&self.data_root, &request.sequence)?;
-        let name = request.model.clone().unwrap_or_else(|| scenario.clone());
+        let name = request
+            .model
+            .clone()
+            .unwrap_or_else(|| scenario.as_str().into());
         let served = self.repository.serving(&name)?;
-        let modes = match &request.modes {
-            None => vec![Mode::PerFrame, Mode::Fixed],
-            Some(list) => list
-                .iter()
-                .map(|m| Mode::parse(m))
-                .collect::<Result<_, _>>()
-                .map_err(invalid)?,
-        };
+        let modes = request.modes.clone().unwrap_or(RunMode::BOTH.to_vec());
         let job = EvaluationJob {
             sequence: request.sequence.clone(),
             sequence_dir: dir,
@@ -116,7 +116,7 @@ impl EvaluationService {
         &self,
         request: &EvaluationRequest,
         idempotency_key: Option<&str>,
-    ) -> Result<(EvaluationView, bool), ApiError> {
+    ) -> Result<(EvaluationView, bool), ServiceError> {
         let key = idempotency_key.filter(|k| !k.is_empty());
         let job = self.resolve(request)?;
         let spec = JobSpec::Evaluation(job);
@@ -131,32 +131,32 @@ impl EvaluationService {
         })
     }
 
-    async fn view(&self, job: &JobRow, with_result: bool) -> Result<EvaluationView, ApiError> {
+    async fn view(&self, job: &JobRow, with_result: bool) -> Result<EvaluationView, ServiceError> {
         let stored = if with_result {
             self.store.get_evaluation(job.id).await?
         } else {
             None
         };
         let plots = if stored.is_some() {
-            evaluation::PLOTS.to_vec()
+            Plot::ALL.to_vec()
         } else {
             Vec::new()
         };
         Ok(EvaluationView {
-            job: job.into(),
+            job: JobView::new(job)?,
             result: stored.map(|s| s.result),
             plots,
         })
     }
 
-    async fn job(&self, id: i64) -> Result<JobRow, ApiError> {
+    async fn job(&self, id: i64) -> Result<JobRow, ServiceError> {
         match self.store.get_job(id).await? {
             Some(job) if job.kind == JobKind::Evaluation.as_str() => Ok(job),
             _ => Err(not_an_evaluation(id)),
         }
     }
 
-    pub async fn get(&self, id: i64) -> Result<EvaluationView, ApiError> {
+    pub async fn get(&self, id: i64) -> Result<EvaluationView, ServiceError> {
         let job = self.job(id).await?;
         self.view(&job, true).await
     }
@@ -166,7 +166,7 @@ impl EvaluationService {
         &self,
         page_size_asked: Option<u32>,
         token: Option<&str>,
-    ) -> Result<Page<EvaluationView>, ApiError> {
+    ) -> Result<Page<EvaluationView>, ServiceError> {
         let size = page_size(page_size_asked, JOBS_PAGE);
         let jobs = self
             .store
@@ -185,28 +185,18 @@ impl EvaluationService {
         })
     }
 
-    /// Plot `name` of evaluation `id` as SVG.
-    pub async fn plot(&self, id: i64, name: &str) -> Result<String, ApiError> {
+    /// `plot` of evaluation `id` as SVG.
+    pub async fn plot(&self, id: i64, plot: Plot) -> Result<String, ServiceError> {
         let job = self.job(id).await?;
-        if !evaluation::PLOTS.contains(&name) {
-            return Err(ApiError::NotFound(format!(
-                "no plot `{name}`: evaluations have {}",
-                evaluation::PLOTS.join(", ")
-            )));
-        }
         let stored = self.store.get_evaluation(id).await?.ok_or_else(|| {
-            ApiError::FailedPrecondition(format!(
+            ServiceError::FailedPrecondition(format!(
                 "evaluation {id} has no result yet (state {})",
                 job.state
             ))
         })?;
-        let series: EvaluationSeries = serde_json::from_value(stored.series)
-            .map_err(|e| ApiError::Internal(format!("evaluation {id} series: {e}")))?;
-        let sequence = stored.sequence;
-        let name = name.to_string();
-        tokio::task::spawn_blocking(move || evaluation::plot(&name, &sequence, &series))
+        let (sequence, series) = (stored.sequence, stored.series);
+        tokio::task::spawn_blocking(move || evaluation::plot(plot, &sequence, &series))
             .await
-            .map_err(|e| ApiError::Internal(format!("plot task: {e}")))?
-            .ok_or_else(|| ApiError::Internal("plot vanished".into()))
+            .map_err(|e| ServiceError::Internal(format!("plot task: {e}")))
     }
 }

@@ -11,37 +11,17 @@ use serde::{Deserialize, Serialize};
 
 use super::covariance::ModelRef;
 use super::data_root;
-use super::error::ApiError;
+use super::error::ServiceError;
 use crate::cloud::io::sequence::Sequence;
-use crate::filter::{self, FilterConfig, FilteredPose, Measurement, NoiseModel, ProcessNoise};
+use crate::filter::{
+    self, FilterConfig, FilteredPose, Measurement, NoiseModel, ProcessNoise, RunMode,
+};
 use crate::geometry::{Cov6, Se3};
 use crate::model::pinned::PinnedModel;
 use crate::model::repository::Repository;
 
 /// Poses one request may carry.
 pub const MAX_POSES: usize = 100_000;
-
-/// Which filter runs to return.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum FilterMode {
-    PerFrame,
-    Fixed,
-    Both,
-}
-
-impl FilterMode {
-    /// `per_frame` (or `per-frame`), `fixed`, `both`; empty: per_frame.
-    pub fn parse(text: &str) -> Result<FilterMode, ApiError> {
-        match text {
-            "" | "per_frame" | "per-frame" => Ok(FilterMode::PerFrame),
-            "fixed" => Ok(FilterMode::Fixed),
-            "both" => Ok(FilterMode::Both),
-            other => Err(ApiError::InvalidArgument(format!(
-                "unknown mode `{other}`: expected per_frame, fixed or both"
-            ))),
-        }
-    }
-}
 
 /// Where the per-frame covariances come from.
 #[derive(Debug, Clone, PartialEq)]
@@ -90,7 +70,8 @@ pub struct FilterInput {
     pub times: Vec<f64>,
     pub poses: Vec<Se3>,
     pub covariances: Covariances,
-    pub mode: FilterMode,
+    /// The runs to return, in this order: one or both of per-frame and fixed.
+    pub modes: Vec<RunMode>,
     /// The fixed mode's covariance; default: the mean of the per-frame ones.
     pub fixed_covariance: Option<Cov6>,
     pub config: FilterConfig,
@@ -99,8 +80,7 @@ pub struct FilterInput {
 /// One filter run.
 #[derive(Debug, Clone, PartialEq)]
 pub struct FilterRun {
-    /// `per_frame` or `fixed`.
-    pub mode: &'static str,
+    pub mode: RunMode,
     pub poses: Vec<FilteredPose>,
     /// Mean NIS over the updated frames (6 when the noise is consistent).
     pub mean_nis: f64,
@@ -117,8 +97,8 @@ pub struct FilterOutput {
 }
 
 /// A pose from the 12 numbers of a KITTI row: `[R | t]` row-major (world_from_sensor).
-pub fn pose_from_row(index: usize, values: &[f64]) -> Result<Se3, ApiError> {
-    let bad = |why: String| ApiError::InvalidArgument(format!("pose {index}: {why}"));
+pub fn pose_from_row(index: usize, values: &[f64]) -> Result<Se3, ServiceError> {
+    let bad = |why: String| ServiceError::InvalidArgument(format!("pose {index}: {why}"));
     if values.len() != 12 {
         return Err(bad(format!(
             "expected 12 numbers (3×4 [R | t], row-major), got {}",
@@ -137,9 +117,9 @@ pub fn pose_row(pose: &Se3) -> [f64; 12] {
 }
 
 /// A covariance from 36 row-major numbers; `what` names it in errors ("covariance 3").
-pub fn covariance_from_values(what: &str, values: &[f64]) -> Result<Cov6, ApiError> {
+pub fn covariance_from_values(what: &str, values: &[f64]) -> Result<Cov6, ServiceError> {
     if values.len() != 36 {
-        return Err(ApiError::InvalidArgument(format!(
+        return Err(ServiceError::InvalidArgument(format!(
             "{what}: expected 36 numbers (6×6 row-major), got {}",
             values.len()
         )));
@@ -157,7 +137,7 @@ pub struct FilterService {
 
 impl FilterService {
     /// Validates, predicts the covariances if asked (on a blocking thread), filters.
-    pub async fn filter(&self, input: FilterInput) -> Result<FilterOutput, ApiError> {
+    pub async fn filter(&self, input: FilterInput) -> Result<FilterOutput, ServiceError> {
         let given = match &input.covariances {
             Covariances::Given(c) => Some(c.len()),
             // Checked against the scans once predicted.
@@ -186,14 +166,14 @@ impl FilterService {
                 let p = pin.clone();
                 let predicted = tokio::task::spawn_blocking(move || predict(&root, &p, &dir, n))
                     .await
-                    .map_err(|e| ApiError::Internal(format!("prediction task: {e}")))??;
+                    .map_err(|e| ServiceError::Internal(format!("prediction task: {e}")))??;
                 model = Some(pin);
                 Some(predicted)
             }
         };
         let output = tokio::task::spawn_blocking(move || filter_blocking(input, covariances))
             .await
-            .map_err(|e| ApiError::Internal(format!("filter task: {e}")))??;
+            .map_err(|e| ServiceError::Internal(format!("filter task: {e}")))??;
         Ok(FilterOutput { model, ..output })
     }
 }
@@ -203,10 +183,10 @@ fn predict(
     pin: &ModelRef,
     dir: &std::path::Path,
     poses: usize,
-) -> Result<Vec<Cov6>, ApiError> {
-    let sequence = Sequence::open(dir).map_err(|e| ApiError::InvalidArgument(e.to_string()))?;
+) -> Result<Vec<Cov6>, ServiceError> {
+    let sequence = Sequence::open(dir).map_err(|e| ServiceError::InvalidArgument(e.to_string()))?;
     if sequence.len() != poses {
-        return Err(ApiError::InvalidArgument(format!(
+        return Err(ServiceError::InvalidArgument(format!(
             "the sequence has {} scans but the request has {poses} poses: give one pose per scan",
             sequence.len()
         )));
@@ -214,10 +194,10 @@ fn predict(
     let mut model = PinnedModel::open(root, &pin.name, pin.version, &pin.sha256)?;
     model.predict(
         sequence.len(),
-        |i| -> Result<_, ApiError> {
+        |i| -> Result<_, ServiceError> {
             sequence
                 .load_scan(i)
-                .map_err(|e| ApiError::InvalidArgument(e.to_string()))
+                .map_err(|e| ServiceError::InvalidArgument(e.to_string()))
         },
         |_| {},
     )
@@ -225,28 +205,35 @@ fn predict(
 
 /// The request's counts: at most [`MAX_POSES`], at least 2, one timestamp and one covariance
 /// (`covariances`: how many there are) per pose — or none, in fixed mode with a fixed covariance.
-fn check(input: &FilterInput, covariances: Option<usize>) -> Result<(), ApiError> {
+fn check(input: &FilterInput, covariances: Option<usize>) -> Result<(), ServiceError> {
     let n = input.poses.len();
     if n > MAX_POSES {
-        return Err(ApiError::TooLarge(format!(
+        return Err(ServiceError::TooLarge(format!(
             "{n} poses: at most {MAX_POSES} per request"
         )));
     }
     if n < 2 {
         return Err(filter::FilterError::TooFewMeasurements { count: n }.into());
     }
+    let distinct = input.modes.first() != input.modes.get(1);
+    if input.modes.is_empty() || input.modes.len() > 2 || !distinct {
+        return Err(ServiceError::InvalidArgument(format!(
+            "modes {:?}: ask for per_frame, fixed or both, each once",
+            input.modes.iter().map(|m| m.as_str()).collect::<Vec<_>>()
+        )));
+    }
     if input.times.len() != n {
-        return Err(ApiError::InvalidArgument(format!(
+        return Err(ServiceError::InvalidArgument(format!(
             "{} timestamps for {n} poses: give one timestamp per pose",
             input.times.len()
         )));
     }
     match covariances {
-        Some(c) if c != n => Err(ApiError::InvalidArgument(format!(
+        Some(c) if c != n => Err(ServiceError::InvalidArgument(format!(
             "{c} covariances for {n} poses: give one covariance per pose"
         ))),
-        None if !(input.mode == FilterMode::Fixed && input.fixed_covariance.is_some()) => {
-            Err(ApiError::InvalidArgument(
+        None if !(input.modes == [RunMode::Fixed] && input.fixed_covariance.is_some()) => {
+            Err(ServiceError::InvalidArgument(
                 "no covariances: give one per pose, ask for a prediction (model and sequence), \
                  or use mode fixed with a fixed_covariance"
                     .into(),
@@ -261,7 +248,7 @@ fn check(input: &FilterInput, covariances: Option<usize>) -> Result<(), ApiError
 pub fn filter_blocking(
     input: FilterInput,
     covariances: Option<Vec<Cov6>>,
-) -> Result<FilterOutput, ApiError> {
+) -> Result<FilterOutput, ServiceError> {
     check(&input, covariances.as_ref().map(Vec::len))?;
     let n = input.poses.len();
     let fixed = match (input.fixed_covariance, &covariances) {
@@ -273,16 +260,10 @@ pub fn filter_blocking(
     let covariances = covariances.unwrap_or_else(|| vec![Cov6::identity(); n]);
     let measurements = Measurement::zip(&input.times, &input.poses, &covariances)?;
     let mut runs = Vec::new();
-    let wanted: &[(&'static str, bool)] = match input.mode {
-        FilterMode::PerFrame => &[("per_frame", true)],
-        FilterMode::Fixed => &[("fixed", false)],
-        FilterMode::Both => &[("per_frame", true), ("fixed", false)],
-    };
-    for &(mode, per_frame) in wanted {
-        let noise = if per_frame {
-            NoiseModel::PerFrame
-        } else {
-            NoiseModel::Fixed(fixed)
+    for &mode in &input.modes {
+        let noise = match mode {
+            RunMode::PerFrame => NoiseModel::PerFrame,
+            RunMode::Fixed => NoiseModel::Fixed(fixed),
         };
         let poses = filter::filter(&measurements, &noise, &input.config)?;
         let mean_nis = filter::mean_nis(&poses);
@@ -294,7 +275,7 @@ pub fn filter_blocking(
     }
     Ok(FilterOutput {
         model: None,
-        fixed_covariance: (input.mode != FilterMode::PerFrame).then_some(fixed),
+        fixed_covariance: input.modes.contains(&RunMode::Fixed).then_some(fixed),
         runs,
     })
 }

@@ -3,19 +3,19 @@
 
 use std::path::{Component, Path, PathBuf};
 
-use super::error::ApiError;
+use super::error::ServiceError;
 
 /// Resolves `relative` inside `root`. Refused (INVALID_ARGUMENT): absolute paths, `..` that
 /// climbs out, and symbolic links that lead outside; a path that does not exist is NOT_FOUND.
-pub fn resolve(root: &Path, relative: &str) -> Result<PathBuf, ApiError> {
+pub fn resolve(root: &Path, relative: &str) -> Result<PathBuf, ServiceError> {
     if relative.trim().is_empty() {
-        return Err(ApiError::InvalidArgument(
+        return Err(ServiceError::InvalidArgument(
             "sequence must not be empty".into(),
         ));
     }
     let rel = Path::new(relative);
     let outside = || {
-        ApiError::InvalidArgument(format!(
+        ServiceError::InvalidArgument(format!(
             "sequence `{relative}` is outside the data root: name it by a path relative to the \
              data root"
         ))
@@ -30,11 +30,11 @@ pub fn resolve(root: &Path, relative: &str) -> Result<PathBuf, ApiError> {
         }
     }
     let root = root.canonicalize().map_err(|e| {
-        ApiError::Internal(format!("data root {} is unusable: {e}", root.display()))
+        ServiceError::Internal(format!("data root {} is unusable: {e}", root.display()))
     })?;
     let joined = root.join(rel);
     let resolved = joined.canonicalize().map_err(|_| {
-        ApiError::NotFound(format!(
+        ServiceError::NotFound(format!(
             "sequence `{relative}` not found under the data root"
         ))
     })?;
@@ -42,7 +42,7 @@ pub fn resolve(root: &Path, relative: &str) -> Result<PathBuf, ApiError> {
         return Err(outside());
     }
     if !resolved.is_dir() {
-        return Err(ApiError::InvalidArgument(format!(
+        return Err(ServiceError::InvalidArgument(format!(
             "sequence `{relative}` is not a directory"
         )));
     }
@@ -65,16 +65,22 @@ mod tests {
         assert!(resolve(&root, "seq/../seq/a").is_ok());
         for bad in ["../secret", "/etc", "seq/../../secret", "link"] {
             let e = resolve(&root, bad).unwrap_err();
-            assert!(matches!(e, ApiError::InvalidArgument(_)), "{bad}: {e:?}");
+            assert!(
+                matches!(e, ServiceError::InvalidArgument(_)),
+                "{bad}: {e:?}"
+            );
             assert!(
                 e.to_string().contains("outside the data root"),
                 "{bad}: {e}"
             );
         }
-        assert!(matches!(resolve(&root, "nope"), Err(ApiError::NotFound(_))));
+        assert!(matches!(
+            resolve(&root, "nope"),
+            Err(ServiceError::NotFound(_))
+        ));
         assert!(matches!(
             resolve(&root, ""),
-            Err(ApiError::InvalidArgument(_))
+            Err(ServiceError::InvalidArgument(_))
         ));
     }
 }

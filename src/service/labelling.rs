@@ -8,11 +8,11 @@ use serde::{Deserialize, Serialize};
 use tokio::sync::Notify;
 
 use super::data_root;
-use super::error::ApiError;
+use super::error::ServiceError;
 use crate::cloud::io::sequence::Sequence;
 use crate::geometry::covariance::rows;
 use crate::jobs::queue::{self, InFlight, Progress, Submitted};
-use crate::jobs::spec::{DEFAULT_STRIDE, JobSpec, JobState, LabellingJob};
+use crate::jobs::spec::{DEFAULT_STRIDE, JobKind, JobSpec, JobState, LabellingJob};
 use crate::labelling::{LabelError, LabelSpec, Scenario, map_window};
 use crate::store::labels::LabelStats;
 use crate::store::{JobRow, LabelRow, Store};
@@ -40,8 +40,8 @@ pub struct LabellingRequest {
 impl LabellingRequest {
     /// Checks the request against the sequence at `dir` and fills in every default. Nothing is
     /// written; every failure is INVALID_ARGUMENT with a message naming the field or file.
-    pub fn resolve(&self, dir: &Path) -> Result<LabellingJob, ApiError> {
-        let invalid = ApiError::InvalidArgument;
+    pub fn resolve(&self, dir: &Path) -> Result<LabellingJob, ServiceError> {
+        let invalid = ServiceError::InvalidArgument;
         let scenario: Scenario = self.scenario.parse().map_err(invalid)?;
         let mut label = LabelSpec::new(scenario);
         if let Some(n) = self.samples {
@@ -119,10 +119,11 @@ impl LabellingRequest {
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct JobView {
     pub id: i64,
-    pub kind: String,
-    pub state: String,
+    pub kind: JobKind,
+    pub state: JobState,
     pub progress: Progress,
-    pub spec: serde_json::Value,
+    /// Every default resolved; tagged by `kind` like the stored spec.
+    pub spec: JobSpec,
     pub idempotency_key: Option<String>,
     pub error: Option<String>,
     pub attempts: i64,
@@ -131,21 +132,24 @@ pub struct JobView {
     pub finished_at_ms: Option<i64>,
 }
 
-impl From<&JobRow> for JobView {
-    fn from(job: &JobRow) -> Self {
-        JobView {
+impl JobView {
+    /// The view of a stored job; a row whose spec cannot be read is an internal error, never a
+    /// silently empty field.
+    pub fn new(job: &JobRow) -> Result<JobView, ServiceError> {
+        let spec = queue::parse_spec(job)?;
+        Ok(JobView {
             id: job.id,
-            kind: job.kind.clone(),
-            state: job.state.to_string(),
+            kind: spec.kind(),
+            state: job.state,
             progress: Progress::of(job),
-            spec: serde_json::from_str(&job.spec).unwrap_or(serde_json::Value::Null),
+            spec,
             idempotency_key: job.idempotency_key.clone(),
             error: job.error.clone(),
             attempts: job.attempts,
             created_at_ms: job.created_at,
             started_at_ms: job.started_at,
             finished_at_ms: job.finished_at,
-        }
+        })
     }
 }
 
@@ -155,35 +159,44 @@ pub struct LabelView {
     pub job_id: i64,
     pub sequence: String,
     pub frame: i64,
-    pub scenario: String,
+    pub scenario: Scenario,
     pub covariance: [[f64; 6]; 6],
     pub hessian_covariance: [[f64; 6]; 6],
     pub sample_count: usize,
     pub converged_fraction: f64,
     pub mean: [f64; 6],
     pub stats: LabelStats,
-    pub label_spec: serde_json::Value,
+    pub label_spec: LabelSpec,
     /// The ξ_i, when asked for.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub samples: Option<Vec<[f64; 6]>>,
 }
 
 impl LabelView {
-    pub fn new(row: &LabelRow, include_samples: bool) -> Self {
-        LabelView {
+    /// The view of a stored label; a row whose scenario or spec cannot be read is an internal
+    /// error.
+    pub fn new(row: &LabelRow, include_samples: bool) -> Result<Self, ServiceError> {
+        let corrupt = |what: &str, e: String| {
+            ServiceError::Internal(format!(
+                "label of job {} frame {} holds an unreadable {what}: {e}",
+                row.job_id, row.frame
+            ))
+        };
+        Ok(LabelView {
             job_id: row.job_id,
             sequence: row.sequence.clone(),
             frame: row.frame,
-            scenario: row.scenario.clone(),
+            scenario: row.scenario.parse().map_err(|e| corrupt("scenario", e))?,
             covariance: rows(&row.covariance),
             hessian_covariance: rows(&row.hessian_covariance),
             sample_count: row.samples.len(),
             converged_fraction: row.converged_fraction,
             mean: row.mean.into(),
             stats: row.stats.clone(),
-            label_spec: serde_json::from_str(&row.label_spec).unwrap_or_default(),
+            label_spec: serde_json::from_str(&row.label_spec)
+                .map_err(|e| corrupt("label spec", e.to_string()))?,
             samples: include_samples.then(|| row.samples.iter().map(|s| (*s).into()).collect()),
-        }
+        })
     }
 }
 
@@ -204,13 +217,13 @@ pub(super) fn page_size(asked: Option<u32>, (default, max): (u32, u32)) -> u32 {
     }
 }
 
-pub(super) fn page_token(token: Option<&str>) -> Result<Option<i64>, ApiError> {
+pub(super) fn page_token(token: Option<&str>) -> Result<Option<i64>, ServiceError> {
     match token.filter(|t| !t.is_empty()) {
         None => Ok(None),
         Some(t) => t
             .parse::<i64>()
             .map(Some)
-            .map_err(|_| ApiError::InvalidArgument(format!("malformed page token `{t}`"))),
+            .map_err(|_| ServiceError::InvalidArgument(format!("malformed page token `{t}`"))),
     }
 }
 
@@ -231,10 +244,10 @@ impl LabellingService {
         &self,
         request: &LabellingRequest,
         idempotency_key: Option<&str>,
-    ) -> Result<(JobView, bool), ApiError> {
+    ) -> Result<(JobView, bool), ServiceError> {
         let key = idempotency_key.filter(|k| !k.is_empty());
         if key.is_some_and(|k| k.len() > 256) {
-            return Err(ApiError::InvalidArgument(
+            return Err(ServiceError::InvalidArgument(
                 "idempotency_key is longer than 256 bytes".into(),
             ));
         }
@@ -245,31 +258,32 @@ impl LabellingService {
         Ok(match submitted {
             Submitted::Created(job) => {
                 tracing::info!(job = job.id, items = job.total_items, "job queued");
-                ((&job).into(), true)
+                (JobView::new(&job)?, true)
             }
-            Submitted::Existing(job) => ((&job).into(), false),
+            Submitted::Existing(job) => (JobView::new(&job)?, false),
         })
     }
 
-    pub async fn get(&self, id: i64) -> Result<JobView, ApiError> {
+    pub async fn get(&self, id: i64) -> Result<JobView, ServiceError> {
         let job = self.store.get_job(id).await?;
-        job.as_ref()
-            .map(JobView::from)
-            .ok_or_else(|| ApiError::job_not_found(id))
+        JobView::new(
+            job.as_ref()
+                .ok_or_else(|| ServiceError::job_not_found(id))?,
+        )
     }
 
     pub async fn list(
         &self,
         page_size_asked: Option<u32>,
         token: Option<&str>,
-    ) -> Result<Page<JobView>, ApiError> {
+    ) -> Result<Page<JobView>, ServiceError> {
         let size = page_size(page_size_asked, JOBS_PAGE);
         let jobs = self.store.list_jobs(page_token(token)?, size).await?;
         let next = (jobs.len() == size as usize)
             .then(|| jobs.last().map(|j| j.id.to_string()))
             .flatten();
         Ok(Page {
-            items: jobs.iter().map(JobView::from).collect(),
+            items: jobs.iter().map(JobView::new).collect::<Result<_, _>>()?,
             next_page_token: next,
         })
     }
@@ -277,33 +291,32 @@ impl LabellingService {
     /// Cancels a queued or running job: its items running here stop at once (between ICP
     /// runs), stored labels stay. Cancelling a cancelled job returns it; a finished one is
     /// FAILED_PRECONDITION.
-    pub async fn cancel(&self, id: i64) -> Result<JobView, ApiError> {
+    pub async fn cancel(&self, id: i64) -> Result<JobView, ServiceError> {
         let job = self
             .store
             .cancel_job(id)
             .await?
-            .ok_or_else(|| ApiError::job_not_found(id))?;
+            .ok_or_else(|| ServiceError::job_not_found(id))?;
         self.in_flight.cancel_job(id);
         match job.state {
-            JobState::Succeeded | JobState::Failed => Err(ApiError::FailedPrecondition(format!(
-                "job {id} has already {}",
-                job.state
-            ))),
-            _ => {
+            JobState::Succeeded | JobState::Failed => Err(ServiceError::FailedPrecondition(
+                format!("job {id} has already {}", job.state),
+            )),
+            JobState::Queued | JobState::Running | JobState::Cancelled => {
                 tracing::info!(job = id, "job cancelled");
-                Ok((&job).into())
+                JobView::new(&job)
             }
         }
     }
 
     /// Deletes a job and its labels; returns how many labels were deleted.
-    pub async fn delete(&self, id: i64) -> Result<u64, ApiError> {
+    pub async fn delete(&self, id: i64) -> Result<u64, ServiceError> {
         self.in_flight.cancel_job(id);
         let labels = self
             .store
             .delete_job(id)
             .await?
-            .ok_or_else(|| ApiError::job_not_found(id))?;
+            .ok_or_else(|| ServiceError::job_not_found(id))?;
         tracing::info!(job = id, labels, "job deleted");
         Ok(labels)
     }
@@ -314,7 +327,7 @@ impl LabellingService {
         page_size_asked: Option<u32>,
         token: Option<&str>,
         include_samples: bool,
-    ) -> Result<Page<LabelView>, ApiError> {
+    ) -> Result<Page<LabelView>, ServiceError> {
         self.get(job_id).await?;
         let size = page_size(page_size_asked, LABELS_PAGE);
         let labels = self
@@ -328,7 +341,7 @@ impl LabellingService {
             items: labels
                 .iter()
                 .map(|l| LabelView::new(l, include_samples))
-                .collect(),
+                .collect::<Result<_, _>>()?,
             next_page_token: next,
         })
     }
@@ -337,10 +350,10 @@ impl LabellingService {
     pub fn watch(
         &self,
         id: i64,
-    ) -> impl tokio_stream::Stream<Item = Result<JobView, ApiError>> + Send + 'static {
+    ) -> impl tokio_stream::Stream<Item = Result<JobView, ServiceError>> + Send + 'static {
         let service = self.clone();
         async_stream(move |tx| async move {
-            let mut last: Option<(String, i64, i64)> = None;
+            let mut last: Option<(JobState, u64, u64)> = None;
             loop {
                 let view = match service.get(id).await {
                     Ok(v) => v,
@@ -349,15 +362,8 @@ impl LabellingService {
                         return;
                     }
                 };
-                let key = (
-                    view.state.clone(),
-                    view.progress.done as i64,
-                    view.progress.failed as i64,
-                );
-                let finished = view
-                    .state
-                    .parse::<JobState>()
-                    .is_ok_and(JobState::is_finished);
+                let key = (view.state, view.progress.done, view.progress.failed);
+                let finished = view.state.is_finished();
                 if last.as_ref() != Some(&key) {
                     last = Some(key);
                     if tx.send(Ok(view)).await.is_err() {

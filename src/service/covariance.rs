@@ -11,7 +11,7 @@ use std::time::{Duration, Instant};
 
 use tokio::sync::oneshot;
 
-use super::error::ApiError;
+use super::error::ServiceError;
 use crate::cloud::PointCloud;
 use crate::geometry::covariance::body_to_world_axes;
 use crate::geometry::{Cov6, Se3};
@@ -77,9 +77,9 @@ impl Drop for Admitted {
     }
 }
 
-fn expired(deadline: Option<Instant>, start: Instant, stage: &str) -> ApiError {
+fn expired(deadline: Option<Instant>, start: Instant, stage: &str) -> ServiceError {
     let budget = deadline.map_or(Duration::ZERO, |d| d.saturating_duration_since(start));
-    ApiError::DeadlineExceeded(format!(
+    ServiceError::DeadlineExceeded(format!(
         "deadline exceeded {stage} (the request allowed {:.1} ms)",
         budget.as_secs_f64() * 1e3
     ))
@@ -95,11 +95,11 @@ impl CovarianceService {
         }
     }
 
-    fn admit(&self) -> Result<Admitted, ApiError> {
+    fn admit(&self) -> Result<Admitted, ServiceError> {
         let before = self.in_flight.fetch_add(1, Ordering::AcqRel);
         let slot = Admitted(self.in_flight.clone());
         if before >= self.capacity {
-            return Err(ApiError::Busy(format!(
+            return Err(ServiceError::Busy(format!(
                 "the server is busy: {} requests are in flight (queue_capacity); retry with \
                  backoff",
                 self.capacity
@@ -108,7 +108,7 @@ impl CovarianceService {
         Ok(slot)
     }
 
-    pub async fn predict(&self, input: PredictInput) -> Result<Prediction, ApiError> {
+    pub async fn predict(&self, input: PredictInput) -> Result<Prediction, ServiceError> {
         let start = Instant::now();
         let deadline = input.deadline;
         if deadline.is_some_and(|d| d <= start) {
@@ -125,13 +125,15 @@ impl CovarianceService {
         let prepared = until(deadline, rx)
             .await
             .ok_or_else(|| expired(deadline, start, "during preprocessing"))?
-            .map_err(|_| ApiError::Internal("preprocessing stopped".into()))?
+            .map_err(|_| ServiceError::Internal("preprocessing stopped".into()))?
             .map_err(|e| match e {
-                PreprocessError::Invalid(m) => ApiError::Internal(format!(
+                PreprocessError::Invalid(m) => ServiceError::Internal(format!(
                     "model {} v{} declares invalid preprocessing: {m}",
                     served.info.name, served.info.version
                 )),
-                other => ApiError::InvalidArgument(other.to_string()),
+                PreprocessError::Empty(_)
+                | PreprocessError::TooFew { .. }
+                | PreprocessError::Voxel(_) => ServiceError::InvalidArgument(e.to_string()),
             })?;
         let preprocessed = start.elapsed();
         let (tx, rx) = oneshot::channel();
@@ -145,16 +147,16 @@ impl CovarianceService {
         let inference = until(deadline, rx)
             .await
             .ok_or_else(|| expired(deadline, start, "while queued for inference"))?
-            .map_err(|_| ApiError::Internal("the inference thread stopped".into()))?
+            .map_err(|_| ServiceError::Internal("the inference thread stopped".into()))?
             .map_err(|e| match e {
                 InferError::DeadlineExceeded => {
                     expired(deadline, start, "while queued for inference")
                 }
-                InferError::BadOutput(m) => ApiError::Internal(format!(
+                InferError::BadOutput(m) => ServiceError::Internal(format!(
                     "model {} v{} returned an invalid covariance factor for this scan: {m}",
                     served.info.name, served.info.version
                 )),
-                InferError::Runtime(m) => ApiError::Internal(format!(
+                InferError::Runtime(m) => ServiceError::Internal(format!(
                     "model {} v{}: ONNX Runtime failed: {m}",
                     served.info.name, served.info.version
                 )),
@@ -185,18 +187,18 @@ impl CovarianceService {
         self.repository.statuses()
     }
 
-    pub fn get_model(&self, name: &str) -> Result<ModelStatus, ApiError> {
+    pub fn get_model(&self, name: &str) -> Result<ModelStatus, ServiceError> {
         Ok(self.repository.status(name)?)
     }
 
     /// Reloads on a blocking thread (loading takes a while); answers with the new state.
-    pub async fn reload_model(&self, name: &str) -> Result<ModelStatus, ApiError> {
+    pub async fn reload_model(&self, name: &str) -> Result<ModelStatus, ServiceError> {
         let repo = self.repository.clone();
         let name = name.to_string();
         tokio::task::spawn_blocking(move || repo.reload(&name))
             .await
-            .map_err(|e| ApiError::Internal(format!("reload task: {e}")))?
-            .map_err(ApiError::from)
+            .map_err(|e| ServiceError::Internal(format!("reload task: {e}")))?
+            .map_err(ServiceError::from)
     }
 }
 
