@@ -25,6 +25,7 @@ pub mod labelling;
 pub mod model;
 pub mod odometry;
 pub mod plot;
+pub mod proto;
 pub mod server;
 pub mod service;
 pub mod shutdown;

@@ -27,6 +27,7 @@ use crate::service::covariance::CovarianceService;
 use crate::service::evaluation::EvaluationService;
 use crate::service::filter::FilterService;
 use crate::service::labelling::LabellingService;
+use crate::service::pools;
 use crate::shutdown::Shutdown;
 use crate::store::Store;
 
@@ -94,7 +95,11 @@ impl Server {
             in_flight: in_flight.clone(),
             wake: wake.clone(),
         };
-        let covariance = CovarianceService::new(repository.clone(), settings.queue_capacity);
+        let covariance = CovarianceService::new(
+            repository.clone(),
+            settings.queue_capacity,
+            pools::prediction_pool(),
+        );
         // Evaluation specs store the model root: absolute, so a spec means the same file later.
         let model_root = std::path::absolute(&settings.models).unwrap_or(settings.models.clone());
         let filter = FilterService {
@@ -147,6 +152,7 @@ impl Server {
             workers: settings.workers,
             lease: settings.lease(),
             max_attempts: settings.max_attempts,
+            pool: Some(pools::batch_pool()),
             ..WorkerConfig::default()
         };
         let workers = WorkerPool::start(

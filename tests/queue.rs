@@ -364,6 +364,7 @@ fn pool(
         max_attempts: 3,
         poll: Duration::from_millis(50),
         executor,
+        pool: None,
     };
     let pool = WorkerPool::start(
         store.clone(),

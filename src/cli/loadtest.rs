@@ -13,11 +13,11 @@ use anyhow::Context;
 use clap::Args;
 use serde::Serialize;
 
-use scancov::api::grpc::pb;
-use scancov::api::grpc::pb::covariance_service_client::CovarianceServiceClient;
 use scancov::cloud::io::read_cloud;
 use scancov::model::onnx::{self, SessionOptions};
 use scancov::model::runtime;
+use scancov::proto as pb;
+use scancov::proto::covariance_service_client::CovarianceServiceClient;
 
 #[derive(Args, Debug)]
 pub struct LoadtestArgs {

@@ -34,6 +34,9 @@ pub struct WorkerConfig {
     pub poll: Duration,
     /// What runs an item.
     pub executor: Executor,
+    /// The rayon pool items run their parallel work on (the server's low-priority batch pool);
+    /// `None`: the global pool.
+    pub pool: Option<Arc<rayon::ThreadPool>>,
 }
 
 impl Default for WorkerConfig {
@@ -44,6 +47,7 @@ impl Default for WorkerConfig {
             max_attempts: 3,
             poll: Duration::from_millis(500),
             executor: Executor::default(),
+            pool: None,
         }
     }
 }
@@ -344,9 +348,14 @@ pub async fn run_claim(
     let detail: Arc<Mutex<Option<String>>> = Arc::default();
     let task_detail = detail.clone();
     let executor = config.executor.clone();
+    let pool = config.pool.clone();
     let mut task = tokio::task::spawn_blocking(move || {
         let progress = |line: String| *task_detail.lock().expect("detail lock") = Some(line);
-        (executor.0)(job_id, &spec, item, &task_flag, &progress)
+        let run = || (executor.0)(job_id, &spec, item, &task_flag, &progress);
+        match pool {
+            Some(pool) => pool.install(run),
+            None => run(),
+        }
     });
     let mut ticker = tokio::time::interval(PROGRESS_EVERY);
     ticker.set_missed_tick_behavior(MissedTickBehavior::Skip);

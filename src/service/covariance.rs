@@ -66,9 +66,13 @@ pub struct CovarianceService {
     pub repository: Arc<Repository>,
     in_flight: Arc<AtomicUsize>,
     capacity: usize,
+    /// Preprocessing runs here, never on the pool labelling uses ([`super::pools`]).
+    pool: Arc<rayon::ThreadPool>,
 }
 
-/// Releases one admission slot when dropped.
+/// Releases one admission slot when the last clone is dropped: the request's answer and the CPU
+/// work it started (preprocessing, inference) each hold one, so a request that gave up at its
+/// deadline keeps its slot until that work has ended.
 struct Admitted(Arc<AtomicUsize>);
 
 impl Drop for Admitted {
@@ -86,13 +90,24 @@ fn expired(deadline: Option<Instant>, start: Instant, stage: &str) -> ServiceErr
 }
 
 impl CovarianceService {
-    /// `queue_capacity`: requests admitted at once (preprocessing, queued or running).
-    pub fn new(repository: Arc<Repository>, queue_capacity: usize) -> Self {
+    /// `queue_capacity`: requests admitted at once (preprocessing, queued or running);
+    /// `pool`: where preprocessing runs.
+    pub fn new(
+        repository: Arc<Repository>,
+        queue_capacity: usize,
+        pool: Arc<rayon::ThreadPool>,
+    ) -> Self {
         Self {
             repository,
             in_flight: Arc::new(AtomicUsize::new(0)),
             capacity: queue_capacity.max(1),
+            pool,
         }
+    }
+
+    /// Requests admitted and not yet finished (their CPU work included).
+    pub fn in_flight(&self) -> usize {
+        self.in_flight.load(Ordering::Acquire)
     }
 
     fn admit(&self) -> Result<Admitted, ServiceError> {
@@ -114,13 +129,15 @@ impl CovarianceService {
         if deadline.is_some_and(|d| d <= start) {
             return Err(expired(deadline, start, "before the request was read"));
         }
-        let _slot = self.admit()?;
+        let slot = Arc::new(self.admit()?);
         let served = self.repository.serving(&input.model)?;
         let preprocess = served.info.preprocess.clone();
         let scan = input.scan;
         let (tx, rx) = oneshot::channel();
-        rayon::spawn(move || {
+        let held = slot.clone();
+        self.pool.spawn(move || {
             let _ = tx.send(preprocess.apply_counted(&scan, MIN_SCAN_POINTS));
+            drop(held);
         });
         let prepared = until(deadline, rx)
             .await
@@ -137,11 +154,13 @@ impl CovarianceService {
             })?;
         let preprocessed = start.elapsed();
         let (tx, rx) = oneshot::channel();
+        let held = slot.clone();
         served.batcher.submit(
             prepared.points,
             deadline,
             Box::new(move |r| {
                 let _ = tx.send(r);
+                drop(held);
             }),
         );
         let inference = until(deadline, rx)

@@ -9,5 +9,6 @@ pub mod error;
 pub mod evaluation;
 pub mod filter;
 pub mod labelling;
+pub mod pools;
 
 pub use error::ServiceError;

@@ -1,4 +1,5 @@
-//! gRPC adapters (tonic): each converts messages and calls the service functions of `api/`.
+//! gRPC adapters (tonic): each converts messages, calls the use cases of `service/` and renders
+//! their results into the typed messages of [`crate::proto`] ([`convert`]).
 
 pub mod convert;
 pub mod covariance;
@@ -6,11 +7,6 @@ pub mod evaluation;
 pub mod filter;
 pub mod labelling;
 
-/// Code generated from `proto/scancov/v1/*.proto`.
-pub mod pb {
-    tonic::include_proto!("scancov.v1");
-}
-
-/// The encoded descriptor set, for gRPC reflection.
-pub const FILE_DESCRIPTOR_SET: &[u8] =
-    include_bytes!(concat!(env!("OUT_DIR"), "/scancov_descriptor.bin"));
+/// The generated wire types ([`crate::proto`]).
+pub use crate::proto as pb;
+pub use crate::proto::FILE_DESCRIPTOR_SET;

@@ -1,0 +1,10 @@
+//! The wire types generated from `proto/scancov/v1/*.proto` (prost messages, tonic clients and
+//! servers) and their encoded descriptor set (for gRPC reflection). The gRPC transport
+//! (`api::grpc`) renders service results into them; clients (`scancov loadtest`, tests) call the
+//! server with them. The use cases in `service/` never see them.
+
+tonic::include_proto!("scancov.v1");
+
+/// The encoded descriptor set, for gRPC reflection.
+pub const FILE_DESCRIPTOR_SET: &[u8] =
+    include_bytes!(concat!(env!("OUT_DIR"), "/scancov_descriptor.bin"));
