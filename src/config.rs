@@ -2,6 +2,7 @@
 //! variables → command-line flags. Every key is the same in all three layers: `data_root` in the
 //! file is `SCANCOV_DATA_ROOT` in the environment and `--data-root` on the command line.
 
+use std::collections::BTreeMap;
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
@@ -75,92 +76,262 @@ impl Default for Settings {
     }
 }
 
-/// Keys, in the order the README lists them.
-pub const KEYS: [&str; 18] = [
-    "grpc_addr",
-    "http_addr",
-    "db",
-    "data_root",
-    "models",
-    "workers",
-    "lease_seconds",
-    "max_attempts",
-    "request_timeout_seconds",
-    "default_model",
-    "model_poll_ms",
-    "inference_sessions",
-    "intra_op_threads",
-    "max_batch",
-    "max_batch_delay_ms",
-    "queue_capacity",
-    "max_message_bytes",
-    "onnxruntime",
+/// How a setting is written as text (an environment variable or a flag).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum TextKind {
+    /// Taken as written (addresses, paths, names).
+    Text,
+    /// An integer or a decimal number.
+    Number,
+}
+
+/// One setting: every layer names it by `key` (TOML key, `SCANCOV_<KEY>`, `--flag`). Its
+/// default is [`Settings::default`]'s; `scancov serve --help` shows `help` and that default.
+#[derive(Debug, Clone, Copy)]
+pub struct Setting {
+    pub key: &'static str,
+    /// `key` with dashes (clap needs it spelled out; a test checks it).
+    pub flag: &'static str,
+    pub value_name: &'static str,
+    pub kind: TextKind,
+    pub help: &'static str,
+}
+
+impl Setting {
+    /// The environment variable that sets it.
+    pub fn env(&self) -> String {
+        format!("SCANCOV_{}", self.key.to_ascii_uppercase())
+    }
+
+    /// `text` as the TOML value the file layer would hold.
+    fn value(&self, text: &str) -> toml::Value {
+        match self.kind {
+            TextKind::Text => toml::Value::String(text.into()),
+            TextKind::Number => text
+                .parse::<i64>()
+                .map(toml::Value::Integer)
+                .or_else(|_| text.parse::<f64>().map(toml::Value::Float))
+                .unwrap_or_else(|_| toml::Value::String(text.into())),
+        }
+    }
+}
+
+const fn setting(
+    key: &'static str,
+    flag: &'static str,
+    value_name: &'static str,
+    kind: TextKind,
+    help: &'static str,
+) -> Setting {
+    Setting {
+        key,
+        flag,
+        value_name,
+        kind,
+        help,
+    }
+}
+
+use TextKind::{Number, Text};
+
+/// Every setting, once, in the order `--help` and the README list them.
+pub const SETTINGS: [Setting; 18] = [
+    setting(
+        "grpc_addr",
+        "grpc-addr",
+        "ADDR",
+        Text,
+        "gRPC listen address; port 0 picks a free port",
+    ),
+    setting(
+        "http_addr",
+        "http-addr",
+        "ADDR",
+        Text,
+        "REST listen address; port 0 picks a free port",
+    ),
+    setting(
+        "db",
+        "db",
+        "FILE",
+        Text,
+        "SQLite database, created and migrated on start",
+    ),
+    setting(
+        "data_root",
+        "data-root",
+        "DIR",
+        Text,
+        "Job specs name sequences relative to this directory; paths outside it are refused",
+    ),
+    setting(
+        "models",
+        "models",
+        "DIR",
+        Text,
+        "Model repository, models/<name>/<version>/model.onnx",
+    ),
+    setting(
+        "workers",
+        "workers",
+        "N",
+        Number,
+        "Work items labelled at once; each already uses every core",
+    ),
+    setting(
+        "lease_seconds",
+        "lease-seconds",
+        "S",
+        Number,
+        "Seconds after which a silent worker's items are taken over (heartbeat every third)",
+    ),
+    setting(
+        "max_attempts",
+        "max-attempts",
+        "N",
+        Number,
+        "Attempts per work item before it fails for good",
+    ),
+    setting(
+        "request_timeout_seconds",
+        "request-timeout-seconds",
+        "S",
+        Number,
+        "Seconds before a REST request is answered 504",
+    ),
+    setting(
+        "default_model",
+        "default-model",
+        "NAME",
+        Text,
+        "Model for requests that name none",
+    ),
+    setting(
+        "model_poll_ms",
+        "model-poll-ms",
+        "MS",
+        Number,
+        "How often the model repository is checked for new files, ms",
+    ),
+    setting(
+        "inference_sessions",
+        "inference-sessions",
+        "N",
+        Number,
+        "ONNX Runtime sessions per model version, one inference thread each",
+    ),
+    setting(
+        "intra_op_threads",
+        "intra-op-threads",
+        "N",
+        Number,
+        "ONNX Runtime intra-op threads per session; 0 = one per core",
+    ),
+    setting(
+        "max_batch",
+        "max-batch",
+        "N",
+        Number,
+        "Most scans run in one batch",
+    ),
+    setting(
+        "max_batch_delay_ms",
+        "max-batch-delay-ms",
+        "MS",
+        Number,
+        "Longest a non-full batch waits for more scans, ms",
+    ),
+    setting(
+        "queue_capacity",
+        "queue-capacity",
+        "N",
+        Number,
+        "Predictions admitted at once; more are answered RESOURCE_EXHAUSTED",
+    ),
+    setting(
+        "max_message_bytes",
+        "max-message-bytes",
+        "BYTES",
+        Number,
+        "Largest gRPC message accepted or sent, bytes",
+    ),
+    setting(
+        "onnxruntime",
+        "onnxruntime",
+        "FILE",
+        Text,
+        "ONNX Runtime library; empty = $ORT_DYLIB_PATH, then .ort/ from `make onnxruntime`",
+    ),
 ];
 
-fn parse<T: std::str::FromStr>(key: &str, value: &str) -> Result<T, String>
-where
-    T::Err: std::fmt::Display,
-{
-    value.parse().map_err(|e| format!("{key} = `{value}`: {e}"))
+/// The setting named `key`.
+pub fn lookup(key: &str) -> Option<&'static Setting> {
+    SETTINGS.iter().find(|s| s.key == key)
+}
+
+/// The default of `key` as `--help` and the README show it (`empty` for an empty text).
+pub fn default_text(key: &str) -> String {
+    let defaults = toml::Table::try_from(Settings::default()).expect("the defaults serialise");
+    match defaults.get(key) {
+        Some(toml::Value::String(s)) if s.is_empty() => "empty".into(),
+        Some(toml::Value::String(s)) => s.clone(),
+        Some(toml::Value::Float(f)) => format!("{f}"),
+        Some(other) => other.to_string(),
+        None => panic!("`{key}` has no default: SETTINGS and Settings disagree"),
+    }
 }
 
 impl Settings {
-    /// Sets one key from text (an environment variable or a flag).
-    pub fn set(&mut self, key: &str, value: &str) -> Result<(), String> {
-        match key {
-            "grpc_addr" => self.grpc_addr = parse(key, value)?,
-            "http_addr" => self.http_addr = parse(key, value)?,
-            "db" => self.db = value.into(),
-            "data_root" => self.data_root = value.into(),
-            "models" => self.models = value.into(),
-            "workers" => self.workers = parse(key, value)?,
-            "lease_seconds" => self.lease_seconds = parse(key, value)?,
-            "max_attempts" => self.max_attempts = parse(key, value)?,
-            "request_timeout_seconds" => self.request_timeout_seconds = parse(key, value)?,
-            "default_model" => self.default_model = value.into(),
-            "model_poll_ms" => self.model_poll_ms = parse(key, value)?,
-            "inference_sessions" => self.inference_sessions = parse(key, value)?,
-            "intra_op_threads" => self.intra_op_threads = parse(key, value)?,
-            "max_batch" => self.max_batch = parse(key, value)?,
-            "max_batch_delay_ms" => self.max_batch_delay_ms = parse(key, value)?,
-            "queue_capacity" => self.queue_capacity = parse(key, value)?,
-            "max_message_bytes" => self.max_message_bytes = parse(key, value)?,
-            "onnxruntime" => self.onnxruntime = value.into(),
-            _ => return Err(format!("unknown setting `{key}`")),
-        }
-        Ok(())
-    }
-
-    /// Defaults, then `file` (if any), then the `SCANCOV_<KEY>` variables of `env`, then `flags`.
+    /// Defaults, then `file` (if any), then the `SCANCOV_<KEY>` variables of `env`, then `flags`
+    /// (by key): the layers are merged into one table, which is deserialised once. An error
+    /// names the layer that set the offending key.
     pub fn load(
         file: Option<&Path>,
         env: impl IntoIterator<Item = (String, String)>,
         flags: &[(&str, String)],
     ) -> Result<Settings, String> {
-        let mut settings = match file {
-            Some(path) => {
-                let text = std::fs::read_to_string(path)
-                    .map_err(|e| format!("config file {}: {e}", path.display()))?;
-                toml::from_str(&text).map_err(|e| format!("config file {}: {e}", path.display()))?
+        let mut merged = toml::Table::new();
+        let mut origin: BTreeMap<String, String> = BTreeMap::new();
+        if let Some(path) = file {
+            let shown = path.display();
+            let text =
+                std::fs::read_to_string(path).map_err(|e| format!("config file {shown}: {e}"))?;
+            let table: toml::Table =
+                toml::from_str(&text).map_err(|e| format!("config file {shown}: {e}"))?;
+            for (key, value) in table {
+                if lookup(&key).is_none() {
+                    return Err(format!("config file {shown}: unknown setting `{key}`"));
+                }
+                origin.insert(key.clone(), format!("config file {shown}"));
+                merged.insert(key, value);
             }
-            None => Settings::default(),
-        };
-        for (name, value) in env {
+        }
+        for (name, text) in env {
             let Some(key) = name.strip_prefix("SCANCOV_") else {
                 continue;
             };
-            let key = key.to_ascii_lowercase();
-            if KEYS.contains(&key.as_str()) {
-                settings
-                    .set(&key, &value)
-                    .map_err(|e| format!("environment {name}: {e}"))?;
+            if let Some(s) = lookup(&key.to_ascii_lowercase()) {
+                merged.insert(s.key.into(), s.value(&text));
+                origin.insert(s.key.into(), format!("environment {name}"));
             }
         }
-        for (key, value) in flags {
-            settings
-                .set(key, value)
-                .map_err(|e| format!("flag --{}: {e}", key.replace('_', "-")))?;
+        for (key, text) in flags {
+            let s = lookup(key).ok_or_else(|| format!("unknown setting `{key}`"))?;
+            merged.insert(s.key.into(), s.value(text));
+            origin.insert(s.key.into(), format!("flag --{}", s.flag));
         }
+        let settings = deserialize(&merged).map_err(|e| {
+            // Name the culprit: the first key that does not deserialise on its own.
+            merged
+                .iter()
+                .find_map(|(key, value)| {
+                    let one = toml::Table::from_iter([(key.clone(), value.clone())]);
+                    deserialize(&one)
+                        .err()
+                        .map(|e| format!("{}: {key} = {value}: {}", origin[key], e.message()))
+                })
+                .unwrap_or_else(|| e.to_string())
+        })?;
         settings.validate()?;
         Ok(settings)
     }
@@ -234,6 +405,10 @@ impl Settings {
     }
 }
 
+fn deserialize(table: &toml::Table) -> Result<Settings, toml::de::Error> {
+    toml::Value::Table(table.clone()).try_into()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -273,5 +448,47 @@ mod tests {
         assert!(e.contains("SCANCOV_GRPC_ADDR"), "{e}");
         let e = Settings::load(None, vec![], &[("workers", "0".into())]).unwrap_err();
         assert!(e.contains("workers"), "{e}");
+    }
+
+    #[test]
+    fn every_field_is_declared_once_with_its_flag_and_env_name() {
+        let defaults = toml::Table::try_from(Settings::default()).unwrap();
+        let mut fields: Vec<&str> = defaults.keys().map(String::as_str).collect();
+        let mut declared: Vec<&str> = SETTINGS.iter().map(|s| s.key).collect();
+        fields.sort();
+        declared.sort();
+        assert_eq!(
+            fields, declared,
+            "Settings and SETTINGS list different keys"
+        );
+        for s in &SETTINGS {
+            assert_eq!(s.flag, s.key.replace('_', "-"), "{}", s.key);
+            assert_eq!(s.env(), format!("SCANCOV_{}", s.key.to_uppercase()));
+            let numeric = matches!(
+                defaults[s.key],
+                toml::Value::Integer(_) | toml::Value::Float(_)
+            );
+            assert_eq!(numeric, s.kind == TextKind::Number, "{}", s.key);
+        }
+    }
+
+    /// The README's settings tables list every key with the default `--help` shows.
+    #[test]
+    fn the_readme_documents_every_setting_and_its_default() {
+        let readme = include_str!("../README.md");
+        for s in &SETTINGS {
+            let key = format!("`{}`", s.key);
+            let row = readme
+                .lines()
+                .find(|l| {
+                    l.starts_with('|') && l.split('|').nth(1).is_some_and(|c| c.contains(&key))
+                })
+                .unwrap_or_else(|| panic!("no README table row for {key}"));
+            let default = default_text(s.key);
+            assert!(
+                row.contains(&default),
+                "README row for {key} lacks its default {default}: {row}"
+            );
+        }
     }
 }

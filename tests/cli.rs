@@ -197,26 +197,29 @@ fn serve_help_shows_the_settings_defaults() {
     let out = scancov(&["serve", "--help"]);
     let help = String::from_utf8_lossy(&out.stdout).replace(char::is_whitespace, "");
     let d = scancov::config::Settings::default();
-    for shown in [
-        format!("[default:{};", d.grpc_addr),
-        format!("[default:{};", d.http_addr),
-        format!("[default:{}]", d.db.display()),
-        format!("[default:{}]", d.data_root.display()),
-        format!("[default:{}]", d.models.display()),
-        format!("[default:{}]", d.workers),
-        format!("[default:{}]", d.lease_seconds),
-        format!("[default:{}]", d.max_attempts),
-        format!("[default:{}]", d.request_timeout_seconds),
-        format!("[default:{}]", d.default_model),
-        format!("[default:{}]", d.model_poll_ms),
-        format!("[default:{}]", d.inference_sessions),
-        format!("[default:{}]", d.intra_op_threads),
-        format!("[default:{}]", d.max_batch),
-        format!("[default:{}]", d.max_batch_delay_ms),
-        format!("[default:{}]", d.queue_capacity),
-        format!("[default:{}=", d.max_message_bytes),
-        "[default:empty]".to_string(),
+    // Each flag's text is `HELP [default: VALUE; env SCANCOV_KEY]`, VALUE from the real
+    // defaults (spaces removed above).
+    for (value, env) in [
+        (d.grpc_addr.to_string(), "GRPC_ADDR"),
+        (d.http_addr.to_string(), "HTTP_ADDR"),
+        (d.db.display().to_string(), "DB"),
+        (d.data_root.display().to_string(), "DATA_ROOT"),
+        (d.models.display().to_string(), "MODELS"),
+        (d.workers.to_string(), "WORKERS"),
+        (d.lease_seconds.to_string(), "LEASE_SECONDS"),
+        (d.max_attempts.to_string(), "MAX_ATTEMPTS"),
+        (d.request_timeout_seconds.to_string(), "REQUEST_TIMEOUT_SECONDS"),
+        (d.default_model.clone(), "DEFAULT_MODEL"),
+        (d.model_poll_ms.to_string(), "MODEL_POLL_MS"),
+        (d.inference_sessions.to_string(), "INFERENCE_SESSIONS"),
+        (d.intra_op_threads.to_string(), "INTRA_OP_THREADS"),
+        (d.max_batch.to_string(), "MAX_BATCH"),
+        (d.max_batch_delay_ms.to_string(), "MAX_BATCH_DELAY_MS"),
+        (d.queue_capacity.to_string(), "QUEUE_CAPACITY"),
+        (d.max_message_bytes.to_string(), "MAX_MESSAGE_BYTES"),
+        ("empty".to_string(), "ONNXRUNTIME"),
     ] {
+        let shown = format!("[default:{value};envSCANCOV_{env}]");
         assert!(
             help.contains(&shown),
             "`scancov serve --help` lacks {shown}"

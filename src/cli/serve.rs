@@ -2,101 +2,66 @@
 
 use std::path::PathBuf;
 
-use clap::Args;
-
-use scancov::config::Settings;
+use scancov::config::{SETTINGS, Settings, default_text};
 use scancov::server::Server;
 use scancov::shutdown::Shutdown;
 
-/// Arguments of `scancov serve`; each flag overrides the config file and `SCANCOV_*` variables.
-#[derive(Args, Debug)]
+/// Arguments of `scancov serve`: `--config FILE` and one flag per setting of
+/// [`scancov::config::SETTINGS`] (generated from that table, defaults shown from
+/// `Settings::default`); each flag overrides the config file and `SCANCOV_*` variables.
+#[derive(Debug, Clone)]
 pub struct ServeArgs {
-    /// TOML config file with any of the settings below (keys as the flags, `_` for `-`).
-    #[arg(long, value_name = "FILE")]
     config: Option<PathBuf>,
-    /// gRPC address [default: 127.0.0.1:50051; port 0 picks a free port]
-    #[arg(long, value_name = "ADDR")]
-    grpc_addr: Option<String>,
-    /// REST address [default: 127.0.0.1:8080; port 0 picks a free port]
-    #[arg(long, value_name = "ADDR")]
-    http_addr: Option<String>,
-    /// SQLite database, created and migrated on start [default: scancov.db]
-    #[arg(long, value_name = "FILE")]
-    db: Option<String>,
-    /// Job specs name sequences relative to this directory; paths outside it are refused
-    /// [default: data]
-    #[arg(long, value_name = "DIR")]
-    data_root: Option<String>,
-    /// Model repository, models/<name>/<version>/model.onnx [default: models]
-    #[arg(long, value_name = "DIR")]
-    models: Option<String>,
-    /// Work items labelled at once; each already uses every core [default: 1]
-    #[arg(long, value_name = "N")]
-    workers: Option<String>,
-    /// Seconds after which a silent worker's items are taken over [default: 30]
-    #[arg(long, value_name = "S")]
-    lease_seconds: Option<String>,
-    /// Attempts per work item before it fails for good [default: 3]
-    #[arg(long, value_name = "N")]
-    max_attempts: Option<String>,
-    /// Seconds before a REST request is answered 504 [default: 30]
-    #[arg(long, value_name = "S")]
-    request_timeout_seconds: Option<String>,
-    /// Model for requests that name none [default: localization]
-    #[arg(long, value_name = "NAME")]
-    default_model: Option<String>,
-    /// How often the model repository is checked for new files, ms [default: 1000]
-    #[arg(long, value_name = "MS")]
-    model_poll_ms: Option<String>,
-    /// ONNX Runtime sessions per model version, one inference thread each [default: 1]
-    #[arg(long, value_name = "N")]
-    inference_sessions: Option<String>,
-    /// ONNX Runtime intra-op threads per session; 0 = one per core [default: 0]
-    #[arg(long, value_name = "N")]
-    intra_op_threads: Option<String>,
-    /// Most scans run in one batch [default: 8]
-    #[arg(long, value_name = "N")]
-    max_batch: Option<String>,
-    /// Longest a non-full batch waits for more scans, ms [default: 0.5]
-    #[arg(long, value_name = "MS")]
-    max_batch_delay_ms: Option<String>,
-    /// Predictions admitted at once; more are answered RESOURCE_EXHAUSTED [default: 256]
-    #[arg(long, value_name = "N")]
-    queue_capacity: Option<String>,
-    /// Largest gRPC message accepted, bytes [default: 16777216 = 16 MiB]
-    #[arg(long, value_name = "BYTES")]
-    max_message_bytes: Option<String>,
-    /// ONNX Runtime library; empty = $ORT_DYLIB_PATH, then .ort/ from `make onnxruntime`
-    /// [default: empty]
-    #[arg(long, value_name = "FILE")]
-    onnxruntime: Option<String>,
+    /// (key, text) of the flags given.
+    flags: Vec<(&'static str, String)>,
+}
+
+impl clap::FromArgMatches for ServeArgs {
+    fn from_arg_matches(matches: &clap::ArgMatches) -> Result<Self, clap::Error> {
+        Ok(ServeArgs {
+            config: matches.get_one::<PathBuf>("config").cloned(),
+            flags: SETTINGS
+                .iter()
+                .filter_map(|s| matches.get_one::<String>(s.key).map(|v| (s.key, v.clone())))
+                .collect(),
+        })
+    }
+
+    fn update_from_arg_matches(&mut self, matches: &clap::ArgMatches) -> Result<(), clap::Error> {
+        *self = Self::from_arg_matches(matches)?;
+        Ok(())
+    }
+}
+
+impl clap::Args for ServeArgs {
+    fn augment_args(cmd: clap::Command) -> clap::Command {
+        let config = clap::Arg::new("config")
+            .long("config")
+            .value_name("FILE")
+            .value_parser(clap::value_parser!(PathBuf))
+            .help(
+                "TOML config file with any of the settings below (keys as the flags, `_` for `-`)",
+            );
+        cmd.arg(config).args(SETTINGS.iter().map(|s| {
+            clap::Arg::new(s.key)
+                .long(s.flag)
+                .value_name(s.value_name)
+                .help(format!(
+                    "{} [default: {}; env {}]",
+                    s.help,
+                    default_text(s.key),
+                    s.env()
+                ))
+        }))
+    }
+
+    fn augment_args_for_update(cmd: clap::Command) -> clap::Command {
+        Self::augment_args(cmd)
+    }
 }
 
 pub fn run(args: ServeArgs) -> anyhow::Result<()> {
-    let flags: Vec<(&str, String)> = [
-        ("grpc_addr", args.grpc_addr),
-        ("http_addr", args.http_addr),
-        ("db", args.db),
-        ("data_root", args.data_root),
-        ("models", args.models),
-        ("workers", args.workers),
-        ("lease_seconds", args.lease_seconds),
-        ("max_attempts", args.max_attempts),
-        ("request_timeout_seconds", args.request_timeout_seconds),
-        ("default_model", args.default_model),
-        ("model_poll_ms", args.model_poll_ms),
-        ("inference_sessions", args.inference_sessions),
-        ("intra_op_threads", args.intra_op_threads),
-        ("max_batch", args.max_batch),
-        ("max_batch_delay_ms", args.max_batch_delay_ms),
-        ("queue_capacity", args.queue_capacity),
-        ("max_message_bytes", args.max_message_bytes),
-        ("onnxruntime", args.onnxruntime),
-    ]
-    .into_iter()
-    .filter_map(|(k, v)| v.map(|v| (k, v)))
-    .collect();
-    let settings = Settings::load(args.config.as_deref(), std::env::vars(), &flags)
+    let settings = Settings::load(args.config.as_deref(), std::env::vars(), &args.flags)
         .map_err(anyhow::Error::msg)?;
     tracing_subscriber::fmt()
         .with_env_filter(
