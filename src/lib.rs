@@ -4,7 +4,7 @@
 //! The synchronous core: [`geometry`] (SE(3), covariances), [`cloud`] (point clouds, formats,
 //! voxel grids, normals), [`icp`] (point-to-plane ICP), [`labelling`] (Monte Carlo labels,
 //! Algorithm 1), [`model`] (preprocessing shared by export and inference), [`dataset`] (the
-//! training export), [`eval`] (APE/RPE as evo, the KITTI devkit, covariance metrics, NEES),
+//! training export), [`metrics`] (APE/RPE as evo, the KITTI devkit, covariance metrics, NEES),
 //! [`sim`] (synthetic LiDAR), [`odometry`] (scan-to-local-map ICP), [`filter`] (the SE(3) EKF
 //! over ICP poses), [`evaluation`] (odometry → covariances → EKF → metrics, paper Table III) and
 //! [`plot`] (the evaluation plots as standalone SVG). Around it, async and thin: [`store`]
@@ -15,13 +15,13 @@ pub mod api;
 pub mod cloud;
 pub mod config;
 pub mod dataset;
-pub mod eval;
 pub mod evaluation;
 pub mod filter;
 pub mod geometry;
 pub mod icp;
 pub mod jobs;
 pub mod labelling;
+pub mod metrics;
 pub mod model;
 pub mod odometry;
 pub mod plot;

@@ -208,7 +208,10 @@ fn serve_help_shows_the_settings_defaults() {
         (d.workers.to_string(), "WORKERS"),
         (d.lease_seconds.to_string(), "LEASE_SECONDS"),
         (d.max_attempts.to_string(), "MAX_ATTEMPTS"),
-        (d.request_timeout_seconds.to_string(), "REQUEST_TIMEOUT_SECONDS"),
+        (
+            d.request_timeout_seconds.to_string(),
+            "REQUEST_TIMEOUT_SECONDS",
+        ),
         (d.default_model.clone(), "DEFAULT_MODEL"),
         (d.model_poll_ms.to_string(), "MODEL_POLL_MS"),
         (d.inference_sessions.to_string(), "INFERENCE_SESSIONS"),

@@ -7,8 +7,8 @@ use anyhow::Context;
 use clap::Args;
 
 use scancov::cloud::io::poses::{read_poses, read_times, write_poses};
+use scancov::cloud::io::sequence::DEFAULT_FRAME_PERIOD;
 use scancov::cloud::io::sequence::Sequence;
-use scancov::evaluation::DEFAULT_FRAME_PERIOD;
 use scancov::filter::RunMode;
 use scancov::geometry::covariance::row_major;
 use scancov::geometry::{Cov6, Se3};
@@ -105,7 +105,7 @@ pub fn run(args: FilterArgs) -> anyhow::Result<()> {
         .transpose()?;
     let times = match (&args.times, &sequence) {
         (Some(path), _) => read_times(path).with_context(|| format!("times {}", path.display()))?,
-        (None, Some(seq)) => scancov::evaluation::frame_times(seq),
+        (None, Some(seq)) => seq.frame_times(),
         (None, None) => (0..poses.len())
             .map(|k| k as f64 * DEFAULT_FRAME_PERIOD)
             .collect(),

@@ -1,6 +1,6 @@
 //! `scancov metrics`: APE and RPE (as evo 1.38.1 defines them), the KITTI devkit's t_err /
 //! r_err and, with `--window`, the per-window table of DESIGN §4, for one estimated trajectory
-//! against a reference. A thin shell over `scancov::eval`.
+//! against a reference. A thin shell over `scancov::metrics`.
 
 use std::path::{Path, PathBuf};
 
@@ -8,7 +8,7 @@ use anyhow::{Context, bail};
 use clap::{Args, ValueEnum};
 use serde_json::{Value, json};
 
-use scancov::eval::{
+use scancov::metrics::{
     Alignment, DEFAULT_MAX_TIME_DIFF, DEFAULT_WINDOW, Delta, EvalError, KittiErrors, PairsFrom,
     PoseErrors, Statistics, Trajectory, TrajectoryFormat, WindowEvaluation, align, ape, associate,
     evaluate_windows, kitti_odometry, rpe,

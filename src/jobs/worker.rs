@@ -64,8 +64,10 @@ impl WorkerConfig {
     }
 }
 
-/// The signature of [`execute`]: (job id, spec, item, cancel flag, progress sink).
-type ExecuteFn = dyn Fn(
+/// What an item runner is: [`execute`]'s signature (job id, spec, item, cancel flag, progress
+/// sink), for any closure that has it.
+pub trait ExecuteItem:
+    Fn(
         i64,
         &JobSpec,
         i64,
@@ -73,16 +75,12 @@ type ExecuteFn = dyn Fn(
         &(dyn Fn(String) + Sync),
     ) -> Result<Option<ItemOutput>, ItemError>
     + Send
-    + Sync;
+    + Sync
+{
+}
 
-/// What runs one work item on a blocking thread: [`execute`] in the server and `scancov label`;
-/// the queue tests substitute items of a known duration.
-#[derive(Clone)]
-pub struct Executor(Arc<ExecuteFn>);
-
-impl Executor {
-    pub fn new(
-        run: impl Fn(
+impl<F> ExecuteItem for F where
+    F: Fn(
             i64,
             &JobSpec,
             i64,
@@ -91,8 +89,16 @@ impl Executor {
         ) -> Result<Option<ItemOutput>, ItemError>
         + Send
         + Sync
-        + 'static,
-    ) -> Self {
+{
+}
+
+/// What runs one work item on a blocking thread: [`execute`] in the server and `scancov label`;
+/// the queue tests substitute items of a known duration.
+#[derive(Clone)]
+pub struct Executor(Arc<dyn ExecuteItem>);
+
+impl Executor {
+    pub fn new(run: impl ExecuteItem + 'static) -> Self {
         Executor(Arc::new(run))
     }
 }

@@ -2,7 +2,6 @@
 //! Every conversion is exhaustive: a new variant fails to compile here until it has a wire form.
 
 use super::pb;
-use crate::eval::{KittiErrors, Statistics, WindowEvaluation};
 use crate::evaluation::{
     EvaluationJob, EvaluationResult, Improvement, ModelPin, Plot, RunResult, WholeTrajectory,
 };
@@ -11,6 +10,7 @@ use crate::geometry::covariance::row_major;
 use crate::icp::{IcpConfig, RobustKernel};
 use crate::jobs::{JobKind, JobSpec, JobState, LabellingJob};
 use crate::labelling::{LabelSpec, Scenario};
+use crate::metrics::{KittiErrors, Statistics, WindowEvaluation};
 use crate::model::batcher::CounterSnapshot;
 use crate::model::onnx::ModelInfo;
 use crate::model::repository::VersionState;

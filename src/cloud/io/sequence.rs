@@ -38,7 +38,20 @@ pub struct Sequence {
     pub calib: Option<Se3>,
 }
 
+/// Frame period assumed for a sequence without times.txt (s): 10 Hz, as KITTI.
+pub const DEFAULT_FRAME_PERIOD: f64 = 0.1;
+
 impl Sequence {
+    /// The sequence's times, or [`DEFAULT_FRAME_PERIOD`] frame times when it has none.
+    pub fn frame_times(&self) -> Vec<f64> {
+        match &self.times {
+            Some(t) => t.clone(),
+            None => (0..self.len())
+                .map(|k| k as f64 * DEFAULT_FRAME_PERIOD)
+                .collect(),
+        }
+    }
+
     /// Opens `dir`, checking that poses (and times, if any) match the scans one to one.
     pub fn open(dir: &Path) -> Result<Sequence, FormatError> {
         let velodyne = dir.join("velodyne");

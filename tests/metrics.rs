@@ -1,4 +1,4 @@
-//! `scancov::eval` against evo 1.38.1 on real data: KITTI 00 ground truth vs ORB-SLAM and S-PTAM
+//! `scancov::metrics` against evo 1.38.1 on real data: KITTI 00 ground truth vs ORB-SLAM and S-PTAM
 //! (`$SCANCOV_REAL_DATA/kitti00_trajectories`, 4541 poses). The reference numbers are
 //! `tests/fixtures/evo_kitti00.json`, written by `tests/fixtures/evo_kitti00.py` through evo's
 //! Python API (the code path of `evo_ape` / `evo_rpe`) and a numpy port of the KITTI devkit.
@@ -13,7 +13,7 @@
 
 use std::path::{Path, PathBuf};
 
-use scancov::eval::{
+use scancov::metrics::{
     Alignment, Delta, PairsFrom, PoseErrors, Statistics, Trajectory, TrajectoryFormat, align, ape,
     evaluate_windows, kitti_odometry, rpe,
 };
@@ -246,8 +246,8 @@ fn per_window_evaluation_matches_evo_on_each_slice() {
 #[test]
 fn covariance_metrics_match_the_trainer() {
     use nalgebra::Matrix6;
-    use scancov::eval::{CovarianceRow, covariance_metrics};
     use scancov::geometry::Tangent;
+    use scancov::metrics::{CovarianceRow, covariance_metrics};
 
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/eval_covariance.json");
     let fixture: Value = serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();

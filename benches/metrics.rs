@@ -7,10 +7,10 @@ use std::hint::black_box;
 use std::path::PathBuf;
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use scancov::eval::{
+use scancov::geometry::{Se3, Tangent};
+use scancov::metrics::{
     Alignment, Delta, PairsFrom, Trajectory, TrajectoryFormat, align, ape, kitti_odometry, rpe,
 };
-use scancov::geometry::{Se3, Tangent};
 
 /// (reference, estimate, source label).
 fn trajectories() -> (Vec<Se3>, Vec<Se3>, &'static str) {

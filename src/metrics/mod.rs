@@ -3,7 +3,7 @@
 //!
 //! Trajectory metrics, defined exactly as evo 1.38.1 defines them (`evo/core/metrics.py`,
 //! `filters.py`, `trajectory.py`, `geometry.py`; checked against evo on KITTI 00 by
-//! `tests/eval.rs`):
+//! `tests/metrics.rs`):
 //! - [`align()`]: none, origin (`align_origin`) or SE(3) Umeyama without scale, applied to the
 //!   estimate by left multiplication;
 //! - [`ape()`]: absolute pose error `E_i = Q_i⁻¹ P_i` (Q reference, P estimate);

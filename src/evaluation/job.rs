@@ -1,0 +1,106 @@
+//! What an evaluation asks for, resolved at submission and stored as the job's spec, and how it
+//! can fail.
+
+use std::collections::HashSet;
+use std::path::PathBuf;
+
+use serde::{Deserialize, Serialize};
+
+use crate::cloud::io::FormatError;
+use crate::filter::{FilterError, RunMode};
+use crate::labelling::Scenario;
+use crate::metrics::{self, EvalError};
+use crate::model::pinned::PinnedError;
+use crate::odometry::OdometryError;
+
+/// A model version pinned when the evaluation was submitted.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ModelPin {
+    pub name: String,
+    pub version: u64,
+    pub sha256: String,
+    /// The repository root the file is read from.
+    pub root: PathBuf,
+}
+
+/// Default window (frames), the paper's 200.
+pub const DEFAULT_WINDOW: usize = metrics::DEFAULT_WINDOW;
+
+/// Everything an evaluation needs, resolved at submission (stored as the job's spec).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EvaluationJob {
+    /// The sequence as the client named it.
+    pub sequence: String,
+    /// The directory it resolved to.
+    pub sequence_dir: PathBuf,
+    pub model: ModelPin,
+    /// The model's scenario (`slam` for the odometry regime).
+    pub scenario: Scenario,
+    /// Frames per evaluation window (≥ 2).
+    pub window: usize,
+    /// Filter runs to compare; the improvement needs both.
+    pub modes: Vec<RunMode>,
+    /// Previous scans in the odometry's local map.
+    pub map_frames: usize,
+    /// Tune the process noise on the fixed baseline (default true).
+    #[serde(default = "tune_default")]
+    pub tune: bool,
+}
+
+fn tune_default() -> bool {
+    true
+}
+
+impl EvaluationJob {
+    pub fn validate(&self) -> Result<(), String> {
+        if self.window < 2 {
+            return Err(format!(
+                "window must be at least 2 frames, got {}",
+                self.window
+            ));
+        }
+        if self.modes.is_empty() {
+            return Err("modes must name at least one of per_frame, fixed".into());
+        }
+        let distinct: HashSet<_> = self.modes.iter().collect();
+        if distinct.len() != self.modes.len() {
+            return Err("modes must not repeat a mode".into());
+        }
+        if self.map_frames == 0 {
+            return Err("map_frames must be at least 1".into());
+        }
+        Ok(())
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum EvaluationError {
+    #[error("invalid evaluation: {0}")]
+    Invalid(String),
+    #[error(transparent)]
+    Format(#[from] FormatError),
+    #[error("odometry: {0}")]
+    Odometry(#[from] OdometryError),
+    #[error("prediction: {0}")]
+    Model(#[from] PinnedError),
+    #[error("filter: {0}")]
+    Filter(#[from] FilterError),
+    #[error("metrics: {0}")]
+    Metrics(#[from] EvalError),
+    #[error("cancelled")]
+    Cancelled,
+}
+
+impl EvaluationError {
+    /// Errors that a retry cannot fix (everything but an unreadable file or cancellation).
+    pub fn is_permanent(&self) -> bool {
+        !matches!(
+            self,
+            EvaluationError::Format(_)
+                | EvaluationError::Cancelled
+                | EvaluationError::Odometry(OdometryError::Format(_))
+        )
+    }
+}
