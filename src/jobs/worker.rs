@@ -157,7 +157,11 @@ impl From<LabelError> for ItemError {
     fn from(e: LabelError) -> Self {
         match e {
             LabelError::Cancelled => ItemError::Cancelled,
-            other => ItemError::Label(other),
+            e @ (LabelError::InvalidSpec(_)
+            | LabelError::FrameOutOfRange { .. }
+            | LabelError::EmptyWindow { .. }
+            | LabelError::Format(_)
+            | LabelError::Icp { .. }) => ItemError::Label(e),
         }
     }
 }
@@ -166,7 +170,12 @@ impl From<EvaluationError> for ItemError {
     fn from(e: EvaluationError) -> Self {
         match e {
             EvaluationError::Cancelled => ItemError::Cancelled,
-            other => ItemError::Evaluation(other),
+            e @ (EvaluationError::Invalid(_)
+            | EvaluationError::Format(_)
+            | EvaluationError::Odometry(_)
+            | EvaluationError::Model(_)
+            | EvaluationError::Filter(_)
+            | EvaluationError::Metrics(_)) => ItemError::Evaluation(e),
         }
     }
 }
