@@ -7,11 +7,11 @@ use anyhow::Context;
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 
+use scancov::cloud::preprocess::{Preprocess, Sampling};
 use scancov::dataset::export::{ExportRow, export};
 use scancov::jobs::queue::parse_spec;
 use scancov::jobs::spec::JobSpec;
 use scancov::labelling::LabelSpec;
-use scancov::model::preprocess::{Preprocess, Sampling};
 use scancov::store::Store;
 
 /// Arguments of `scancov export`.

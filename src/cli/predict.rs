@@ -9,8 +9,8 @@ use clap::Args;
 use serde_json::json;
 
 use scancov::cloud::io::read_cloud;
+use scancov::cloud::preprocess::MIN_SCAN_POINTS;
 use scancov::model::onnx::{self, SessionOptions};
-use scancov::model::preprocess::MIN_SCAN_POINTS;
 use scancov::model::repository::MODEL_FILE;
 use scancov::model::runtime;
 

@@ -6,6 +6,7 @@ pub mod io;
 pub mod knn;
 pub mod normals;
 pub mod point_cloud;
+pub mod preprocess;
 pub mod synthetic;
 pub mod voxel;
 

@@ -1,6 +1,6 @@
 //! The learned covariance model (DESIGN §5 "ONNX model", "Model repository").
 //!
-//! - [`preprocess`]: the one place where a scan becomes the `points` tensor a model sees, used by
+//! - The scan → `points` tensor step is [`crate::cloud::preprocess`] (pure, in the core): used by
 //!   `scancov export` for the training set and by the server, configured from the model's
 //!   metadata, so the two can never drift apart.
 //! - [`runtime`]: finding and loading the ONNX Runtime library.
@@ -11,15 +11,14 @@
 //! - [`repository`]: `models/<name>/<version>/model.onnx`, hot reload, the serving versions.
 //! - [`scan`]: packed float32 scans as clients send them.
 //!
-//! Everything here is synchronous (threads, no async runtime); the service layer in `api/` wraps
+//! Everything here is synchronous (threads, no async runtime); the use cases in `service/` wrap
 //! it.
 
 pub mod batcher;
 pub mod onnx;
 pub mod pinned;
-pub mod preprocess;
 pub mod repository;
 pub mod runtime;
 pub mod scan;
 
-pub use preprocess::{Preprocess, PreprocessError, Sampling};
+pub use crate::cloud::preprocess::{Preprocess, PreprocessError, Sampling};

@@ -16,7 +16,7 @@ use ort::value::{TensorElementType, TensorRef};
 use serde::Serialize;
 use sha2::{Digest, Sha256};
 
-use super::preprocess::Preprocess;
+use crate::cloud::preprocess::Preprocess;
 use crate::geometry::Cov6;
 
 /// Added to the diagonal of every Σ = L Lᵀ (DESIGN §5).

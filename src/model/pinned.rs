@@ -10,9 +10,9 @@ use std::path::Path;
 use rayon::prelude::*;
 
 use super::onnx::{self, LoadedModel, ModelError, ModelInfo, SessionOptions};
-use super::preprocess::{MIN_SCAN_POINTS, PreprocessError};
 use super::repository::MODEL_FILE;
 use crate::cloud::PointCloud;
+use crate::cloud::preprocess::{MIN_SCAN_POINTS, PreprocessError};
 use crate::geometry::Cov6;
 
 /// Scans per ONNX Runtime run.

@@ -13,13 +13,13 @@ use tokio::sync::oneshot;
 
 use super::error::ServiceError;
 use crate::cloud::PointCloud;
+use crate::cloud::preprocess::{PointCounts, PreprocessError};
 use crate::geometry::covariance::body_to_world_axes;
 use crate::geometry::{Cov6, Se3};
 use crate::model::batcher::InferError;
-use crate::model::preprocess::{PointCounts, PreprocessError};
 use crate::model::repository::{ModelStatus, Repository};
 
-use crate::model::preprocess::MIN_SCAN_POINTS;
+use crate::cloud::preprocess::MIN_SCAN_POINTS;
 
 /// One request.
 #[derive(Debug, Clone)]
