@@ -2,14 +2,16 @@
 //! registration error (Dolatabadi et al., arXiv 2509.18954).
 //!
 //! The synchronous core: [`geometry`] (SE(3), covariances), [`cloud`] (point clouds, formats,
-//! voxel grids, normals), [`icp`] (point-to-plane ICP), [`labelling`] (Monte Carlo labels,
-//! Algorithm 1), [`model`] (preprocessing shared by export and inference), [`dataset`] (the
+//! voxel grids, normals, the model-input preprocessing shared by export and inference), [`icp`]
+//! (point-to-plane ICP), [`labelling`] (Monte Carlo labels, Algorithm 1), [`dataset`] (the
 //! training export), [`metrics`] (APE/RPE as evo, the KITTI devkit, covariance metrics, NEES),
 //! [`sim`] (synthetic LiDAR), [`odometry`] (scan-to-local-map ICP), [`filter`] (the SE(3) EKF
 //! over ICP poses), [`evaluation`] (odometry → covariances → EKF → metrics, paper Table III) and
-//! [`plot`] (the evaluation plots as standalone SVG). Around it, async and thin: [`store`]
-//! (SQLite), [`jobs`] (the durable queue and its workers), [`api`] (gRPC, REST, the server) and
-//! [`config`] (layered settings).
+//! [`plot`] (the evaluation plots as standalone SVG); [`model`] runs ONNX models on threads.
+//! Around it, async and thin: [`store`] (SQLite), [`jobs`] (the durable queue and its workers),
+//! [`service`] (the use cases, one `ServiceError`), [`api`] (gRPC and REST render them),
+//! [`proto`] (the wire types), [`server`] (build and run), [`shutdown`] and [`config`] (one
+//! settings table).
 
 pub mod api;
 pub mod cloud;
