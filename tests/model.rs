@@ -1,10 +1,10 @@
 //! The model core with a real ONNX Runtime session on the fixture models of tests/fixtures/models
 //! (made by `python -m scancov_train.fixtures fixtures`): the contract checks, inference against an
-//! independent f64 recomputation of the fixture's formula, batching, bad outputs, and the
-//! repository's hot-reload rules.
+//! independent f64 recomputation of the fixture's formula, batching, bad outputs, the
+//! repository's hot-reload rules, and the covariance service's admission slots.
 
 use std::path::Path;
-use std::sync::mpsc;
+use std::sync::{Arc, mpsc};
 use std::time::{Duration, Instant};
 
 use scancov::model::batcher::{BatchConfig, Batcher, InferError, Inference};
@@ -13,6 +13,8 @@ use scancov::model::repository::{
     LookupError, Repository, RepositoryConfig, VersionState, probe_scan,
 };
 use scancov::model::runtime;
+use scancov::service::ServiceError;
+use scancov::service::covariance::{CovarianceService, PredictInput};
 
 mod support;
 use support::models::{assert_close, box_scan, fixture, linear_reference, put_model};
@@ -288,4 +290,57 @@ fn probe_scan_stays_inside_the_range() {
         .map(|p| p.coords.norm())
         .fold(0.0, f32::max);
     assert!(far > 8.0 && far < 10.0, "{far}");
+}
+
+/// An admission slot stays taken until the CPU work it admitted has ended, even when the request
+/// gave up at its deadline (issue 14): with one slot and the prediction pool's only thread busy, a
+/// request times out waiting for preprocessing; its slot is still held (a second request is
+/// refused as busy) until the queued preprocessing has run.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_admission_slot_is_held_until_its_cpu_work_ends() {
+    let dir = tempfile::tempdir().unwrap();
+    put_model(dir.path(), "localization", 1, "linear.onnx");
+    let repo = Arc::new(repository(dir.path()));
+    repo.poll();
+    let pool = Arc::new(
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(1)
+            .build()
+            .unwrap(),
+    );
+    let service = CovarianceService::new(repo, 1, pool.clone());
+    let (release, blocked) = mpsc::channel::<()>();
+    pool.spawn(move || {
+        let _ = blocked.recv();
+    });
+    let input = |deadline| PredictInput {
+        model: String::new(),
+        scan: box_scan(1.0, 3000),
+        pose: None,
+        deadline,
+    };
+    let e = service
+        .predict(input(Some(Instant::now() + Duration::from_millis(50))))
+        .await
+        .unwrap_err();
+    assert!(matches!(e, ServiceError::DeadlineExceeded(_)), "{e}");
+    assert_eq!(
+        service.in_flight(),
+        1,
+        "the timed-out request's queued preprocessing holds its slot"
+    );
+    let e = service.predict(input(None)).await.unwrap_err();
+    assert!(matches!(e, ServiceError::Busy(_)), "{e}");
+    release.send(()).unwrap();
+    let start = Instant::now();
+    while service.in_flight() > 0 {
+        assert!(
+            start.elapsed() < Duration::from_secs(10),
+            "the slot was never released"
+        );
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+    let p = service.predict(input(None)).await.unwrap();
+    assert_eq!(p.model.version, 1);
+    assert_eq!(service.in_flight(), 0);
 }
