@@ -136,8 +136,11 @@ impl CovarianceService {
         let (tx, rx) = oneshot::channel();
         let held = slot.clone();
         self.pool.spawn(move || {
-            let _ = tx.send(preprocess.apply_counted(&scan, MIN_SCAN_POINTS));
+            let prepared = preprocess.apply_counted(&scan, MIN_SCAN_POINTS);
+            // The work has ended: free the slot before the answer can reach anyone, so a client
+            // that got its reply never finds its own slot still taken.
             drop(held);
+            let _ = tx.send(prepared);
         });
         let prepared = until(deadline, rx)
             .await
@@ -159,8 +162,8 @@ impl CovarianceService {
             prepared.points,
             deadline,
             Box::new(move |r| {
-                let _ = tx.send(r);
                 drop(held);
+                let _ = tx.send(r);
             }),
         );
         let inference = until(deadline, rx)
