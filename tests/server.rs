@@ -370,6 +370,17 @@ async fn bad_input_gets_a_clear_error_and_writes_nothing() {
         .await
         .unwrap();
     assert_eq!(r.status(), StatusCode::PAYLOAD_TOO_LARGE);
+    // tower-http's 413 and the router's 405 carry the same JSON error body as everything else.
+    let body: Value = r.json().await.expect("a JSON 413 body");
+    assert_eq!(body["error"]["code"], "RESOURCE_EXHAUSTED", "{body}");
+    assert!(
+        body["error"]["message"].as_str().unwrap().contains("limit"),
+        "{body}"
+    );
+    let r = client.put(server.url("/v1/jobs/1")).send().await.unwrap();
+    assert_eq!(r.status(), StatusCode::METHOD_NOT_ALLOWED);
+    let body: Value = r.json().await.expect("a JSON 405 body");
+    assert_eq!(body["error"]["code"], "UNIMPLEMENTED", "{body}");
     for path in ["/v1/jobs/41", "/v1/jobs/41/labels"] {
         let (status, body) = get(&client, server.url(path)).await;
         assert_eq!(status, StatusCode::NOT_FOUND, "{path}: {body}");
