@@ -7,6 +7,7 @@ import json
 import sys
 from pathlib import Path
 
+from .losses import LOSSES
 from .models import ARCHS
 
 
@@ -19,6 +20,7 @@ def _train(args):
         max_steps=args.max_steps, augment=not args.no_augment, weighted=not args.no_weighting,
         weight_power=args.weight_power,
         sensor=args.sensor, trained_on=args.trained_on, threads=args.threads,
+        loss=args.loss, calibrate=not args.no_calibrate,
     )
     train(cfg, resume=args.resume)
 
@@ -76,9 +78,16 @@ def main(argv=None):
     t.add_argument("--max-steps", type=int, default=None, help="stop after this many steps")
     t.add_argument("--no-augment", action="store_true", help="no random yaw augmentation")
     t.add_argument("--no-weighting", action="store_true", help="uniform instead of weighted sampling")
-    t.add_argument("--weight-power", type=float, default=1.0,
+    t.add_argument("--weight-power", type=float, default=None,
                    help="sampling weight = (largest |label entry|, scaled units) ** POWER; 1 is "
-                        "the paper's, smaller evens out heavy-tailed labels")
+                        "the paper's, smaller evens out heavy-tailed labels (default: 1 for "
+                        "--loss paper, 0 = uniform for mixture and gaussian)")
+    t.add_argument("--loss", choices=LOSSES, default="mixture",
+                   help="mixture: two-part NLL of the samples (Σ and outlier probability p); "
+                        "gaussian: Gaussian NLL of the samples (forward KL); paper: the paper's "
+                        "reverse KL + Huber (DESIGN §4)")
+    t.add_argument("--no-calibrate", action="store_true",
+                   help="skip the post-training calibration on val (D = I, logit offset 0)")
     t.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: torch's default)")
     t.add_argument("--sensor", default="unknown", help="scancov.sensor metadata")
     t.add_argument("--trained-on", default="", help="scancov.trained_on metadata (default: DATA)")
@@ -93,7 +102,9 @@ def main(argv=None):
     c = sub.add_parser("card", help="evaluate runs, ship one per scenario, write models/README.md")
     c.add_argument("--runs", required=True, help="directory of <scenario>-<arch>/ run dirs")
     c.add_argument("--scenario", action="append", required=True, metavar="NAME=DATASET_DIR")
-    c.add_argument("--ship", default="best", help="best (lowest val KL) or an arch")
+    c.add_argument("--ship", default="best",
+                   help="best (lowest best-epoch validation score: inlier NLL, or KL for the "
+                        "paper loss) or an arch")
     c.add_argument("--heldout", action="append", metavar="NAME=DATASET_DIR",
                    help="also evaluate on every row of this dataset (real data, never trained on)")
     c.add_argument("--models", default="models")

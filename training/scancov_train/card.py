@@ -1,13 +1,17 @@
-"""Evaluation of exported models on a dataset's test split (Table II), shipping the chosen model
-into the repository layout, and the model card `models/README.md`.
+"""Evaluation of exported models on a dataset's test split (DESIGN §4 "Evaluation", with the
+paper's Table II columns kept), shipping the chosen model into the repository layout, and the model
+card `models/README.md`.
 
 The learned rows are computed from the exported `model.onnx` run in onnxruntime — the artefact the
-server serves — with Σ = L Lᵀ + 1e-12·I in float64, as the server forms it.
+server serves: C = L Lᵀ in float64 from its `cholesky` output (calibration already folded in), p
+from its `outlier_probability` output where it has one; metrics.frame_metrics adds Λ, as the
+server does from `scancov.floor`.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import shutil
 from pathlib import Path
 
@@ -16,57 +20,81 @@ import onnxruntime as ort
 
 from . import dataset as ds
 from . import metrics
+from .covariance import OUTLIER_FACTOR, outlier_covariance
 
-SERVER_EPSILON = 1e-12
 ARCH_LABEL = {"pointnet2": "PointNet++", "pointnet": "PointNet"}
+BASELINE_LABEL = {"constant mean": "constant mean", "scaled hessian": "s·σ̂²H⁻¹ (post-ICP)",
+                  "scaled self-hessian": "s·H_self⁻¹ (scan-only)"}
 COLUMNS = [
+    ("inlier_nll", "inlier NLL", "{:.3g}"),
+    ("coverage68", "in 68%", "{:.2f}"),
+    ("coverage95", "in 95%", "{:.2f}"),
+    ("coverage99", "in 99%", "{:.2f}"),
+    ("mixture_nll", "mixture NLL", "{:.3g}"),
+    ("brier", "Brier p", "{:.3g}"),
     ("kl", "KL", "{:.3g}"),
-    ("kl_t", "KL trans", "{:.3g}"),
-    ("kl_r", "KL rot", "{:.3g}"),
     ("mae_xx", "MAE σ²x (m²)", "{:.3g}"),
     ("mae_yy", "MAE σ²y (m²)", "{:.3g}"),
     ("mae_yawyaw", "MAE σ²yaw (rad²)", "{:.3g}"),
-    ("nll", "NLL", "{:.3g}"),
-    ("coverage95", "in 95% ellipsoid", "{:.2f}"),
 ]
 
 
-def onnx_covariances(model_path, points: np.ndarray, batch_size=64) -> np.ndarray:
-    """Σ (SI, float64 [M, 6, 6]) of an exported model on preprocessed points, as the server."""
+def onnx_outputs(model_path, points: np.ndarray, batch_size=64):
+    """(C, p) of an exported model on preprocessed points: C = L Lᵀ (SI, float64 [M, 6, 6], Λ not
+    yet added) and p [M] from `outlier_probability` (None when the model has no such output)."""
     session = ort.InferenceSession(str(model_path), providers=["CPUExecutionProvider"])
-    out = []
+    names = [o.name for o in session.get_outputs()]
+    two_part = "outlier_probability" in names
+    wanted = ["cholesky", "outlier_probability"] if two_part else ["cholesky"]
+    covs, probs = [], []
     for start in range(0, len(points), batch_size):
-        l = session.run(["cholesky"], {"points": points[start : start + batch_size]})[0]
-        l = l.astype(np.float64)
-        out.append(l @ np.swapaxes(l, -1, -2) + SERVER_EPSILON * np.eye(6))
-    return np.concatenate(out) if out else np.zeros((0, 6, 6))
+        got = session.run(wanted, {"points": points[start : start + batch_size]})
+        l = got[0].astype(np.float64)
+        covs.append(l @ np.swapaxes(l, -1, -2))
+        if two_part:
+            probs.append(got[1].astype(np.float64))
+    c = np.concatenate(covs) if covs else np.zeros((0, 6, 6))
+    return c, ((np.concatenate(probs) if probs else np.zeros(0)) if two_part else None)
+
+
+def onnx_covariances(model_path, points: np.ndarray, batch_size=64) -> np.ndarray:
+    """C = L Lᵀ of an exported model (see onnx_outputs)."""
+    return onnx_outputs(model_path, points, batch_size)[0]
 
 
 def scenario_table(data_dir, runs: dict[str, Path], heldout_dir=None) -> dict:
-    """Table II on the test split of one dataset — or, with `heldout_dir`, on every row of that
+    """The metrics on the test split of one dataset — or, with `heldout_dir`, on every row of that
     other dataset (data never trained on) — for each run's exported model and the baselines,
-    whose mean and Hessian scale always come from `data_dir`'s train split."""
+    whose scales and outlier rate always come from `data_dir`'s train split."""
     data = ds.load(data_dir)
     train, test = data.subset("train"), data.subset("test")
     if heldout_dir is not None:
         test = ds.load(heldout_dir)
         if test.manifest["preprocess"] != data.manifest["preprocess"]:
             raise SystemExit(f"{heldout_dir}: preprocessed differently from {data_dir}")
-    preds = {ARCH_LABEL.get(a, a): onnx_covariances(Path(r) / "model.onnx", test.points)
+    rate = train.outlier_rate()
+    sigma_out = outlier_covariance(train.label_spec)
+    preds = {ARCH_LABEL.get(a, a): onnx_outputs(Path(r) / "model.onnx", test.points)
              for a, r in runs.items()}
-    preds.update(metrics.baselines(train, test))
-    rows = {name: metrics.covariance_metrics(p, test) for name, p in preds.items()}
-    # The same per test sequence (KL and 95% coverage), to show where each method wins.
+    base = metrics.baselines(train, test)
+    preds.update({BASELINE_LABEL[k]: (v["covariance"], None) for k, v in base.items()})
+    score = lambda c, p, d: metrics.frame_metrics(c, d, p=p, constant_p=rate,  # noqa: E731
+                                                  outlier_cov=sigma_out)
+    rows = {name: score(c, p, test) for name, (c, p) in preds.items()}
+    # The same per test sequence (inlier NLL and 95% coverage), to show where each method wins.
     names = np.array([Path(e["sequence"]).name for e in test.index])
     by_sequence = {}
     for seq in dict.fromkeys(names):
         keep = np.flatnonzero(names == seq)
-        sub = ds.Dataset(test.points[keep], test.covariance[keep], test.hessian_covariance[keep],
-                         test.samples[keep], [test.index[i] for i in keep], test.manifest, test.root)
-        by_sequence[seq] = {n: {k: v for k, v in metrics.covariance_metrics(p[keep], sub).items()
-                                if k in ("kl", "coverage95")} for n, p in preds.items()}
+        sub = test.rows(keep)
+        by_sequence[seq] = {
+            n: {k: v for k, v in score(c[keep], None if p is None else p[keep], sub).items()
+                if k in ("inlier_nll", "coverage95", "inlier_frames")}
+            for n, (c, p) in preds.items()}
     return {"test_rows": len(test), "train_rows": len(train), "rows": rows,
-            "by_sequence": by_sequence}
+            "by_sequence": by_sequence, "train_outlier_rate": rate,
+            "baseline_scales": {BASELINE_LABEL[k]: v["scale"] for k, v in base.items()},
+            "outlier_factor": OUTLIER_FACTOR}
 
 
 def markdown_table(table: dict) -> str:
@@ -80,18 +108,29 @@ def markdown_table(table: dict) -> str:
 
 
 def sequence_table(table: dict) -> str:
-    """KL (and 95% coverage) per test sequence and method."""
+    """Inlier NLL (and 95% coverage) per test sequence and method."""
     methods = list(table["rows"])
     lines = ["| test sequence | " + " | ".join(methods) + " |", "|---|" + "---|" * len(methods)]
     for seq, row in table["by_sequence"].items():
-        cells = [f"{row[m]['kl']:.3g} ({row[m]['coverage95']:.2f})" for m in methods]
+        cells = [f"{row[m]['inlier_nll']:.3g} ({row[m]['coverage95']:.2f})" for m in methods]
         lines.append(f"| {seq} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
-def _best_val_kl(run: Path) -> float:
-    record = json.loads((run / "training.json").read_text())
-    return min(h["val_kl"] for h in record["history"])
+def _score_key(record: dict) -> str:
+    return "val_kl" if record["config"].get("loss", "paper") == "paper" else "val_inlier_nll"
+
+
+def best_val_score(record: dict) -> float:
+    """The training run's best validation score (what its epoch was selected by)."""
+    key = _score_key(record)
+    vals = [h.get(key) for h in record["history"]]
+    vals = [v for v in vals if v is not None and math.isfinite(v)]
+    return min(vals) if vals else math.inf
+
+
+def _best_val_score(run: Path) -> float:
+    return best_val_score(json.loads((run / "training.json").read_text()))
 
 
 def ship(run: Path, models: Path, scenario: str) -> Path:
@@ -124,7 +163,7 @@ def card(runs_root: Path, scenarios: dict[str, Path], ship_arch: str, models: Pa
             real = scenario_table(data_dir, runs, heldout[scenario])
             real["dataset"] = str(heldout[scenario])
         if ship_arch == "best":
-            chosen = min(runs, key=lambda a: _best_val_kl(runs[a]))
+            chosen = min(runs, key=lambda a: _best_val_score(runs[a]))
         elif ship_arch in runs:
             chosen = ship_arch
         else:
@@ -143,7 +182,9 @@ def card(runs_root: Path, scenarios: dict[str, Path], ship_arch: str, models: Pa
                 a: {
                     "epochs": len(r["history"]),
                     "best_epoch": r["best_epoch"],
-                    "best_val_kl": min(h["val_kl"] for h in r["history"]),
+                    "selected_by": _score_key(r),
+                    "best_val_score": best_val_score(r),
+                    "calibration": r.get("calibration"),
                     "train_seconds": r["train_seconds"],
                     "parameters": r.get("parameters"),
                     "config": r["config"],
@@ -158,7 +199,10 @@ def card(runs_root: Path, scenarios: dict[str, Path], ship_arch: str, models: Pa
                 "sequences": [s["name"] for s in manifest["sequences"]],
             },
         }
-    (models / "metrics.json").write_text(json.dumps(summary, indent=2) + "\n")
+    from .train import json_safe
+
+    (models / "metrics.json").write_text(json.dumps(json_safe(summary), indent=2, allow_nan=False)
+                                         + "\n")
     (models / "README.md").write_text(render(summary))
     return summary
 
@@ -202,42 +246,59 @@ def render(summary: dict) -> str:
         "",
         "## Training",
         "",
-        "- Loss: 0.01·KL(N(0,Ŷ) ‖ N(0,Ȳ_reg)) + 1.0·Σ Huber(upper triangle of Ŷ − Ȳ), scaled units",
-        "  (m, deg), Huber δ = 1.0; random yaw augmentation; Adam, cosine schedule, batch 32, lr 1e-3;",
-        f"  **{r['epochs']} epochs** (the trainer's default: 100), device {r['device']}.",
-        f"- Sampling: P(row) ∝ (max |Ȳ_ij|)^**{r['weight_power']}** (the paper and the trainer's",
-        "  default: 1). The simulated labels span 1e-6 (streets) to 1e4 (open field) in scaled units,",
-        "  so with the paper's weights nearly every draw is an open-field or tunnel scan.",
+        *training_lines(summary),
+        f"- Random yaw augmentation; Adam, cosine schedule, batch 32, lr 1e-3; **{r['epochs']} "
+        f"epochs** (the trainer's default: 100), device {r['device']}.",
+        f"- Sampling: P(row) ∝ (max |Ȳ_ij|)^**{r['weight_power']}** (the paper's: 1; the "
+        "trainer's default: 1 for the paper loss, 0 = uniform for the likelihood losses).",
         "",
-        "| scenario | arch | rows train/test/val | epochs (best) | best val KL | train time |",
-        "|---|---|---|---|---|---|",
+        "| scenario | arch | loss | rows train/test/val | epochs (best) | best val score | s_t | s_r "
+        "| p logit offset | train time |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for scenario, s in summary["scenarios"].items():
         sp = s["dataset"]["splits"]
         for arch, tr in s["training"].items():
-            lines.append(f"| {scenario} | {ARCH_LABEL.get(arch, arch)} | {sp['train']}/{sp['test']}/"
+            c = tr.get("calibration") or {}
+            off = c.get("p_logit_offset")
+            lines.append(f"| {scenario} | {ARCH_LABEL.get(arch, arch)} | "
+                         f"{tr['config'].get('loss', 'paper')} | {sp['train']}/{sp['test']}/"
                          f"{sp['val']} | {tr['epochs']} ({tr['best_epoch']}) | "
-                         f"{tr['best_val_kl']:.3g} | {tr['train_seconds'] / 60:.1f} min |")
+                         f"{tr['best_val_score']:.3g} ({tr['selected_by']}) | "
+                         f"{c.get('s_t', float('nan')):.3g} | {c.get('s_r', float('nan')):.3g} | "
+                         f"{'—' if off is None else f'{off:.3g}'} | "
+                         f"{tr['train_seconds'] / 60:.1f} min |")
     lines += ["", "Wall-clock time of each stage of the last run (seconds, summed over resumed runs):", ""]
     lines += [f"- {k}: {v} s" for k, v in t.items()]
     lines += [
         "",
-        "## Test-split metrics (paper Table II)",
+        "## Test-split metrics",
         "",
-        "KL = KL(N(0,Ŷ_reg) ‖ N(0,Ȳ_reg)), both regularised with diag(1e-6 m² ×3, 1e-8 rad² ×3);",
-        "NLL: mean −ln N(ξ_i; 0, Ŷ_reg) of the stored Monte Carlo samples (SI units); the last",
-        "column is the fraction of those samples inside Ŷ's 95% ellipsoid (0.95 when calibrated).",
-        "Learned rows are the exported ONNX files run in onnxruntime. Baselines: the train split's",
-        "mean label for every scan; the raw Censi σ̂²H⁻¹; the same times one factor s fitted on the",
-        "train split (definitions in `training/scancov_train/metrics.py`).",
+        "Per frame (a frame is one draw of the ICP error), averaged over frames; Σ = C + Λ for",
+        "every method, Λ = diag(1e-6 m² ×3, 1e-8 rad² ×3), C the method's raw output (SI). Inlier",
+        "NLL: mean −ln N(ξ; 0, Σ) of a frame's inlier samples (the dataset's model-free inlier",
+        "flags); in 68/95/99%: the fraction of a frame's inlier samples inside Σ's ellipsoid (the",
+        "level when calibrated); mixture NLL: all samples under (1 − p)·N(0, Σ) + p·N(0, Σ_out),",
+        f"Σ_out = {OUTLIER_FACTOR:g}·diag(LabelSpec σ²) + Λ, p the model's own for a two-part model,",
+        "else the train outlier rate; Brier: (p − observed outlier fraction)² per frame; KL =",
+        "KL(N(0,Σ) ‖ N(0,Ȳ + Λ)) and the MAEs as in the paper's Table II. Learned rows are the",
+        "exported ONNX files run in onnxruntime (calibration folded in). Baselines, each with one",
+        "scale s fitted on the train split by inlier NLL: the train split's mean label; the",
+        "post-ICP Censi s·σ̂²H⁻¹; the scan-only s·H_self⁻¹ a pre-ICP method must beat",
+        "(definitions in `training/scancov_train/metrics.py`).",
         "",
     ]
     for scenario, s in summary["scenarios"].items():
         tab = s["table"]
         lines += [f"### {scenario} ({tab['test_rows']} test scans)", "", markdown_table(tab), ""]
         lines += [verdict(tab), ""]
-        lines += ["KL per test sequence (in parentheses: the fraction of samples inside the 95% "
-                  "ellipsoid):", "", sequence_table(tab), ""]
+        lines += [f"Frames with inliers: {_inlier_frames(tab)}; train outlier rate "
+                  f"{tab['train_outlier_rate']:.3g}; baseline scales: "
+                  + ", ".join(f"{k} s = {v:.3g}" for k, v in tab["baseline_scales"].items()) + ".",
+                  ""]
+        lines += reliability_lines(tab)
+        lines += ["Inlier NLL per test sequence (in parentheses: the fraction of inlier samples "
+                  "inside the 95% ellipsoid):", "", sequence_table(tab), ""]
         lines += calibration(tab)
         real = s.get("heldout")
         if real:
@@ -249,39 +310,69 @@ def render(summary: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _inlier_frames(table: dict) -> int:
+    return next(iter(table["rows"].values()))["inlier_frames"] if table["rows"] else 0
+
+
+def training_lines(summary: dict) -> list[str]:
+    """What loss the runs used (from their configs)."""
+    used = sorted({tr["config"].get("loss", "paper") for s in summary["scenarios"].values()
+                   for tr in s["training"].values()})
+    text = {
+        "mixture": "mixture (default): the NLL of all of a frame's samples under the two-part "
+                   "model (1 − p)·N(0, Σ) + p·N(0, Σ_out); Σ = L Lᵀ + Λ, start Σ₀ = O, p₀ = 0.05",
+        "gaussian": "gaussian: the Gaussian NLL of the samples (forward KL), start Σ₀ = O",
+        "paper": "paper: 0.01·KL(N(0,Ŷ) ‖ N(0,Ȳ_reg)) + 1.0·Σ Huber(upper triangle of Ŷ − Ȳ), "
+                 "Huber δ = 1.0",
+    }
+    out = [f"- Loss {text.get(u, u)}; scaled units (m, deg)." for u in used]
+    out.append("- Kept epoch: the best val inlier NLL (val KL for the paper loss); then D = "
+               "blockdiag(√s_t I₃, √s_r I₃) and the p logit offset fitted on val and folded into "
+               "the graph (`scancov.calibration`).")
+    return out
+
+
+def reliability_lines(table: dict) -> list[str]:
+    """The reliability table (deciles of p) of each two-part learned row."""
+    out = []
+    for name in ARCH_LABEL.values():
+        row = table["rows"].get(name)
+        if not row or len(row["reliability"]) <= 1:
+            continue
+        out += [f"Reliability of {name}'s p (Brier {row['brier']:.3g}, constant train rate "
+                f"{row['brier_constant']:.3g}):", "", "| p bin | frames | mean p | observed |",
+                "|---|---|---|---|"]
+        out += [f"| {b['bin'][0]:.1f}–{b['bin'][1]:.1f} | {b['frames']} | {b['mean_p']:.3f} | "
+                f"{b['observed']:.3f} |" for b in row["reliability"]]
+        out.append("")
+    return out
+
+
 def verdict(table: dict) -> str:
-    """One sentence per learned row: does it beat the constant mean and the scaled Hessian on KL."""
+    """One sentence per learned row: does it beat the constant mean, the post-ICP and the
+    scan-only baselines on inlier NLL."""
     rows = table["rows"]
-    mean = rows["constant mean"]["kl"]
-    scaled = next(v["kl"] for k, v in rows.items() if k.startswith("scaled hessian"))
+    refs = [(k, rows[k]["inlier_nll"]) for k in BASELINE_LABEL.values() if k in rows]
     out = []
     for name in ARCH_LABEL.values():
         if name not in rows:
             continue
-        kl = rows[name]["kl"]
-        out.append(
-            f"{name}: KL {kl:.3g} — {'beats' if kl < mean else 'does NOT beat'} the constant mean "
-            f"({mean:.3g}) and {'beats' if kl < scaled else 'does NOT beat'} the scaled Hessian "
-            f"({scaled:.3g})."
-        )
+        v = rows[name]["inlier_nll"]
+        parts = [f"{'beats' if v < r else 'does NOT beat'} {k} ({r:.3g})" for k, r in refs]
+        out.append(f"{name}: inlier NLL {v:.3g} — " + ", ".join(parts) + ".")
     return " ".join(out)
 
 
 def calibration(table: dict) -> list[str]:
-    """A warning paragraph when a learned row's 95% ellipsoid holds under half the samples."""
+    """A warning paragraph when a learned row's 95% ellipsoid holds under half the inlier samples."""
     bad = [(n, table["rows"][n]) for n in ARCH_LABEL.values()
            if n in table["rows"] and table["rows"][n]["coverage95"] < 0.5]
     if not bad:
         return []
     held = ", ".join(f"{n} {r['coverage95']:.0%}" for n, r in bad)
     return [
-            f"**Overconfident**: the 95% ellipsoid holds only part of the Monte Carlo samples "
-            f"({held}). The likely cause: the training KL, "
-            "KL(N(0,Ŷ) ‖ N(0,Ȳ)), grows linearly in Ŷ/Ȳ where Ŷ is too large but only "
-            "logarithmically where it is too small, and the degenerate labels (tunnels, open "
-            "ground) are nearly rank one — large along the unconstrained axis, at the 1e-6 m² / "
-            "1e-8 rad² floor across it — so any error in the predicted axis costs more than "
-            "predicting small everywhere. Do not fuse these covariances in degenerate scenes "
-            "without checking them against your own labels.",
-            "",
+        f"**Overconfident**: the 95% ellipsoid holds only part of the inlier samples ({held}) "
+        "on this split, after calibration on val. Do not fuse these covariances without "
+        "checking them against your own labels.",
+        "",
     ]

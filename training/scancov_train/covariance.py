@@ -6,8 +6,12 @@ translation in metres, rotation in degrees, so that σ²_x ≈ 0.06 m² and σ²
 alike (in SI, Huber would ignore rotation). Y_scaled = S Y_SI S with S = diag(1, 1, 1, d, d, d),
 d = 180/π; the lower Cholesky factor scales the same way, L_SI = S⁻¹ L_scaled.
 
-The KL needs Ȳ⁻¹, so labels are regularised: Ȳ_reg = Ȳ + diag(λ_t I₃, λ_r I₃) with
-λ_t = 1e-6 m² and λ_r = 1e-8 rad² (≈ 3.3e-5 deg²), in SI; the same definition as the Rust metrics.
+**One Σ everywhere (DESIGN §4).** Λ = diag(λ_t I₃, λ_r I₃) with λ_t = 1e-6 m² and λ_r = 1e-8 rad²
+(≈ 3.3e-5 deg²) is the floor of every covariance: a model's Σ = D·L Lᵀ·D + Λ, a baseline's
+Σ = s·C + Λ, the outlier component's Σ_out + Λ and the paper-loss label Ȳ_reg = Ȳ + Λ. `regularize`
+is the one function that adds it (in float64; SI or scaled units), `sigma_from_cholesky` forms a
+model's Σ with it; every loss, the calibration and every metric go through them. The exported model
+declares Λ in `scancov.floor` and the server adds the same. The same definition as the Rust metrics.
 """
 
 from __future__ import annotations
@@ -54,13 +58,54 @@ def to_si(cov_scaled):
     return cov_scaled / (s[:, None] * s[None, :])
 
 
-def regularize(cov_si):
-    """Ȳ_reg = Ȳ + diag(λ_t I₃, λ_r I₃), SI in and out."""
-    lam = np.array([LAMBDA_T] * 3 + [LAMBDA_R] * 3)
-    if torch.is_tensor(cov_si):
-        lam = torch.as_tensor(lam, dtype=cov_si.dtype, device=cov_si.device)
-        return cov_si + torch.diag_embed(lam.expand(cov_si.shape[:-1]))
-    return cov_si + np.diag(lam)
+#: Λ's diagonal in SI (m², m², m², rad², rad², rad²): `scancov.floor` of every exported model.
+FLOOR_SI = np.array([LAMBDA_T] * 3 + [LAMBDA_R] * 3)
+#: Σ_out = OUTLIER_FACTOR · O (+ Λ), O = diag(LabelSpec σ²): the fixed broad covariance of the
+#: outlier component of the two-part model (wrong-minimum ICP runs), DESIGN §4. Four times the
+#: start spread (twice its σ): a run that ended in another basin lies anywhere the start error could
+#: take it, and somewhat beyond.
+OUTLIER_FACTOR = 4.0
+
+
+def floor_diagonal(scaled: bool = False) -> np.ndarray:
+    """Λ's diagonal: SI, or in scaled units (λ_r · (180/π)² for the rotation axes)."""
+    return FLOOR_SI * SCALE * SCALE if scaled else FLOOR_SI.copy()
+
+
+def regularize(cov, scaled: bool = False):
+    """cov + Λ (numpy or torch, any leading batch shape), in float64; SI in and out, or scaled
+    units in and out with `scaled=True`. The one place Λ is added (see the module docstring)."""
+    lam = floor_diagonal(scaled)
+    if torch.is_tensor(cov):
+        cov = cov.double()
+        lam = torch.as_tensor(lam, dtype=cov.dtype, device=cov.device)
+        return cov + torch.diag_embed(lam.expand(cov.shape[:-1]))
+    return np.asarray(cov, dtype=np.float64) + np.diag(lam)
+
+
+def sigma_from_cholesky(chol, scaled: bool = False):
+    """A model's Σ = L Lᵀ + Λ in float64 (torch or numpy, batched), L = D·L_net already calibrated
+    where it applies; `scaled`: L and Σ in scaled units, else SI (as the server forms it)."""
+    if torch.is_tensor(chol):
+        chol = chol.double()
+        return regularize(chol @ chol.transpose(-1, -2), scaled)
+    chol = np.asarray(chol, dtype=np.float64)
+    return regularize(chol @ np.swapaxes(chol, -1, -2), scaled)
+
+
+def start_covariance(label_spec: dict) -> np.ndarray:
+    """O = diag(σ²) of the LabelSpec's initial-guess perturbation (SI, DESIGN §3)."""
+    sigma = np.asarray(label_spec["sigma"], dtype=np.float64)
+    if sigma.shape != (6,) or not np.all(np.isfinite(sigma)) or np.any(sigma < 0):
+        raise ValueError(f"label spec sigma {label_spec.get('sigma')!r}: want 6 finite numbers ≥ 0")
+    return np.diag(sigma * sigma)
+
+
+def outlier_covariance(label_spec: dict, scaled: bool = False) -> np.ndarray:
+    """Σ_out = OUTLIER_FACTOR · O + Λ (SI, or scaled units): the outlier component as used by the
+    mixture loss and metrics, and recorded (36 numbers, SI) in `scancov.calibration`."""
+    o = OUTLIER_FACTOR * start_covariance(label_spec)
+    return regularize(to_scaled(o), scaled=True) if scaled else regularize(o)
 
 
 def kl_gaussian(p, q):

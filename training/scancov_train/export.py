@@ -13,6 +13,7 @@ import onnx
 import onnxruntime as ort
 import torch
 
+from .covariance import FLOOR_SI
 from .models import SiCholesky
 
 #: The newest IR version ONNX Runtime 1.31 loads (newer onnx/torch may write 11 or later).
@@ -27,10 +28,33 @@ class ExportError(Exception):
     pass
 
 
+def calibration_record(s_t: float, s_r: float, p_logit_offset, outlier_cov, inlier_rule: str,
+                       fitted_on: str) -> dict:
+    """`scancov.calibration` (DESIGN §4; informational, already folded into the graph): s_t, s_r
+    (D = blockdiag(√s_t I₃, √s_r I₃)), p_logit_offset (None for a one-part model), floor (Λ's 6
+    diagonal entries, SI), outlier_covariance (Σ_out, 36 numbers row-major, SI; None for a
+    one-part model), inlier_rule (the dataset's), fitted_on (what it was fitted on)."""
+    return {
+        "s_t": float(s_t),
+        "s_r": float(s_r),
+        "p_logit_offset": None if p_logit_offset is None else float(p_logit_offset),
+        "floor": [float(x) for x in FLOOR_SI],
+        "outlier_covariance": (None if outlier_cov is None
+                               else [float(x) for x in np.asarray(outlier_cov).reshape(36)]),
+        "inlier_rule": str(inlier_rule),
+        "fitted_on": str(fitted_on),
+    }
+
+
 def metadata(preprocess: dict, scenario: str, arch: str, trained_on: str, sensor: str,
-             label_spec: dict) -> dict[str, str]:
+             label_spec: dict, loss: str = "mixture", calibration: dict | None = None
+             ) -> dict[str, str]:
     """The `scancov.*` metadata_props (DESIGN §5), preprocessing copied from the dataset manifest
-    so the server applies exactly what `scancov export` did."""
+    so the server applies exactly what `scancov export` did; `scancov.floor` = JSON array of Λ's
+    diagonal (SI), `scancov.loss`, `scancov.calibration` = JSON of calibration_record (default:
+    not calibrated)."""
+    if calibration is None:
+        calibration = calibration_record(1.0, 1.0, None, None, "", "not calibrated")
     return {
         "scancov.num_points": str(int(preprocess["num_points"])),
         "scancov.voxel_size": repr(float(preprocess["voxel_size"])),
@@ -42,12 +66,21 @@ def metadata(preprocess: dict, scenario: str, arch: str, trained_on: str, sensor
         "scancov.trained_on": trained_on,
         "scancov.sensor": sensor,
         "scancov.label_spec": json.dumps(label_spec, sort_keys=True),
+        "scancov.floor": json.dumps([float(x) for x in FLOOR_SI]),
+        "scancov.loss": loss,
+        "scancov.calibration": json.dumps(calibration, sort_keys=True, allow_nan=False),
     }
 
 
+def _served(net) -> SiCholesky:
+    return net if isinstance(net, SiCholesky) else SiCholesky(net)
+
+
 def to_onnx(net: torch.nn.Module, num_points: int, meta: dict[str, str]) -> onnx.ModelProto:
-    """Traces SiCholesky(net) with a dynamic batch and fixed N; IR version lowered to ≤ 10."""
-    model = SiCholesky(net).eval().cpu()
+    """Traces SiCholesky(net) (or the given SiCholesky, calibration folded in) with a dynamic batch
+    and fixed N; outputs `cholesky` (and `outlier_probability` for a two-part net); IR version
+    lowered to ≤ 10."""
+    model = _served(net).eval().cpu()
     example = torch.zeros(2, num_points, 3)
     batch = torch.export.Dim("batch", min=1, max=4096)
     with torch.no_grad():
@@ -55,7 +88,7 @@ def to_onnx(net: torch.nn.Module, num_points: int, meta: dict[str, str]) -> onnx
             model,
             (example,),
             input_names=["points"],
-            output_names=["cholesky"],
+            output_names=model.output_names,
             dynamic_shapes={"points": {0: batch}},
             opset_version=OPSET,
             dynamo=True,
@@ -72,24 +105,38 @@ def to_onnx(net: torch.nn.Module, num_points: int, meta: dict[str, str]) -> onnx
 
 
 def validate(proto: onnx.ModelProto, net: torch.nn.Module, points: np.ndarray) -> float:
-    """Runs the graph in onnxruntime on `points` [B, N, 3] and compares with PyTorch; returns the
-    largest relative deviation, raises ExportError beyond the tolerance."""
+    """Runs the graph in onnxruntime on `points` [B, N, 3] and compares every output with PyTorch
+    (SiCholesky(net), or the given SiCholesky); returns the largest relative deviation, raises
+    ExportError beyond the tolerance or when the outputs differ in name or shape."""
+    served = _served(net).eval().cpu()
     session = ort.InferenceSession(proto.SerializeToString(), providers=["CPUExecutionProvider"])
-    got = session.run(["cholesky"], {"points": points.astype(np.float32)})[0]
+    names = [o.name for o in session.get_outputs()]
+    if names != served.output_names:
+        raise ExportError(f"graph outputs {names}, want {served.output_names}")
+    got_all = session.run(names, {"points": points.astype(np.float32)})
     with torch.no_grad():
-        want = SiCholesky(net).eval().cpu()(torch.as_tensor(points, dtype=torch.float32)).numpy()
-    if got.shape != want.shape:
-        raise ExportError(f"onnxruntime output shape {got.shape}, PyTorch {want.shape}")
-    err = np.abs(got - want)
-    bound = RTOL * np.abs(want) + ATOL
-    if not np.all(err <= bound):
-        worst = np.unravel_index(np.argmax(err - bound), err.shape)
-        raise ExportError(
-            f"onnxruntime differs from PyTorch at {worst}: {got[worst]} vs {want[worst]} "
-            f"(tolerance {RTOL} relative + {ATOL})"
-        )
-    nonzero = np.abs(want) > ATOL
-    return float((err[nonzero] / np.abs(want[nonzero])).max()) if nonzero.any() else 0.0
+        want_all = served(torch.as_tensor(points, dtype=torch.float32))
+    if not isinstance(want_all, tuple):
+        want_all = (want_all,)
+    rel = 0.0
+    for name, got, want in zip(names, got_all, want_all):
+        want = want.numpy()
+        if got.shape != want.shape:
+            raise ExportError(f"{name}: onnxruntime output shape {got.shape}, PyTorch {want.shape}")
+        err = np.abs(got - want)
+        bound = RTOL * np.abs(want) + ATOL
+        if not np.all(err <= bound):
+            worst = np.unravel_index(np.argmax(err - bound), err.shape)
+            raise ExportError(
+                f"{name}: onnxruntime differs from PyTorch at {worst}: {got[worst]} vs "
+                f"{want[worst]} (tolerance {RTOL} relative + {ATOL})"
+            )
+        if name == "outlier_probability" and not np.all((got >= 0) & (got <= 1)):
+            raise ExportError("outlier_probability outside [0, 1]")
+        nonzero = np.abs(want) > ATOL
+        if nonzero.any():
+            rel = max(rel, float((err[nonzero] / np.abs(want[nonzero])).max()))
+    return rel
 
 
 def write(proto: onnx.ModelProto, path: Path) -> str:
@@ -119,6 +166,7 @@ def export_model(net, num_points, meta, validation_points, path) -> dict:
     size = Path(path).stat().st_size
     return {
         "path": str(path),
+        "outputs": [o.name for o in proto.graph.output],
         "sha256": sha,
         "size_bytes": size,
         "ir_version": proto.ir_version,

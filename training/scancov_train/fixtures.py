@@ -54,6 +54,21 @@ constant [6,6] tensor with NaN at (0,0) and 0 elsewhere, so every output has
 ``corrupt.onnx``: the first floor(0.4 * len) bytes of linear.onnx followed by 64
 bytes 0xFF; not a loadable model.
 
+``two_part.onnx`` (arch ``fixture-two-part``, metadata as linear plus ``scancov.floor``,
+``scancov.loss`` = ``mixture`` and ``scancov.calibration``): linear's graph for ``cholesky``
+and a second output ``outlier_probability`` float32 ``[batch]``::
+
+    p = Sigmoid(MatMul(h, p_W) + p_b),  p_W = [0.01, -0.005, 0.002],  p_b = -2.0
+
+(h as in linear), in (0, 1) and input-dependent (about 0.21 for Gaussian points of 10 m
+scale).  The server's Σ is ``L Lᵀ + diag(floor)``, floor =
+``[1e-06, 1e-06, 1e-06, 1e-08, 1e-08, 1e-08]``.  ``two_part.json`` holds W, b, dscale,
+offdiag_scale, p_weights, p_bias, floor, num_points and a worked example.
+
+``bad_probability.onnx`` (arch ``fixture-bad-probability``, metadata as two_part): two_part's
+graph with ``outlier_probability = Sigmoid(...) + 1.0``, i.e. in (1, 2) for every input —
+outside [0, 1]; ``cholesky`` is valid (linear's).
+
 Command ``pointnet``: a PointNet-size model with seeded random He-initialised
 weights (arch ``fixture-pointnet-random``), for load tests; not committed.
 
@@ -92,6 +107,18 @@ NEG_DIAG_OFFSET = 2.0
 NEG_DIAG_DIVISOR = 1000.0
 
 DEFAULT_OUT_DIR = Path("tests/fixtures/models")
+
+# two_part: p = sigmoid(h . P_WEIGHTS + P_BIAS)
+P_WEIGHTS = [0.01, -0.005, 0.002]
+P_BIAS = -2.0
+BAD_P_OFFSET = 1.0
+FLOOR = [1e-6, 1e-6, 1e-6, 1e-8, 1e-8, 1e-8]
+#: The DESIGN §3 default LabelSpec σ (m, rad) and the trainer's Σ_out = 4·diag(σ²) + Λ, for the
+#: fixture's informational `scancov.calibration`.
+DEFAULT_SIGMA = [1.0, 1.0, 0.2, math.radians(5.0), math.radians(5.0), math.radians(10.0)]
+OUTLIER_FACTOR = 4.0
+#: The worked example of two_part.json: a model input of N copies of this point.
+EXAMPLE_POINT = [3.0, 4.0, 12.0]
 
 
 # --------------------------------------------------------------------------- helpers
@@ -192,9 +219,13 @@ def finish_model(
     num_points: int,
     metadata: dict[str, str] | None,
     doc: str,
+    two_part: bool = False,
 ) -> onnx.ModelProto:
     inp, out = make_io(num_points)
-    graph = helper.make_graph(g.nodes, graph_name, [inp], [out], initializer=g.initializers, doc_string=doc)
+    outs = [out]
+    if two_part:
+        outs.append(helper.make_tensor_value_info("outlier_probability", TensorProto.FLOAT, ["batch"]))
+    graph = helper.make_graph(g.nodes, graph_name, [inp], outs, initializer=g.initializers, doc_string=doc)
     model = helper.make_model(
         graph,
         opset_imports=[helper.make_opsetid("", OPSET)],
@@ -292,6 +323,92 @@ def build_nan_output() -> onnx.ModelProto:
     return finish_model(g, "scancov_fixture_nan", LINEAR_NUM_POINTS, meta, doc)
 
 
+def two_part_metadata(arch: str) -> dict[str, str]:
+    """linear's metadata plus the v2 keys: scancov.floor, scancov.loss, scancov.calibration."""
+    meta = metadata(LINEAR_NUM_POINTS, arch)
+    sigma_out = np.diag(OUTLIER_FACTOR * np.square(DEFAULT_SIGMA) + np.array(FLOOR))
+    calibration = {
+        "s_t": 1.0,
+        "s_r": 1.0,
+        "p_logit_offset": 0.0,
+        "floor": FLOOR,
+        "outlier_covariance": [float(x) for x in sigma_out.reshape(36)],
+        "inlier_rule": "fixture: none (untrained)",
+        "fitted_on": TRAINED_ON,
+    }
+    meta["scancov.floor"] = json.dumps(FLOOR)
+    meta["scancov.loss"] = "mixture"
+    meta["scancov.calibration"] = json.dumps(calibration, sort_keys=True)
+    return meta
+
+
+def build_two_part(bad: bool = False) -> onnx.ModelProto:
+    """linear's cholesky + outlier_probability = Sigmoid(h p_W + p_b) (+ 1.0 when `bad`)."""
+    g = GraphBuilder()
+    _, z = add_linear_z(g)
+    v = add_v_head(g, z)
+    add_tril_to_matrix(g, v, "cholesky")
+    g.const("p_W", np.array(P_WEIGHTS, dtype=np.float32))
+    g.const("p_b", np.array(P_BIAS, dtype=np.float32))
+    logit = g.op("Add", [g.op("MatMul", ["h", "p_W"], "h_pW"), "p_b"], "p_logit")
+    if bad:
+        g.const("bad_p_offset", np.array(BAD_P_OFFSET, dtype=np.float32))
+        sig = g.op("Sigmoid", [logit], "p_sigmoid")
+        g.op("Add", [sig, "bad_p_offset"], "outlier_probability")
+        arch, name = "fixture-bad-probability", "scancov_fixture_bad_probability"
+        doc = ("fixture-bad-probability: fixture-two-part's graph with outlier_probability = "
+               "sigmoid(h p_W + p_b) + 1.0, in (1, 2): outside [0, 1]. Untrained test fixture.")
+    else:
+        g.op("Sigmoid", [logit], "outlier_probability")
+        arch, name = "fixture-two-part", "scancov_fixture_two_part"
+        doc = ("fixture-two-part: cholesky as fixture-linear; outlier_probability = sigmoid(h p_W + "
+               "p_b), p_W = [0.01, -0.005, 0.002], p_b = -2. Untrained test fixture.")
+    return finish_model(g, name, LINEAR_NUM_POINTS, two_part_metadata(arch), doc, two_part=True)
+
+
+def two_part_reference(h: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(L [B,6,6], Σ = L Lᵀ + diag(floor) [B,6,6], p [B]) of two_part.onnx in float64 for
+    h = mean over points of (x², y², z²) [B,3], from the float32 constants."""
+    w, b = linear_weights()
+    h = np.asarray(h, dtype=np.float64).reshape(-1, 3)
+    z = h @ w.astype(np.float64) + b.astype(np.float64)
+    l = np.zeros((len(h), 6, 6))
+    for k, (i, j) in enumerate(tril_index()):
+        l[:, i, j] = DSCALE[i] * np.logaddexp(0.0, z[:, k]) if i == j else OFFDIAG_SCALE * z[:, k]
+    sigma = l @ np.swapaxes(l, -1, -2) + np.diag(FLOOR)
+    pw = np.array(P_WEIGHTS, dtype=np.float32).astype(np.float64)
+    logit = h @ pw + float(np.float32(P_BIAS))
+    return l, sigma, 1.0 / (1.0 + np.exp(-logit))
+
+
+def two_part_json() -> dict:
+    w, b = linear_weights()
+    h = np.square(np.array(EXAMPLE_POINT))
+    l, sigma, p = two_part_reference(h)
+    return {
+        "formula": "h = mean over points of (x^2, y^2, z^2) (model input, m^2); z = h W + b; "
+        "L[i,i] = dscale[i] softplus(z_k), L[i,j<i] = offdiag_scale z_k (k = i(i+1)/2 + j), as in "
+        "linear.json; Sigma = L L^T + diag(floor) (the server adds scancov.floor); "
+        "outlier_probability = 1 / (1 + exp(-(h . p_weights + p_bias)))",
+        "W": [[float(x) for x in row] for row in w],
+        "b": [float(x) for x in b],
+        "dscale": DSCALE,
+        "offdiag_scale": OFFDIAG_SCALE,
+        "p_weights": [float(x) for x in np.array(P_WEIGHTS, dtype=np.float32)],
+        "p_bias": float(np.float32(P_BIAS)),
+        "floor": FLOOR,
+        "num_points": LINEAR_NUM_POINTS,
+        "example": {
+            "input": f"{LINEAR_NUM_POINTS} copies of the point {EXAMPLE_POINT} (the model input, "
+                     "after preprocessing)",
+            "h": [float(x) for x in h],
+            "cholesky": [float(x) for x in l[0].reshape(36)],
+            "sigma": [float(x) for x in sigma[0].reshape(36)],
+            "outlier_probability": float(p[0]),
+        },
+    }
+
+
 def linear_json() -> dict:
     w, b = linear_weights()
     return {
@@ -341,6 +458,9 @@ def fixture_files() -> dict[str, bytes]:
         "wrong_metadata.onnx": serialize(build_linear(wrong_meta, "fixture-wrong-metadata")),
         "missing_metadata.onnx": serialize(build_linear(None, "fixture-missing-metadata")),
         "corrupt.onnx": corrupt_bytes(linear),
+        "two_part.onnx": serialize(build_two_part()),
+        "two_part.json": dump_json(two_part_json()),
+        "bad_probability.onnx": serialize(build_two_part(bad=True)),
     }
 
 

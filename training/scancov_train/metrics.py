@@ -1,31 +1,74 @@
-"""Covariance metrics of the paper's Table II (DESIGN §4), and the baselines.
+"""Covariance metrics (DESIGN §4 "Evaluation"), per frame, and the baselines.
 
-For predictions Ŷ and Monte Carlo labels Ȳ (SI, sensor frame), per row, averaged over rows:
-- `kl`: KL(N(0, Ŷ_reg) ‖ N(0, Ȳ_reg)); `kl_t`, `kl_r`: the same on the translation and the
-  rotation 3×3 blocks. Both sides get the same regulariser diag(λ_t I₃, λ_r I₃) (covariance.py),
-  so a singular prediction (a raw Hessian in a degenerate scene) has a finite KL. KL is the same
-  in SI and in scaled units (both sides transform alike).
-- `mae_xx`, `mae_yy` (m²), `mae_yawyaw` (rad²): mean |Ŷ_ii − Ȳ_ii| for x, y and yaw.
-- `nll`: mean over rows of the mean over the row's samples ξ_i of −ln N(ξ_i; 0, Ŷ_reg) (SI units,
-  so it depends on the unit choice; compare methods, not datasets).
-- `coverage95`: the fraction of all samples inside Ŷ_reg's 95% ellipsoid (ξᵀŶ⁻¹ξ ≤ χ²₆(0.95)).
-  A calibrated covariance gives 0.95; much less is overconfident.
+Every method is scored on Σ = C + Λ, C its raw output in SI (a model's D·L Lᵀ·D as served, a
+baseline's s·C), Λ added by covariance.regularize — nothing else is added. A frame is one draw of
+the ICP error, so every number is a mean over frames, with the frame count and a 95 % interval.
 
-Baselines: `constant mean` (the train split's mean label, for every row), `hessian` (the raw
-Censi σ̂²H⁻¹ of each row) and `scaled hessian` (s·σ̂²H⁻¹ with one s for all rows,
-s = 6M / Σ tr(Ȳ_reg⁻¹ σ̂²H⁻¹) over the train split — the closed-form minimiser of the mean
-KL(N(0, s·σ̂²H⁻¹) ‖ N(0, Ȳ_reg)); the table then scores s·σ̂²H⁻¹ regularised like every method).
+- `inlier_nll`: per frame, the mean −log N(ξ; 0, Σ) of the frame's inlier samples (DESIGN §4's
+  model-free inlier flags, stored in the dataset); mean over the frames that have inliers (SI
+  units, so compare methods, not datasets). `inlier_nll_ci`: ± 1.96 standard errors over frames.
+- `coverage68/95/99`: per frame, the fraction of its inlier samples with ξᵀΣ⁻¹ξ ≤ the χ²₆ quantile;
+  mean over those frames (0.68/0.95/0.99 when calibrated). `coverage95_ci`: the Wilson 95 %
+  interval for a proportion of `inlier_frames` draws.
+- `mixture_nll`: per frame, the mean −log[(1 − p)·N(ξ; 0, Σ) + p·N(ξ; 0, Σ_out)] of all samples,
+  Σ_out = OUTLIER_FACTOR·O + Λ; p is the model's own for a two-part model and the train split's
+  outlier rate for everything else (the two-part version of a baseline).
+- `brier`: mean over frames with samples of (p − observed outlier fraction)²; `brier_constant`:
+  the same for the constant train rate. `reliability`: frames binned by p into deciles, each with
+  its count, mean p and mean observed outlier fraction.
+- Table II of the paper, for comparability: `kl` = KL(N(0, Σ) ‖ N(0, Ȳ + Λ)) (`kl_t`, `kl_r` on the
+  translation / rotation blocks) and `mae_xx`, `mae_yy` (m²), `mae_yawyaw` (rad²) of C's diagonal
+  against Ȳ's.
+
+`covariance_metrics` keeps the v1 definitions (pooled over samples, no inlier flags) that the
+Rust metrics are checked against.
+
+Baselines (`baselines`), each with one scale s fitted on the **train** split by inlier NLL
+(calibrate.fit_scale): the train split's mean label for every frame, s·σ̂²H⁻¹ (post-ICP Censi,
+`hessian_covariance`) and the scan-only s·H_self⁻¹ (`self_hessian_covariance`) that a pre-ICP
+method must beat.
 """
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import torch
 
-from .covariance import kl_gaussian, regularize
+from . import calibrate
+from .covariance import kl_gaussian, outlier_covariance, regularize
+from .likelihood import clean, frame_mean, mahalanobis, mixture_nll
 
-CHI2_6_95 = 12.591587243743977  # χ²₆ 0.95 quantile
 LOG_2PI = float(np.log(2.0 * np.pi))
+LEVELS = (0.68, 0.95, 0.99)
+
+
+def chi2_6_cdf(x: float) -> float:
+    """P(χ²₆ ≤ x) = 1 − e^{−x/2}(1 + x/2 + x²/8)."""
+    return 1.0 - math.exp(-x / 2.0) * (1.0 + x / 2.0 + x * x / 8.0)
+
+
+def chi2_6_quantile(p: float) -> float:
+    lo, hi = 0.0, 200.0
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if chi2_6_cdf(mid) < p else (lo, mid)
+    return 0.5 * (lo + hi)
+
+
+CHI2_6 = {p: chi2_6_quantile(p) for p in LEVELS}
+CHI2_6_95 = CHI2_6[0.95]
+
+
+def wilson(fraction: float, n: int, z: float = 1.959963984540054) -> list[float]:
+    """Wilson 95 % interval of a proportion observed over n draws ([nan, nan] for n = 0)."""
+    if n == 0 or not math.isfinite(fraction):
+        return [float("nan"), float("nan")]
+    denom = 1.0 + z * z / n
+    centre = (fraction + z * z / (2 * n)) / denom
+    half = z * math.sqrt(fraction * (1 - fraction) / n + z * z / (4 * n * n)) / denom
+    return [max(0.0, centre - half), min(1.0, centre + half)]
 
 
 def _kl(p, q):
@@ -37,8 +80,86 @@ def _symmetric(c):
     return 0.5 * (c + np.swapaxes(c, -1, -2))
 
 
+def reliability(p: np.ndarray, observed: np.ndarray) -> list[dict]:
+    """Deciles of p: [{bin: [lo, hi], frames, mean_p, observed}] (empty bins left out)."""
+    out = []
+    edges = np.linspace(0.0, 1.0, 11)
+    which = np.clip(np.floor(p * 10).astype(int), 0, 9)
+    for b in range(10):
+        keep = which == b
+        if keep.any():
+            out.append({"bin": [float(edges[b]), float(edges[b + 1])], "frames": int(keep.sum()),
+                        "mean_p": float(p[keep].mean()), "observed": float(observed[keep].mean())})
+    return out
+
+
+def frame_metrics(cov_si, data, p=None, constant_p=None, outlier_cov=None) -> dict:
+    """The metrics above for raw covariances C [M, 6, 6] (SI) on the rows of `data` (a
+    dataset.Dataset). `p` [M]: a two-part model's outlier probabilities (None: use `constant_p`);
+    `constant_p`: the train split's outlier rate (default: `data`'s own); `outlier_cov`: Σ_out
+    (default: from `data`'s LabelSpec)."""
+    m = len(data)
+    if constant_p is None:
+        constant_p = data.outlier_rate() if m else float("nan")
+    if m == 0:
+        nan = float("nan")
+        return {k: nan for k in ("inlier_nll", "coverage68", "coverage95", "coverage99",
+                                 "mixture_nll", "brier", "brier_constant", "kl", "kl_t", "kl_r",
+                                 "mae_xx", "mae_yy", "mae_yawyaw")} | {
+            "rows": 0, "inlier_frames": 0, "sample_frames": 0, "reliability": []}
+    if outlier_cov is None:
+        outlier_cov = outlier_covariance(data.label_spec)
+    raw = _symmetric(np.asarray(cov_si, dtype=np.float64))
+    sigma = regularize(raw)
+    label = regularize(data.covariance)
+    inl, valid = data.inlier_mask, data.sample_mask
+    has_inl, has_any = inl.any(axis=1), valid.any(axis=1)
+    with torch.no_grad():
+        xi = clean(data.samples, valid)
+        maha = mahalanobis(xi, torch.as_tensor(sigma)).numpy()
+        logdet = np.linalg.slogdet(sigma)[1]
+        nll = 0.5 * (maha + logdet[:, None] + 6 * LOG_2PI)
+        inlier_frames = frame_mean(torch.as_tensor(nll), inl).numpy()[has_inl]
+        probs = (np.full(m, float(constant_p)) if p is None
+                 else np.asarray(p, dtype=np.float64).reshape(m))
+        with np.errstate(divide="ignore"):
+            logits = np.log(probs) - np.log1p(-probs)
+        mix = mixture_nll(xi, valid, torch.as_tensor(sigma), torch.as_tensor(logits),
+                          torch.as_tensor(np.asarray(outlier_cov, dtype=np.float64))).numpy()
+    out = {"rows": m, "inlier_frames": int(has_inl.sum()), "sample_frames": int(has_any.sum())}
+    k = len(inlier_frames)
+    out["inlier_nll"] = float(inlier_frames.mean()) if k else float("nan")
+    sd = float(inlier_frames.std(ddof=1)) if k > 1 else float("nan")
+    out["inlier_nll_ci"] = [out["inlier_nll"] - 1.96 * sd / math.sqrt(k),
+                            out["inlier_nll"] + 1.96 * sd / math.sqrt(k)] if k > 1 else [float("nan")] * 2
+    for level, q in CHI2_6.items():
+        inside = frame_mean(torch.as_tensor((maha <= q).astype(np.float64)), inl).numpy()[has_inl]
+        key = f"coverage{round(level * 100)}"
+        out[key] = float(inside.mean()) if k else float("nan")
+        out[key + "_ci"] = wilson(out[key], k)
+    mix = mix[has_any]
+    out["mixture_nll"] = float(mix.mean()) if mix.size else float("nan")
+    observed = data.outlier_fraction[has_any]
+    out["brier"] = float(np.mean((probs[has_any] - observed) ** 2)) if has_any.any() else float("nan")
+    out["brier_constant"] = (float(np.mean((constant_p - observed) ** 2)) if has_any.any()
+                             else float("nan"))
+    out["outlier_rate_constant"] = float(constant_p)
+    out["reliability"] = reliability(probs[has_any], observed)
+    out["kl"] = float(_kl(sigma, label).mean())
+    out["kl_t"] = float(_kl(sigma[:, :3, :3], label[:, :3, :3]).mean())
+    out["kl_r"] = float(_kl(sigma[:, 3:, 3:], label[:, 3:, 3:]).mean())
+    for key, i in (("mae_xx", 0), ("mae_yy", 1), ("mae_yawyaw", 5)):
+        out[key] = float(np.abs(raw[:, i, i] - data.covariance[:, i, i]).mean())
+    return out
+
+
 def covariance_metrics(pred_si: np.ndarray, data) -> dict:
-    """The metrics above for predictions [M, 6, 6] on the rows of `data` (a dataset.Dataset)."""
+    """The v1 (paper Table II) metrics of predictions [M, 6, 6] (SI, raw: Λ is added here) on the
+    rows of `data` (reads only `covariance` and `sample_list`), pooled over *samples*: `kl`,
+    `kl_t`, `kl_r`, `mae_xx`, `mae_yy`, `mae_yawyaw` as in frame_metrics, `nll` the mean over rows
+    of the mean −log N(ξ; 0, Σ) of all the row's samples, `coverage95` the fraction of all samples
+    inside the 95 % ellipsoid. The Rust metrics (`tests/fixtures/eval_covariance.py`) match these;
+    the evaluation reports frame_metrics."""
     pred = regularize(_symmetric(np.asarray(pred_si, dtype=np.float64)))
     label = regularize(data.covariance)
     if len(label) == 0:
@@ -73,20 +194,20 @@ def covariance_metrics(pred_si: np.ndarray, data) -> dict:
     }
 
 
-def hessian_scale(train) -> float:
-    """The one factor s of the scaled-Hessian baseline, fitted on the train split (see above)."""
-    y = regularize(train.covariance)
-    h = _symmetric(train.hessian_covariance)
-    tr = np.trace(np.linalg.solve(y, h), axis1=-2, axis2=-1)
-    return float(6 * len(y) / tr.sum())
+BASELINES = ("constant mean", "scaled hessian", "scaled self-hessian")
 
 
-def baselines(train, test) -> dict[str, np.ndarray]:
-    """Predictions [M_test, 6, 6] of the three baselines on the test rows."""
+def baselines(train, test) -> dict[str, dict]:
+    """{name: {"covariance": raw C [M_test, 6, 6] (scale applied), "scale": s}} of the three
+    baselines, each s fitted on `train` by inlier NLL."""
     mean = train.covariance.mean(axis=0)
-    s = hessian_scale(train)
-    return {
-        "constant mean": np.broadcast_to(mean, test.covariance.shape).copy(),
-        "hessian": test.hessian_covariance.copy(),
-        f"scaled hessian (s = {s:.3g})": s * test.hessian_covariance,
-    }
+    out = {}
+    for name, tr, te in (
+        ("constant mean", np.broadcast_to(mean, train.covariance.shape),
+         np.broadcast_to(mean, test.covariance.shape)),
+        ("scaled hessian", train.hessian_covariance, test.hessian_covariance),
+        ("scaled self-hessian", train.self_hessian_covariance, test.self_hessian_covariance),
+    ):
+        s = calibrate.fit_scale(tr, train)
+        out[name] = {"covariance": s * np.array(te, dtype=np.float64), "scale": s}
+    return out

@@ -2,8 +2,10 @@
 
 Both take `points` [B, N, 3] (sensor frame, metres) and return L [B, 6, 6] in **scaled units**
 (translation m, rotation deg; see covariance.py), lower-triangular with a positive diagonal.
-`SiCholesky` wraps a trained network for export: it outputs L_SI = S⁻¹ L, the model contract of
-DESIGN §5. Everything here traces to plain ONNX ops (MatMul, TopK, Gather, ReduceMax, Softplus),
+A two-part network (`two_part=True`, the mixture loss) also has an outlier logit [B]
+(`net.outputs(points)` → (L, logit)); `net(points)` is L either way. `SiCholesky` wraps a trained
+network for export: it outputs `cholesky` = D·S⁻¹·L (SI, calibration D folded in), and for a
+two-part network `outlier_probability` = sigmoid(logit + offset), the model contract of DESIGN §5. Everything here traces to plain ONNX ops (MatMul, TopK, Gather, ReduceMax, Softplus),
 with the batch dimension dynamic and N fixed.
 """
 
@@ -38,10 +40,13 @@ class CholeskyHead(nn.Module):
     step moves every scale alike; M is dimensionless. Two constant matrix products place the
     numbers, so it exports as plain MatMul/Exp/Mul."""
 
-    def __init__(self, width):
+    def __init__(self, width, two_part: bool = False):
         super().__init__()
+        self.two_part = two_part
         self.mlp = _mlp([width, 128, 64], last_activation=True)
         self.out = nn.Linear(64, 21)
+        # The outlier probability's logit (two-part models only), from the same 64 features.
+        self.logit_out = nn.Linear(64, 1) if two_part else None
         rows, cols = LOWER
         diag = np.flatnonzero(rows == cols)
         off = np.flatnonzero(rows != cols)
@@ -52,9 +57,10 @@ class CholeskyHead(nn.Module):
         self.register_buffer("off_index", torch.as_tensor(off))
         self.register_buffer("eye", torch.eye(6))
 
-    def init_from(self, target_scaled: np.ndarray):
-        """Starts the network at `target_scaled` (an SPD 6×6 in scaled units), with a small last
-        layer, so the first epochs refine a sensible covariance."""
+    def init_from(self, target_scaled: np.ndarray, p0: float | None = None):
+        """Starts the network at `target_scaled` (an SPD 6×6 in scaled units) — and a two-part
+        head at outlier probability `p0` — with small last layers, so the first epochs refine a
+        sensible start (DESIGN §4: Σ₀ = O, p₀ = 0.05)."""
         l = np.linalg.cholesky(target_scaled)
         d = np.diagonal(l).copy()
         m = l / d[None, :]
@@ -66,9 +72,27 @@ class CholeskyHead(nn.Module):
         with torch.no_grad():
             self.out.weight.mul_(0.01)
             self.out.bias.copy_(torch.as_tensor(v, dtype=self.out.bias.dtype))
+            if self.logit_out is not None and p0 is not None:
+                if not 0.0 < p0 < 1.0:
+                    raise ValueError(f"p0 = {p0}: want 0 < p0 < 1")
+                self.logit_out.weight.mul_(0.01)
+                self.logit_out.bias.fill_(float(np.log(p0) - np.log1p(-p0)))
+
+    def outlier_logit(self, features):
+        """The outlier logit [B] (two-part heads only)."""
+        return self.logit_out(self.mlp(features)).squeeze(-1)
 
     def forward(self, features):
-        v = self.out(self.mlp(features))
+        return self._cholesky(self.mlp(features))
+
+    def both(self, features):
+        """(L, logit): L [B, 6, 6] scaled units, logit [B] (None for a one-part head)."""
+        h = self.mlp(features)
+        logit = self.logit_out(h).squeeze(-1) if self.logit_out is not None else None
+        return self._cholesky(h), logit
+
+    def _cholesky(self, h):
+        v = self.out(h)
         d = torch.exp(torch.clamp(v.index_select(1, self.diag_index), max=30.0)) + MIN_DIAGONAL
         m = (v.index_select(1, self.off_index) @ self.place_off).reshape(-1, 6, 6) + self.eye
         return m * d.unsqueeze(1)
@@ -77,15 +101,21 @@ class CholeskyHead(nn.Module):
 class PointNet(nn.Module):
     """Shared per-point MLP 3 → 64 → 128 → 256, max pool over points, MLP head."""
 
-    def __init__(self, max_range: float):
+    def __init__(self, max_range: float, two_part: bool = False):
         super().__init__()
         self.register_buffer("inv_range", torch.tensor(1.0 / max_range))
         self.point_mlp = _mlp([3, 64, 128, 256])
-        self.head = CholeskyHead(256)
+        self.head = CholeskyHead(256, two_part)
+
+    def features(self, points):
+        return self.point_mlp(points * self.inv_range).max(dim=1).values
 
     def forward(self, points):
-        f = self.point_mlp(points * self.inv_range)
-        return self.head(f.max(dim=1).values)
+        return self.head(self.features(points))
+
+    def outputs(self, points):
+        """(L scaled [B, 6, 6], outlier logit [B] or None)."""
+        return self.head.both(self.features(points))
 
 
 def _gather_rows(values, idx):
@@ -125,7 +155,7 @@ class PointNet2(nn.Module):
     """PointNet++ (single-scale grouping): SA(256 centroids, k = 24) → SA(64, k = 16) → global
     PointNet over the 64 centroids → head. Needs N ≥ 256, FPS-ordered input."""
 
-    def __init__(self, max_range: float, num_points: int):
+    def __init__(self, max_range: float, num_points: int, two_part: bool = False):
         super().__init__()
         if num_points < 256:
             raise ValueError(f"pointnet2 needs at least 256 input points, the data has {num_points}")
@@ -133,32 +163,51 @@ class PointNet2(nn.Module):
         self.sa1 = SetAbstraction(256, 24, 0, [32, 32, 64], radius=0.05)
         self.sa2 = SetAbstraction(64, 16, 64, [64, 64, 128], radius=0.15)
         self.global_mlp = _mlp([3 + 128, 128, 256])
-        self.head = CholeskyHead(256)
+        self.head = CholeskyHead(256, two_part)
 
-    def forward(self, points):
+    def features(self, points):
         xyz = points * self.inv_range
         xyz1, f1 = self.sa1(xyz, None)
         xyz2, f2 = self.sa2(xyz1, f1)
-        g = self.global_mlp(torch.cat([xyz2, f2], dim=-1)).max(dim=1).values
-        return self.head(g)
+        return self.global_mlp(torch.cat([xyz2, f2], dim=-1)).max(dim=1).values
+
+    def forward(self, points):
+        return self.head(self.features(points))
+
+    def outputs(self, points):
+        """(L scaled [B, 6, 6], outlier logit [B] or None)."""
+        return self.head.both(self.features(points))
 
 
-def build(arch: str, max_range: float, num_points: int) -> nn.Module:
+def build(arch: str, max_range: float, num_points: int, two_part: bool = False) -> nn.Module:
     if arch == "pointnet":
-        return PointNet(max_range)
+        return PointNet(max_range, two_part)
     if arch == "pointnet2":
-        return PointNet2(max_range, num_points)
+        return PointNet2(max_range, num_points, two_part)
     raise ValueError(f"unknown arch {arch!r}; one of {', '.join(ARCHS)}")
 
 
 class SiCholesky(nn.Module):
-    """The exported graph: L_SI = S⁻¹ L_scaled (row i divided by s_i), still lower-triangular with
-    a positive diagonal, so the server's L Lᵀ is the covariance in m², m·rad, rad²."""
+    """The exported graph: `cholesky` = D·S⁻¹·L_scaled (row i multiplied by √s_i / SCALE_i, with
+    D = blockdiag(√s_t I₃, √s_r I₃) the calibration), still lower-triangular with a positive
+    diagonal, so the server's L Lᵀ + Λ is the calibrated Σ in m², m·rad, rad². For a two-part net
+    also `outlier_probability` = sigmoid(logit + logit_offset) [B] (the calibrated offset)."""
 
-    def __init__(self, net: nn.Module):
+    def __init__(self, net: nn.Module, s_t: float = 1.0, s_r: float = 1.0,
+                 logit_offset: float = 0.0):
         super().__init__()
         self.net = net
-        self.register_buffer("inv_scale", torch.as_tensor(1.0 / SCALE, dtype=torch.float32).reshape(6, 1))
+        self.two_part = bool(getattr(net.head, "two_part", False))
+        d = np.sqrt(np.array([s_t] * 3 + [s_r] * 3, dtype=np.float64)) / SCALE
+        self.register_buffer("row_scale", torch.as_tensor(d, dtype=torch.float32).reshape(6, 1))
+        self.register_buffer("logit_offset", torch.tensor(float(logit_offset), dtype=torch.float32))
+
+    @property
+    def output_names(self) -> list[str]:
+        return ["cholesky", "outlier_probability"] if self.two_part else ["cholesky"]
 
     def forward(self, points):
-        return self.net(points) * self.inv_scale
+        if not self.two_part:
+            return self.net(points) * self.row_scale
+        chol, logit = self.net.outputs(points)
+        return chol * self.row_scale, torch.sigmoid(logit + self.logit_offset)

@@ -1,12 +1,22 @@
-"""The training loop (paper §III-C with DESIGN §4's units and regulariser).
+"""The training loop (paper §III-C with DESIGN §4's units, floor, losses and calibration).
 
-Per epoch: len(train) rows drawn with replacement ∝ the largest |Ȳ_ij| (scaled), each rotated by
-a uniform random yaw about the sensor origin with its label transformed by blockdiag(R_z, R_z);
-Adam with a cosine learning-rate schedule; then validation KL and MAE. Every epoch writes
-`checkpoint.pt` (model, optimiser, schedule, history) and, when the validation KL improves,
-`best.pt`; `--resume` continues from `checkpoint.pt`. All randomness is derived from (seed,
-epoch), so a resumed run equals an uninterrupted one. At the end the best weights are exported
-to `model.onnx` (validated against PyTorch) and `training.json` records everything.
+Per epoch: len(train) rows drawn with replacement ∝ (max |Ȳ_ij|, scaled)^weight_power (the default
+power is 1 — the paper's — for `--loss paper` and 0, uniform, for the likelihood losses, whose
+per-frame NLL needs no re-weighting), each rotated by a uniform random yaw about the sensor origin
+with its label and samples transformed by blockdiag(R_z, R_z); Adam with a cosine learning-rate
+schedule; then the validation metrics (metrics.py). The kept epoch (`best.pt`) is the one with the
+lowest val **inlier NLL** for `mixture`/`gaussian`, the lowest val KL for `paper`. Every epoch
+writes `checkpoint.pt`; `--resume` continues from it; all randomness is derived from (seed, epoch),
+so a resumed run equals an uninterrupted one.
+
+Head start (DESIGN §4): `mixture`/`gaussian` begin at Σ₀ = O = diag(LabelSpec σ²) and p₀ = 0.05 (a
+tight start would give a tunnel's spread samples no inlier responsibility and let p → 1); `paper`
+at the train labels' geometric mean, as before.
+
+After training the best weights are calibrated on val (calibrate.py: D = blockdiag(√s_t I₃,
+√s_r I₃) by inlier NLL and, two-part, the logit offset by Bernoulli NLL; `--no-calibrate` skips
+it), folded into the graph, exported to `model.onnx` (validated against PyTorch) and recorded,
+with everything else, in `training.json`.
 """
 
 from __future__ import annotations
@@ -20,21 +30,27 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from . import calibrate as cal
 from . import dataset as ds
 from . import export as onnx_export
+from . import losses
 from . import metrics
 from .covariance import (
-    covariance_from_cholesky,
+    SCALE,
     log_euclidean_mean,
     loss_terms,
+    outlier_covariance,
     regularize,
+    start_covariance,
     to_scaled,
     to_si,
 )
-from .models import build
+from .models import SiCholesky, build
 
 CHECKPOINT = "checkpoint.pt"
 BEST = "best.pt"
+#: The two-part head's starting outlier probability (DESIGN §4).
+P0 = 0.05
 
 
 @dataclass
@@ -52,11 +68,34 @@ class TrainConfig:
     max_steps: int | None = None
     augment: bool = True
     weighted: bool = True
-    #: Exponent on the sampling weights max |Ȳ_ij| (1: the paper).
-    weight_power: float = 1.0
+    #: Exponent on the sampling weights max |Ȳ_ij| (1: the paper); None: 1 for `paper`, else 0.
+    weight_power: float | None = None
     sensor: str = "unknown"
     trained_on: str = ""
     threads: int = 0
+    #: `mixture` (two-part, default), `gaussian` or `paper` (losses.py).
+    loss: str = "mixture"
+    #: Fit D (and the logit offset) on val after training and fold them into the graph.
+    calibrate: bool = True
+
+    def power(self) -> float:
+        if self.weight_power is not None:
+            return float(self.weight_power)
+        return 1.0 if self.loss == "paper" else 0.0
+
+
+def json_safe(obj):
+    """obj with every non-finite float replaced by None, so the file is strict JSON (serde_json
+    and other readers refuse NaN)."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_safe(v) for v in obj]
+    if isinstance(obj, np.generic):
+        return json_safe(obj.item())
+    return obj
 
 
 def _log(msg):
@@ -72,7 +111,7 @@ def _epoch_batches(train: ds.Dataset, cfg: TrainConfig, epoch: int):
     rng = _rng(cfg.seed, epoch, 0)
     m = len(train)
     if cfg.weighted:
-        rows = rng.choice(m, size=m, replace=True, p=ds.sampling_weights(train.covariance, cfg.weight_power))
+        rows = rng.choice(m, size=m, replace=True, p=ds.sampling_weights(train.covariance, cfg.power()))
     else:
         rows = rng.permutation(m)
     yaws = rng.uniform(0.0, 2.0 * math.pi, size=m) if cfg.augment else np.zeros(m)
@@ -80,19 +119,48 @@ def _epoch_batches(train: ds.Dataset, cfg: TrainConfig, epoch: int):
         yield rows[start : start + cfg.batch_size], yaws[start : start + cfg.batch_size]
 
 
-def predict(net, points: np.ndarray, device, batch_size=64) -> np.ndarray:
-    """Ŷ (SI, float64 [M, 6, 6]) of the network on `points`, no augmentation."""
+def predict(net, points: np.ndarray, device, batch_size=64):
+    """(C, logits): the network's raw C = L Lᵀ (SI, float64 [M, 6, 6], no floor, no calibration)
+    and its outlier logits [M] (None for a one-part net), no augmentation."""
     net.eval()
-    out = []
+    covs, logits = [], []
     with torch.no_grad():
         for start in range(0, len(points), batch_size):
             x = torch.as_tensor(points[start : start + batch_size], device=device)
-            chol = net(x).double()
-            out.append(to_si(covariance_from_cholesky(chol, epsilon=0.0)).cpu().numpy())
-    return np.concatenate(out) if out else np.zeros((0, 6, 6))
+            chol, logit = net.outputs(x)
+            chol = chol.double()
+            covs.append(to_si(chol @ chol.transpose(-1, -2)).cpu().numpy())
+            if logit is not None:
+                logits.append(logit.double().cpu().numpy())
+    c = np.concatenate(covs) if covs else np.zeros((0, 6, 6))
+    if not getattr(net.head, "two_part", False):
+        return c, None
+    return c, (np.concatenate(logits) if logits else np.zeros(0))
+
+
+def _sigmoid(z):
+    return 1.0 / (1.0 + np.exp(-np.asarray(z, dtype=np.float64)))
+
+
+def evaluate_net(net, data: ds.Dataset, device, constant_p, outlier_cov, s_t=1.0, s_r=1.0,
+                 logit_offset=0.0) -> dict:
+    """metrics.frame_metrics of the net on `data`, with a calibration applied."""
+    c, logits = predict(net, data.points, device)
+    d = np.sqrt(np.array([s_t] * 3 + [s_r] * 3))
+    p = None if logits is None else _sigmoid(logits + logit_offset)
+    return metrics.frame_metrics(c * d[:, None] * d[None, :], data, p=p,
+                                      constant_p=constant_p, outlier_cov=outlier_cov)
+
+
+def _score(loss: str, val: dict) -> float:
+    """The selection score (lower is better): val KL for `paper`, val inlier NLL otherwise."""
+    v = val["kl"] if loss == "paper" else val["inlier_nll"]
+    return v if math.isfinite(v) else math.inf
 
 
 def train(cfg: TrainConfig, resume: bool = False, log=_log) -> dict:
+    if cfg.loss not in losses.LOSSES:
+        raise ValueError(f"unknown loss {cfg.loss!r}; one of {', '.join(losses.LOSSES)}")
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
     torch.use_deterministic_algorithms(True, warn_only=True)
@@ -105,38 +173,51 @@ def train(cfg: TrainConfig, resume: bool = False, log=_log) -> dict:
     train_set, val_set = data.subset("train"), data.subset("val")
     if len(train_set) == 0:
         raise SystemExit(f"{cfg.data}: the train split is empty")
+    val_name = "val"
     if len(val_set) == 0:
-        val_set = data.subset("test")
-        log("note: the val split is empty; validating on the test split")
+        val_set, val_name = data.subset("test"), "test"
+        log("note: the val split is empty; validating (and calibrating) on the test split")
     preprocess = data.manifest["preprocess"]
     scenario = data.index[0]["scenario"]
+    spec = data.label_spec
+    two_part = cfg.loss in losses.TWO_PART
+    start_o = start_covariance(spec)
+    sigma_out = outlier_covariance(spec)
+    sigma_out_scaled = torch.as_tensor(outlier_covariance(spec, scaled=True), device=device)
+    train_rate = train_set.outlier_rate()
 
     torch.manual_seed(cfg.seed)
-    net = build(cfg.arch, float(preprocess["max_range"]), data.num_points)
-    # Start at the geometric mean of the (regularised, scaled) train labels.
-    net.head.init_from(log_euclidean_mean(to_scaled(regularize(train_set.covariance))))
+    net = build(cfg.arch, float(preprocess["max_range"]), data.num_points, two_part=two_part)
+    if cfg.loss == "paper":
+        # Start at the geometric mean of the (regularised, scaled) train labels.
+        net.head.init_from(log_euclidean_mean(to_scaled(regularize(train_set.covariance))))
+    else:
+        # Σ₀ = O (+ Λ, so that a σ of 0 in the spec still gives an SPD start), p₀ = 0.05.
+        net.head.init_from(to_scaled(regularize(start_o)), p0=P0 if two_part else None)
     net.to(device)
     optimiser = torch.optim.Adam(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     schedule = torch.optim.lr_scheduler.CosineAnnealingLR(optimiser, T_max=max(cfg.epochs, 1))
-    history, start_epoch, steps, best_kl, seconds = [], 0, 0, math.inf, 0.0
+    history, start_epoch, steps, best_score, seconds = [], 0, 0, math.inf, 0.0
 
     ckpt_path = out / CHECKPOINT
     if resume and ckpt_path.exists():
         ckpt = torch.load(ckpt_path, map_location=device, weights_only=False)
-        if ckpt["config"]["data"] != cfg.data or ckpt["config"]["arch"] != cfg.arch:
-            raise SystemExit(f"{ckpt_path}: trained on {ckpt['config']['data']} / "
-                             f"{ckpt['config']['arch']}, not this run's data / arch")
+        for key in ("data", "arch", "loss"):
+            if ckpt["config"].get(key, "paper" if key == "loss" else None) != getattr(cfg, key):
+                raise SystemExit(f"{ckpt_path}: trained with {key} {ckpt['config'].get(key)!r}, "
+                                 f"not this run's {getattr(cfg, key)!r}")
         net.load_state_dict(ckpt["model"])
         optimiser.load_state_dict(ckpt["optimiser"])
         schedule.load_state_dict(ckpt["schedule"])
-        history, steps, best_kl = ckpt["history"], ckpt["steps"], ckpt["best_kl"]
+        history, steps, best_score = ckpt["history"], ckpt["steps"], ckpt["best_score"]
         seconds = ckpt["seconds"]
         start_epoch = ckpt["epoch"] + 1
         log(f"resuming from {ckpt_path} after epoch {ckpt['epoch'] + 1}")
 
-    log(f"{cfg.arch} on {cfg.data}: {len(train_set)} train / {len(val_set)} val rows, "
-        f"N = {data.num_points}, {sum(p.numel() for p in net.parameters())} parameters, "
-        f"device {device}")
+    scale = torch.as_tensor(SCALE, device=device)
+    log(f"{cfg.arch} ({cfg.loss} loss) on {cfg.data}: {len(train_set)} train / {len(val_set)} "
+        f"{val_name} rows, N = {data.num_points}, {sum(p.numel() for p in net.parameters())} "
+        f"parameters, device {device}")
     for epoch in range(start_epoch, cfg.epochs):
         if cfg.max_steps is not None and steps >= cfg.max_steps:
             break
@@ -147,21 +228,35 @@ def train(cfg: TrainConfig, resume: bool = False, log=_log) -> dict:
         for rows, yaws in _epoch_batches(train_set, cfg, epoch):
             if cfg.max_steps is not None and steps >= cfg.max_steps:
                 break
-            pts, cov = train_set.points[rows], train_set.covariance[rows]
+            pts, cov, xi = train_set.points[rows], train_set.covariance[rows], train_set.samples[rows]
+            mask = torch.as_tensor(train_set.sample_mask[rows], device=device)
             if cfg.augment:
-                pts, cov = ds.augment_yaw(pts, cov, yaws)
+                pts, cov, xi = ds.augment_yaw(pts, cov, yaws, samples=xi)
             x, y, y_reg = ds.batch_tensors(pts, cov, device)
-            loss, kl, hub = loss_terms(net(x), y, y_reg)
+            chol, logit = net.outputs(x)
+            if cfg.loss == "paper":
+                per_frame, kl, hub = loss_terms(chol, y, y_reg)
+                loss = per_frame.mean()
+                extra = [kl.mean().item(), hub.mean().item()]
+            else:
+                xi_scaled = torch.as_tensor(xi, device=device) * scale
+                if cfg.loss == "mixture":
+                    per_frame = losses.mixture_loss(chol, logit, xi_scaled, mask, sigma_out_scaled)
+                else:
+                    per_frame = losses.gaussian_loss(chol, xi_scaled, mask)
+                loss = losses.batch_mean(per_frame, mask)
+                extra = [math.nan, math.nan]
+                if loss is None:  # no frame of this batch has samples
+                    continue
             optimiser.zero_grad(set_to_none=True)
-            loss.mean().backward()
+            loss.backward()
             torch.nn.utils.clip_grad_norm_(net.parameters(), 10.0)
             optimiser.step()
-            sums += [loss.mean().item(), kl.mean().item(), hub.mean().item()]
+            sums += [loss.item(), *extra]
             batches += 1
             steps += 1
         schedule.step()
-        pred = predict(net, val_set.points, device)
-        val = metrics.covariance_metrics(pred, val_set)
+        val = evaluate_net(net, val_set, device, train_rate, sigma_out)
         seconds += time.perf_counter() - t0
         row = {
             "epoch": epoch + 1,
@@ -170,6 +265,10 @@ def train(cfg: TrainConfig, resume: bool = False, log=_log) -> dict:
             "loss": sums[0] / max(batches, 1),
             "train_kl": sums[1] / max(batches, 1),
             "train_huber": sums[2] / max(batches, 1),
+            "val_inlier_nll": val["inlier_nll"],
+            "val_mixture_nll": val["mixture_nll"],
+            "val_coverage95": val["coverage95"],
+            "val_brier": val["brier"],
             "val_kl": val["kl"],
             "val_mae_xx": val["mae_xx"],
             "val_mae_yy": val["mae_yy"],
@@ -177,11 +276,13 @@ def train(cfg: TrainConfig, resume: bool = False, log=_log) -> dict:
             "seconds": seconds,
         }
         history.append(row)
-        log(f"epoch {epoch + 1}/{cfg.epochs}  loss {row['loss']:.4g}  train KL {row['train_kl']:.4g}  "
-            f"val KL {val['kl']:.4g}  val MAE σ²x {val['mae_xx']:.3g} σ²y {val['mae_yy']:.3g} "
-            f"σ²yaw {val['mae_yawyaw']:.3g}  ({time.perf_counter() - t0:.1f} s)")
-        if val["kl"] < best_kl:
-            best_kl = val["kl"]
+        log(f"epoch {epoch + 1}/{cfg.epochs}  loss {row['loss']:.4g}  val inlier NLL "
+            f"{val['inlier_nll']:.4g}  mixture NLL {val['mixture_nll']:.4g}  in 95% "
+            f"{val['coverage95']:.2f}  Brier {val['brier']:.3g}  KL {val['kl']:.4g}  "
+            f"({time.perf_counter() - t0:.1f} s)")
+        score = _score(cfg.loss, val)
+        if score < best_score:
+            best_score = score
             torch.save({"model": net.state_dict(), "epoch": epoch}, out / BEST)
         ckpt = {
             "config": asdict(cfg),
@@ -190,7 +291,7 @@ def train(cfg: TrainConfig, resume: bool = False, log=_log) -> dict:
             "schedule": schedule.state_dict(),
             "history": history,
             "steps": steps,
-            "best_kl": best_kl,
+            "best_score": best_score,
             "epoch": epoch,
             "seconds": seconds,
         }
@@ -203,22 +304,51 @@ def train(cfg: TrainConfig, resume: bool = False, log=_log) -> dict:
         best_epoch = best["epoch"] + 1
     else:
         best_epoch = None
+
+    # Calibration on val (DESIGN §4), folded into the exported graph.
+    s_t = s_r = 1.0
+    offset = 0.0 if two_part else None
+    fitted_on = "not calibrated (--no-calibrate): D = I, logit offset 0"
+    if cfg.calibrate:
+        c_val, logits_val = predict(net, val_set.points, device)
+        fit = cal.fit_scales(c_val, val_set)
+        s_t, s_r = fit["s_t"], fit["s_r"]
+        if two_part:
+            offset = cal.fit_logit_offset(logits_val, val_set)
+        fitted_on = (f"{val_name} split of {cfg.data}: {len(val_set)} frames, {fit['frames']} "
+                     f"with inliers, {int(val_set.inlier_mask.sum())} inlier of "
+                     f"{int(val_set.sample_mask.sum())} samples")
+        if not fit["fitted"]:
+            fitted_on += " (no inlier samples: D = I)"
+        log(f"calibration on {val_name}: s_t {s_t:.4g}, s_r {s_r:.4g}"
+            + (f", logit offset {offset:.4g}" if two_part else ""))
+    calibration = onnx_export.calibration_record(
+        s_t, s_r, offset, sigma_out if two_part else None,
+        data.label_definitions.get("inlier_rule", ""), fitted_on)
+    val_calibrated = evaluate_net(net, val_set, device, train_rate, sigma_out, s_t, s_r,
+                                  offset or 0.0)
+
     net = net.cpu().eval()
     meta = onnx_export.metadata(preprocess, scenario, cfg.arch, cfg.trained_on or str(cfg.data),
-                                cfg.sensor, data.label_spec)
+                                cfg.sensor, spec, loss=cfg.loss, calibration=calibration)
     check = data.points[: min(8, len(data))]
-    exported = onnx_export.export_model(net, data.num_points, meta, check, out / "model.onnx")
+    served = SiCholesky(net, s_t, s_r, offset or 0.0)
+    exported = onnx_export.export_model(served, data.num_points, meta, check, out / "model.onnx")
     record = {
         "config": asdict(cfg),
         "rows": {"train": len(train_set), "val": len(val_set)},
         "best_epoch": best_epoch,
+        "selected_by": "val KL" if cfg.loss == "paper" else "val inlier NLL",
         "parameters": sum(p.numel() for p in net.parameters()),
         "history": history,
         "train_seconds": seconds,
+        "train_outlier_rate": train_rate,
+        "calibration": calibration,
+        "val_calibrated": val_calibrated,
         "export": exported,
         "metadata": meta,
     }
-    (out / "training.json").write_text(json.dumps(record, indent=2))
+    (out / "training.json").write_text(json.dumps(json_safe(record), indent=2, allow_nan=False))
     log(f"wrote {exported['path']} ({exported['size_bytes']} bytes, sha256 {exported['sha256'][:12]}…, "
         f"onnxruntime vs PyTorch ≤ {exported['max_relative_deviation']:.2g} relative)")
     return record

@@ -22,12 +22,17 @@ import onnxruntime as ort
 import pytest
 import torch
 
+from scancov_train import calibrate as cal
 from scancov_train import covariance as cv
+from scancov_train import likelihood as lk
+from scancov_train import losses
 from scancov_train import dataset as ds
 from scancov_train import export
 from scancov_train import metrics
 from scancov_train import models
 from scancov_train import train as tr
+
+import synthetic
 
 torch.set_num_threads(1)
 
@@ -93,29 +98,38 @@ def se3_exp(xi):
     return torch.linalg.matrix_exp(torch.as_tensor(twist, dtype=torch.float64)).numpy()
 
 
-def make_dataset(cov, points=None, hess=None, samples=None, counts=None, split="train"):
-    """An in-memory dataset.Dataset with the given SI labels (all other fields filled in)."""
+def make_dataset(cov, points=None, hess=None, samples=None, counts=None, split="train",
+                 inliers=None, self_hess=None):
+    """An in-memory dataset.Dataset (format 3) with the given SI labels (all other fields filled
+    in; by default every stored sample is an inlier)."""
     cov = np.asarray(cov, dtype=np.float64)
     m = len(cov)
     if points is None:
         points = np.zeros((m, 4, 3), dtype=np.float32)
     if hess is None:
         hess = cov.copy()
+    if self_hess is None:
+        self_hess = hess
     if samples is None:
         samples = np.full((m, 1, 6), np.nan)
         counts = [0] * m
     if counts is None:
         counts = [samples.shape[1]] * m
+    valid = np.arange(samples.shape[1])[None, :] < np.asarray(counts)[:, None]
+    inliers = valid.copy() if inliers is None else (np.asarray(inliers, dtype=bool) & valid)
     index = [
         {"job_id": f"job{i}", "sequence": "seq", "frame": i, "split": split, "scenario": "slam",
-         "sample_count": int(counts[i])}
+         "sample_count": int(counts[i]),
+         "outlier_fraction": float(1 - inliers[i].sum() / counts[i]) if counts[i] else 0.0}
         for i in range(m)
     ]
-    manifest = {"format": ds.FORMAT, "format_version": 2, "rows": m, "preprocess": PREPROCESS,
-                "label_specs": [{"spec": LABEL_SPEC}]}
+    manifest = {"format": ds.FORMAT, "format_version": 3, "rows": m, "preprocess": PREPROCESS,
+                "label_specs": [{"spec": synthetic.LABEL_SPEC}],
+                "label_definitions": synthetic.LABEL_DEFINITIONS}
     return ds.Dataset(points=np.asarray(points, dtype=np.float32), covariance=cov,
                       hessian_covariance=np.asarray(hess, dtype=np.float64),
-                      samples=np.asarray(samples, dtype=np.float64), index=index,
+                      samples=np.asarray(samples, dtype=np.float64), inliers=inliers,
+                      self_hessian_covariance=np.asarray(self_hess, dtype=np.float64), index=index,
                       manifest=manifest, root=Path("/nonexistent/in-memory"))
 
 
@@ -358,7 +372,7 @@ def test_epoch_batches_deterministic_weighted_and_shaped():
     cov = random_spd(rng, m, low=1e-6, high=1e-2)
     cov[3] *= 30.0  # one heavy row
     data = make_dataset(cov)
-    cfg = tr.TrainConfig(data="x", arch="pointnet", out="y", batch_size=4)
+    cfg = tr.TrainConfig(data="x", arch="pointnet", out="y", batch_size=4, weight_power=1.0)
 
     def draw(cfg, epoch):
         return [(r.copy(), y.copy()) for r, y in tr._epoch_batches(data, cfg, epoch)]
@@ -370,7 +384,8 @@ def test_epoch_batches_deterministic_weighted_and_shaped():
         np.testing.assert_array_equal(ya, yb)
     flat = lambda bs: (np.concatenate([r for r, _ in bs]), np.concatenate([y for _, y in bs]))  # noqa: E731
     assert not np.array_equal(flat(a)[1], flat(c)[1])
-    other_seed = tr.TrainConfig(data="x", arch="pointnet", out="y", batch_size=4, seed=1)
+    other_seed = tr.TrainConfig(data="x", arch="pointnet", out="y", batch_size=4, seed=1,
+                                weight_power=1.0)
     assert not np.array_equal(flat(a)[1], flat(draw(other_seed, 0))[1])
     rows, yaws = flat(a)
     assert rows.min() >= 0 and rows.max() < m
@@ -641,11 +656,16 @@ def test_onnx_export_contract_and_equality(exported, arch):
         "scancov.arch": arch,
         "scancov.trained_on": "test",
         "scancov.sensor": "test sensor",
+        "scancov.floor": "[1e-06, 1e-06, 1e-06, 1e-08, 1e-08, 1e-08]",
+        "scancov.loss": "mixture",
     }
     for key, value in want.items():
         assert props.get(key) == value, key
     assert json.loads(props["scancov.label_spec"]) == LABEL_SPEC
-    assert set(props) == set(want) | {"scancov.label_spec"}
+    calibration = json.loads(props["scancov.calibration"])
+    assert calibration["s_t"] == calibration["s_r"] == 1.0
+    assert calibration["floor"] == [1e-6] * 3 + [1e-8] * 3
+    assert set(props) == set(want) | {"scancov.label_spec", "scancov.calibration"}
     assert float(props["scancov.max_range"]) == 60.0
 
     session = _ort_session(proto)
@@ -782,30 +802,29 @@ def test_covariance_metrics_against_independent_computation():
     assert metrics.covariance_metrics(0.25 * y, data)["coverage95"] < 0.6
 
 
-def test_hessian_scale_recovers_factor_and_minimises_mean_kl():
-    """hessian_scale recovers s when σ̂²H⁻¹ = Y/s (Y ≫ regulariser, so within 1e-3), equals
-    6M / Σ tr(Ȳ_reg⁻¹ H) computed with np.linalg.inv, and for a general H is the minimiser of the
-    mean KL(N(0, s·H) ‖ N(0, Ȳ_reg)) over s."""
+def test_baselines_scale_fitted_on_train_by_inlier_nll():
+    """metrics.baselines: each baseline's one scale minimises the train inlier NLL of s·C + Λ
+    (recovers s when the train samples are drawn from s·C); the constant mean is the train mean
+    label; the scan-only baseline uses self_hessian_covariance, not hessian_covariance."""
     rng = np.random.default_rng(41)
-    y = random_spd(rng, 5, low=1e-2, high=1.0)
-    s = 2.5
-    data = make_dataset(y, hess=y / s)
-    assert metrics.hessian_scale(data) == pytest.approx(s, rel=1e-3)
-
-    h = random_spd(rng, 5, low=1e-3, high=1.0)
-    data = make_dataset(y, hess=h)
-    yreg = y + lam_diag()
-    want = 6 * 5 / np.trace(np.linalg.inv(yreg) @ h, axis1=-2, axis2=-1).sum()
-    got = metrics.hessian_scale(data)
-    assert got == pytest.approx(want, rel=1e-10)
-    f = lambda t: kl_reference(t * h, yreg).mean()  # noqa: E731
-    assert f(got) < f(got * 1.02) and f(got) < f(got / 1.02)
-
-    base = metrics.baselines(data, data)
-    scaled = [v for k, v in base.items() if k.startswith("scaled hessian")]
-    assert len(scaled) == 1
-    np.testing.assert_allclose(scaled[0], got * h, rtol=1e-12)
-    np.testing.assert_allclose(base["constant mean"], np.broadcast_to(y.mean(0), y.shape), rtol=1e-12)
+    m, n = 60, 20
+    c = random_spd(rng, m, low=1e-3, high=1e-1)
+    samples = np.stack([rng.multivariate_normal(np.zeros(6), 3.0 * c[i], size=n) for i in range(m)])
+    y = random_spd(rng, m, low=1e-3, high=1e-1)
+    train = make_dataset(y, hess=c / 2.0, self_hess=c, samples=samples)
+    base = metrics.baselines(train, train)
+    assert set(base) == set(metrics.BASELINES)
+    assert base["scaled self-hessian"]["scale"] == pytest.approx(3.0, rel=0.06)
+    assert base["scaled hessian"]["scale"] == pytest.approx(6.0, rel=0.06)
+    np.testing.assert_allclose(base["scaled self-hessian"]["covariance"],
+                               base["scaled self-hessian"]["scale"] * c, rtol=1e-12)
+    s = base["constant mean"]["scale"]
+    np.testing.assert_allclose(base["constant mean"]["covariance"],
+                               np.broadcast_to(s * y.mean(0), y.shape), rtol=1e-12)
+    # the fitted scale is a minimum of the train inlier NLL
+    f = lambda t: cal.inlier_nll(cv.regularize(t * c), train)  # noqa: E731
+    got = base["scaled self-hessian"]["scale"]
+    assert f(got) < f(got * 1.05) and f(got) < f(got / 1.05)
 
 
 def test_log_euclidean_mean_is_the_geometric_mean():
@@ -847,31 +866,8 @@ def test_kl_agreement_fixture_is_current():
 
 
 def _write_dataset(root, rows=6, n=8):
-    """A minimal valid export directory (format 2) with `rows` train rows."""
-    import json
-
-    root.mkdir(parents=True, exist_ok=True)
-    rng = np.random.default_rng(0)
-    arrays = {
-        "points": rng.normal(size=(rows, n, 3)).astype(np.float32),
-        "covariance": np.broadcast_to(np.eye(6) * 1e-3, (rows, 6, 6)).copy(),
-        "hessian_covariance": np.broadcast_to(np.eye(6) * 1e-4, (rows, 6, 6)).copy(),
-        "samples": rng.normal(size=(rows, 3, 6)) * 0.03,
-    }
-    files = {}
-    for name, a in arrays.items():
-        np.save(root / f"{name}.npy", a)
-        files[name] = {"file": f"{name}.npy", "dtype": str(a.dtype), "shape": list(a.shape)}
-    files["index"] = "index.json"
-    index = [{"job_id": 1, "sequence": "s", "frame": i, "split": "train", "scenario": "slam",
-              "sample_count": 3} for i in range(rows)]
-    (root / "index.json").write_text(json.dumps(index))
-    manifest = {"format": "scancov-dataset", "format_version": 2, "rows": rows, "files": files,
-                "preprocess": {"num_points": n, "voxel_size": 0.0, "max_range": 50.0,
-                               "sampling": "fps", "seed": 0},
-                "label_specs": [{"job_ids": [1], "spec": {"scenario": "slam"}}]}
-    (root / "manifest.json").write_text(json.dumps(manifest))
-    return manifest
+    """A minimal valid export directory (format 3) with `rows` train rows."""
+    return synthetic.write_dataset(root, rows=rows, n=n, samples=3, pad=1)
 
 
 def test_dataset_load_refuses_what_is_not_an_export(tmp_path):
@@ -895,6 +891,9 @@ def test_dataset_load_refuses_what_is_not_an_export(tmp_path):
     old = broken("old", lambda d, m: m.update(format_version=1))
     with pytest.raises(ds.DatasetError, match="version 1"):
         ds.load(old)
+    newer = broken("newer", lambda d, m: m.update(format_version=4))
+    with pytest.raises(ds.DatasetError, match="version 4"):
+        ds.load(newer)
     shape = broken("shape", lambda d, m: np.save(d / "points.npy", np.zeros((6, 9, 3), np.float32)))
     with pytest.raises(ds.DatasetError, match="shape"):
         ds.load(shape)
