@@ -291,3 +291,66 @@ def test_pointnet_small(tmp_path: Path) -> None:
     assert_lower_triangular(out)
     assert np.all(np.isfinite(out))
     assert np.all(np.diagonal(out, axis1=1, axis2=2) > 0)
+
+
+# --------------------------------------------------------------------------- two-part fixtures
+
+
+def run_two(path: Path, points: np.ndarray):
+    return session(path).run(["cholesky", "outlier_probability"], {"points": points.astype(np.float32)})
+
+
+def test_two_part_outputs_metadata_and_json(fixture_dir: Path) -> None:
+    """two_part.onnx: outputs [cholesky [batch,6,6], outlier_probability [batch]]; cholesky equals
+    linear.onnx's; p equals the JSON's formula (recomputed here from its numbers), lies in (0, 1)
+    and depends on the input; metadata = linear's keys + floor, loss, calibration; the JSON's
+    worked example matches the model on N copies of its point."""
+    model = onnx.load(str(fixture_dir / "two_part.onnx"))
+    onnx.checker.check_model(model, full_check=True)
+    assert model.ir_version == 8
+    outs = [(o.name, [d.dim_param or d.dim_value for d in o.type.tensor_type.shape.dim])
+            for o in model.graph.output]
+    assert outs == [("cholesky", ["batch", 6, 6]), ("outlier_probability", ["batch"])]
+    m = meta(fixture_dir / "two_part.onnx")
+    assert set(m) == META_KEYS | {"scancov.floor", "scancov.loss", "scancov.calibration"}
+    assert m["scancov.floor"] == "[1e-06, 1e-06, 1e-06, 1e-08, 1e-08, 1e-08]"
+    assert m["scancov.loss"] == "mixture" and m["scancov.arch"] == "fixture-two-part"
+    c = json.loads(m["scancov.calibration"])
+    assert c["floor"] == json.loads(m["scancov.floor"]) and len(c["outlier_covariance"]) == 36
+
+    spec = json.loads((fixture_dir / "two_part.json").read_text())
+    rng = np.random.default_rng(7)
+    pts = np.concatenate([random_points(rng, 2, N), random_points(rng, 1, N, radius=30.0)])
+    chol, p = run_two(fixture_dir / "two_part.onnx", pts)
+    np.testing.assert_array_equal(chol, run(fixture_dir / "linear.onnx", pts))
+    assert_close_relative(chol, linear_reference(pts, spec))
+    h = np.mean(pts.astype(np.float64) ** 2, axis=1)
+    want = 1 / (1 + np.exp(-(h @ np.array(spec["p_weights"]) + spec["p_bias"])))
+    np.testing.assert_allclose(p, want, rtol=1e-5)
+    assert p.dtype == np.float32 and p.shape == (3,)
+    assert np.all((p > 0) & (p < 1)) and np.ptp(p) > 0.05
+
+    ex = spec["example"]
+    point = np.array(json.loads(ex["input"].split("point ")[1].split(" (")[0]), dtype=np.float32)
+    copies = np.broadcast_to(point, (1, N, 3)).copy()
+    chol1, p1 = run_two(fixture_dir / "two_part.onnx", copies)
+    np.testing.assert_allclose(ex["h"], np.square(point.astype(np.float64)), rtol=1e-12)
+    np.testing.assert_allclose(chol1[0].reshape(36), ex["cholesky"], rtol=1e-5, atol=1e-8)
+    l = chol1[0].astype(np.float64)
+    np.testing.assert_allclose((l @ l.T + np.diag(spec["floor"])).reshape(36), ex["sigma"],
+                               rtol=1e-4, atol=1e-9)
+    assert p1[0] == pytest.approx(ex["outlier_probability"], rel=1e-5)
+
+
+def test_bad_probability_is_outside_unit_interval(fixture_dir: Path) -> None:
+    """bad_probability.onnx: valid cholesky (linear's) but outlier_probability = two_part's + 1,
+    i.e. > 1 for every input."""
+    rng = np.random.default_rng(8)
+    pts = random_points(rng, BATCH, N)
+    chol, p = run_two(fixture_dir / "bad_probability.onnx", pts)
+    _, good = run_two(fixture_dir / "two_part.onnx", pts)
+    np.testing.assert_array_equal(chol, run(fixture_dir / "linear.onnx", pts))
+    assert np.all(np.diagonal(chol, axis1=1, axis2=2) > 0)
+    assert np.all(p > 1.0)
+    np.testing.assert_allclose(p, good + 1.0, rtol=1e-6)
+    assert meta(fixture_dir / "bad_probability.onnx")["scancov.arch"] == "fixture-bad-probability"
