@@ -10,6 +10,9 @@
 # `python -m scancov_train train`), sized to finish in under 2 hours on 2 CPU cores:
 # n = $SAMPLES Monte Carlo runs per frame instead of 100, every $STRIDE-th frame of short simulated
 # sequences, N = $NUM_POINTS points, few epochs. Each knob is an environment variable below.
+# Labelling spends its budget on frames, not samples (DESIGN §4: a label is essentially one draw of
+# the ICP error, so the model learns from many frames; n ≈ 10 is enough): n = 10 on every 3rd frame
+# costs what n = 20 on every 6th did, with twice the frames.
 set -euo pipefail
 
 cd "$(dirname "$0")/.."
@@ -20,21 +23,23 @@ PYTHON=${PYTHON:-.venv/bin/python}
 WORLDS=${WORLDS:-"urban tunnel highway open mixed"}
 SEEDS=${SEEDS:-"1 2"}
 FRAMES=${FRAMES:-300}
-STRIDE=${STRIDE:-6}
-SAMPLES=${SAMPLES:-20}
+STRIDE=${STRIDE:-3}
+SAMPLES=${SAMPLES:-10}
 SCENARIOS=${SCENARIOS:-"localization slam"}
 NUM_POINTS=${NUM_POINTS:-1024}
 VOXEL=${VOXEL:-0.4}
 MAX_RANGE=${MAX_RANGE:-80}
 SAMPLING=${SAMPLING:-fps}
 EPOCHS=${EPOCHS:-100}
+# mixture (the two-part model, DESIGN §4), gaussian, or paper (the paper's KL + Huber).
+LOSS=${LOSS:-mixture}
 # Sampling weight = (largest |label entry|)^WEIGHT_POWER. The paper's is 1; the simulated labels
 # span 1e-6 (streets) to 1e4 (open field), so with 1 nearly every draw is an open-field or tunnel
-# scan. On the first 300 localization rows (PointNet) 0 (uniform) gave validation KL 6.9 after 100
-# epochs, 1 gave 7.4-7.7 after 60; the model card states which was used.
+# scan. On the first 300 localization rows (PointNet, v1 paper loss) 0 (uniform) gave validation
+# KL 6.9 after 100 epochs, 1 gave 7.4-7.7 after 60; the model card states which was used.
 WEIGHT_POWER=${WEIGHT_POWER:-0}
 ARCHS=${ARCHS:-"pointnet2 pointnet"}
-SHIP_ARCH=${SHIP_ARCH:-best}   # best: the arch with the lower test KL; or pointnet / pointnet2
+SHIP_ARCH=${SHIP_ARCH:-best}   # best: the arch with the better val score (inlier NLL); or pointnet / pointnet2
 DEVICE=${DEVICE:-cpu}
 MODELS=${MODELS:-models}
 # Real data for evaluation only (never trained on): riverside02 from $SCANCOV_REAL_DATA, frames
@@ -111,7 +116,7 @@ train() {
             stage "train $arch on $scenario"
             "$PYTHON" -m scancov_train train --data "$WORK/dataset-$scenario" --arch "$arch" \
                 --out "$out" --epochs "$EPOCHS" --seed 0 --device "$DEVICE" \
-                --weight-power "$WEIGHT_POWER" \
+                --weight-power "$WEIGHT_POWER" --loss "$LOSS" \
                 --sensor "scancov simulate, default sensor (64 beams, 2000 steps, 10 Hz)" \
                 --trained-on "default-models recipe: worlds $WORLDS, seeds $SEEDS, $FRAMES frames, every ${STRIDE}th frame, n = $SAMPLES"
         done
@@ -155,7 +160,7 @@ recipe() {
     cat <<EOF
 {"worlds": "$WORLDS", "seeds": "$SEEDS", "frames": $FRAMES, "stride": $STRIDE, "samples": $SAMPLES,
  "num_points": $NUM_POINTS, "voxel": $VOXEL, "max_range": $MAX_RANGE, "sampling": "$SAMPLING",
- "epochs": $EPOCHS, "weight_power": $WEIGHT_POWER, "archs": "$ARCHS", "device": "$DEVICE",
+ "epochs": $EPOCHS, "weight_power": $WEIGHT_POWER, "loss": "$LOSS", "archs": "$ARCHS", "device": "$DEVICE",
  "real_frames": "$([ -f "$WORK/real-localization/manifest.json" ] && echo "$REAL_FRAMES")", "real_stride": $REAL_STRIDE}
 EOF
 }
