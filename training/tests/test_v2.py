@@ -446,3 +446,27 @@ def test_train_no_calibrate_keeps_identity(tmp_path):
     c = json.loads((out / "training.json").read_text())["calibration"]
     assert (c["s_t"], c["s_r"], c["p_logit_offset"]) == (1.0, 1.0, 0.0)
     assert "not calibrated" in c["fitted_on"]
+
+
+def test_resume_equals_uninterrupted_run(tmp_path):
+    """1 epoch, then --resume to 2, gives the same history and model bytes as 2 epochs at once
+    (mixture loss: the checkpoint carries the best score and the loss)."""
+    data = tmp_path / "ds"
+    synthetic.write_dataset(data, rows=10, n=8, samples=3, splits=["train"] * 7 + ["val"] * 3)
+    cfg = lambda out, epochs: tr.TrainConfig(data=str(data), arch="pointnet", out=str(out),  # noqa: E731
+                                             epochs=epochs, batch_size=4, threads=1)
+    quiet = lambda _m: None  # noqa: E731
+    tr.train(cfg(tmp_path / "a", 2), log=quiet)
+    first = cfg(tmp_path / "b", 2)
+    first.max_steps = 2  # one epoch of 7 rows at batch 4
+    tr.train(first, log=quiet)
+    resumed = tr.train(cfg(tmp_path / "b", 2), resume=True, log=quiet)
+    whole = json.loads((tmp_path / "a" / "training.json").read_text())
+    assert len(resumed["history"]) == 2
+    assert [h["val_inlier_nll"] for h in whole["history"]] == pytest.approx(
+        [h["val_inlier_nll"] for h in resumed["history"]], rel=1e-12)
+    assert (tmp_path / "a" / "model.onnx").read_bytes() == (tmp_path / "b" / "model.onnx").read_bytes()
+    with pytest.raises(SystemExit, match="loss"):
+        other = cfg(tmp_path / "b", 3)
+        other.loss = "gaussian"
+        tr.train(other, resume=True, log=quiet)
