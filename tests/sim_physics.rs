@@ -14,7 +14,8 @@ fn translational_conditioning(kind: WorldKind, distance: f64) -> (f64, Vector3<f
     let world = build(kind, 1, &WorldOptions::default());
     let sensor = SensorConfig::default();
     let route = &world.route;
-    let t0 = distance / route.speed;
+    // The first time the vehicle is `distance` m along (with its speed profile).
+    let t0 = route.time_at_distance(distance);
     let t1 = t0 + 1.0 / sensor.rate_hz;
     let (p0, p1) = (route.sensor_pose_at_time(t0), route.sensor_pose_at_time(t1));
     let s0 = scan(&world.scene_at(t0).unwrap(), &p0, &sensor, 10);

@@ -11,7 +11,9 @@ use scancov::cloud::PointCloud;
 use scancov::cloud::io::sequence::Sequence;
 use scancov::geometry::so3;
 use scancov::sim::SimError;
-use scancov::sim::output::{frame_time, kitti_cam_from_velo, scan_frame, write_sequence};
+use scancov::sim::output::{
+    frame_time, kitti_cam_from_velo, max_frames, scan_frame, write_sequence,
+};
 use scancov::sim::preview::write_preview;
 use scancov::sim::route::Route;
 use scancov::sim::sensor::SensorConfig;
@@ -343,6 +345,7 @@ fn cli_tunnel_sequence_reads_back_against_the_built_world() {
         2,
         &WorldOptions {
             moving_objects: false,
+            constant_speed: false,
         },
     );
     let seq = Sequence::open(&out).unwrap();
@@ -540,9 +543,246 @@ fn help_lists_the_sensor_defaults() {
         "sensor defaults: 64 beams, +2.0°..−24.8°, 2000 steps, 10 Hz, 120 m, σ 2 cm, 2% dropout",
         "--world",
         "--moving-objects",
+        "--constant-speed",
+        "speed profile",
+        "world.route.profile",
         "--preview",
         "KITTI",
     ] {
         assert!(text.contains(part), "{part:?} not in:\n{text}");
     }
+}
+
+/// A sensor so small that a whole route of frames is quick to write (2 beams × 8 steps).
+fn tiny_sensor_file(dir: &Path) -> String {
+    let path = dir.join("tiny.json");
+    fs::write(&path, r#"{ "beams": 2, "azimuth_steps": 8 }"#).unwrap();
+    path.display().to_string()
+}
+
+fn world_json(out: &Path) -> serde_json::Value {
+    serde_json::from_str(&fs::read_to_string(out.join("world.json")).unwrap()).unwrap()
+}
+
+/// `scancov simulate` into `dir/name` with `extra` arguments; the sequence read back.
+fn simulate(dir: &Path, name: &str, args: &[&str]) -> (PathBuf, Sequence) {
+    let out = dir.join(name);
+    let o = out.display().to_string();
+    let mut all = vec!["simulate", "--out", &o];
+    all.extend_from_slice(args);
+    succeeded(&scancov(&all));
+    let seq = Sequence::open(&out).unwrap();
+    (out, seq)
+}
+
+/// Speeds (m/s) and accelerations (m/s²) by finite differences of the sensor positions of
+/// frames `1/rate` s apart.
+fn finite_differences(seq: &Sequence, rate: f64) -> (Vec<f64>, Vec<f64>) {
+    let v: Vec<f64> = seq
+        .poses
+        .windows(2)
+        .map(|w| (w[1].translation - w[0].translation).norm() * rate)
+        .collect();
+    let a = v.windows(2).map(|w| (w[1] - w[0]) * rate).collect();
+    (v, a)
+}
+
+#[test]
+fn cli_urban_speed_profile_keeps_its_bounds_stops_and_is_recorded() {
+    let dir = tempfile::tempdir().unwrap();
+    let sensor = tiny_sensor_file(dir.path());
+    // The whole route: as many frames as it holds.
+    let world = worlds::build(WorldKind::Urban, 1, &WorldOptions::default());
+    let tiny = SensorConfig {
+        beams: 2,
+        azimuth_steps: 8,
+        ..SensorConfig::default()
+    };
+    let frames = max_frames(&world, &tiny);
+    assert!(frames >= 1000, "{frames}");
+    let n = frames.to_string();
+    let (out, seq) = simulate(
+        dir.path(),
+        "urban",
+        &[
+            "--world", "urban", "--frames", &n, "--seed", "1", "--sensor", &sensor,
+        ],
+    );
+    assert_eq!(seq.len(), frames);
+    // Frame times stay at the sensor period.
+    let times = seq.times.as_ref().unwrap();
+    for (k, &t) in times.iter().enumerate() {
+        assert!((t - k as f64 / 10.0).abs() < 1e-9, "frame {k} at {t} s");
+    }
+
+    let (v, a) = finite_differences(&seq, 10.0);
+    let v_max = v.iter().copied().fold(0.0, f64::max);
+    let v_min = v.iter().copied().fold(f64::INFINITY, f64::min);
+    let a_max = a.iter().map(|a| a.abs()).fold(0.0, f64::max);
+    eprintln!("urban seed 1: {frames} frames, {v_min:.3}–{v_max:.2} m/s, |a| ≤ {a_max:.3} m/s²");
+    assert!(v_max <= 25.0 + 0.01, "{v_max} m/s");
+    assert!(a_max <= 3.0 + 0.05, "{a_max} m/s²");
+    assert!(
+        v_max - v_min > 5.0,
+        "the speed hardly varies: {v_min}–{v_max} m/s"
+    );
+    // It starts from rest, and waits: frames with (next to) no motion, a second and more.
+    assert!(v[0] < 0.5, "first step {} m/s", v[0]);
+    let still = v.iter().filter(|&&v| v < 1e-3).count();
+    assert!(still >= 15, "{still} still frame intervals");
+    let longest_wait = v.split(|&v| v >= 1e-3).map(|run| run.len()).max().unwrap();
+    assert!(longest_wait >= 15, "longest wait {longest_wait} intervals");
+
+    // world.json records the profile, and the world it holds reproduces every pose.
+    let manifest = world_json(&out);
+    let profile = &manifest["world"]["route"]["profile"];
+    let segments = profile["segments"].as_array().expect("segments");
+    assert!(segments.len() > 10, "{} segments", segments.len());
+    for g in segments {
+        for field in ["t", "s", "v", "a", "duration"] {
+            assert!(g[field].is_number(), "segment field {field}: {g}");
+        }
+        let (v, a) = (g["v"].as_f64().unwrap(), g["a"].as_f64().unwrap());
+        assert!((0.0..=25.0).contains(&v) && a.abs() <= 3.0, "{g}");
+    }
+    let stops = profile["plan"]["stops"].as_array().expect("plan.stops");
+    assert!(!stops.is_empty());
+    assert!(stops.iter().all(|s| s["wait"].as_f64().unwrap() >= 2.0));
+    assert!(profile["plan"]["limits"].as_array().unwrap().len() > 5);
+    assert!(profile["duration"].as_f64().unwrap() * 10.0 >= (frames - 1) as f64);
+    assert!(manifest["note"].as_str().unwrap().contains("profile"));
+    let back: World = serde_json::from_value(manifest["world"].clone()).unwrap();
+    for (k, pose) in seq.poses.iter().enumerate() {
+        let truth = back.route.sensor_pose_at_time(k as f64 / 10.0);
+        assert!(
+            (pose.translation - truth.translation).amax() < 1e-6,
+            "frame {k}: {pose:?} vs {truth:?}"
+        );
+    }
+    // Where the plan says it stops, it stands still.
+    for stop in stops {
+        let s = stop["s"].as_f64().unwrap();
+        let at = back.route.world_from_sensor(s).translation;
+        let standing = seq
+            .poses
+            .iter()
+            .filter(|p| (p.translation - at).norm() < 1e-6)
+            .count();
+        let wait = stop["wait"].as_f64().unwrap();
+        assert!(
+            standing as f64 >= wait * 10.0 - 1.0,
+            "{standing} frames at the stop {s} m for {wait} s"
+        );
+    }
+}
+
+#[test]
+fn cli_same_seed_same_poses_and_another_seed_another_profile() {
+    let dir = tempfile::tempdir().unwrap();
+    let sensor = tiny_sensor_file(dir.path());
+    // The tunnel's route is the same straight line for every seed: only the profile differs.
+    let run = |name: &str, seed: &str| {
+        simulate(
+            dir.path(),
+            name,
+            &[
+                "--world", "tunnel", "--frames", "1000", "--seed", seed, "--sensor", &sensor,
+            ],
+        )
+    };
+    let (out_a, a) = run("a", "2");
+    let (_, b) = run("b", "2");
+    let (out_c, c) = run("c", "3");
+    let gap = |x: &Sequence, y: &Sequence| {
+        x.poses
+            .iter()
+            .zip(&y.poses)
+            .map(|(p, q)| (p.translation - q.translation).norm())
+            .fold(0.0, f64::max)
+    };
+    assert!(
+        gap(&a, &b) < 1e-9,
+        "same seed, poses differ by {} m",
+        gap(&a, &b)
+    );
+    assert!(
+        gap(&a, &c) > 1.0,
+        "another seed, poses differ by {} m only",
+        gap(&a, &c)
+    );
+    let (wa, wc) = (world_json(&out_a), world_json(&out_c));
+    assert_eq!(
+        wa["world"]["route"]["waypoints"],
+        wc["world"]["route"]["waypoints"]
+    );
+    assert_ne!(
+        wa["world"]["route"]["profile"],
+        wc["world"]["route"]["profile"]
+    );
+    // Both change speed along the way.
+    for seq in [&a, &c] {
+        let (v, a) = finite_differences(seq, 10.0);
+        let spread =
+            v.iter().copied().fold(0.0, f64::max) - v.iter().copied().fold(f64::INFINITY, f64::min);
+        assert!(spread > 0.5, "tunnel speed spread {spread} m/s in 100 s");
+        assert!(a.iter().all(|a| a.abs() <= 3.05));
+    }
+}
+
+#[test]
+fn cli_constant_speed_spaces_frames_evenly_and_records_no_profile() {
+    let dir = tempfile::tempdir().unwrap();
+    let sensor = tiny_sensor_file(dir.path());
+    let args = [
+        "--world",
+        "urban",
+        "--frames",
+        "60",
+        "--seed",
+        "1",
+        "--sensor",
+        &sensor,
+        "--moving-objects",
+    ];
+    let (out, seq) = simulate(
+        dir.path(),
+        "constant",
+        &[&args[..], &["--constant-speed"]].concat(),
+    );
+    let (v, _) = finite_differences(&seq, 10.0);
+    // Urban at 10 m/s, 10 Hz: 1 m of route between frames. (The chord of a 1 m step on a turn
+    // of 12 m radius is 0.3 mm shorter, and the curve's arc-length table is good to a few
+    // tenths of a millimetre: hence 1 cm/s, against ≥ 1 m/s of change with a profile.)
+    for (k, v) in v.iter().enumerate() {
+        assert!((v - 10.0).abs() < 0.01, "interval {k}: {v} m/s");
+    }
+    let manifest = world_json(&out);
+    assert!(manifest["world"]["route"].get("profile").is_none());
+    assert!(!manifest["note"].as_str().unwrap().contains("profile"));
+    assert_eq!(manifest["world"]["route"]["speed"], 10.0);
+    let built = worlds::build(
+        WorldKind::Urban,
+        1,
+        &WorldOptions {
+            moving_objects: true,
+            constant_speed: true,
+        },
+    );
+    let back: World = serde_json::from_value(manifest["world"].clone()).unwrap();
+    assert_eq!(back, built);
+    for (k, pose) in seq.poses.iter().enumerate() {
+        let truth = built.route.world_from_sensor(10.0 * (k as f64 / 10.0));
+        assert!(
+            (pose.translation - truth.translation).amax() < 1e-6,
+            "frame {k}"
+        );
+    }
+    // The same world with its profile: the same objects, another drive (from rest).
+    let (out_p, profiled) = simulate(dir.path(), "profile", &args);
+    let (v, _) = finite_differences(&profiled, 10.0);
+    let first = v[0];
+    assert!(first < 0.5 && v.iter().any(|&v| (v - first).abs() > 1.0));
+    let with_profile: World = serde_json::from_value(world_json(&out_p)["world"].clone()).unwrap();
+    assert_eq!(with_profile.objects, back.objects);
+    assert!(with_profile.route.profile.is_some());
 }

@@ -27,7 +27,7 @@ fn sensor_defaults_help() -> String {
         "sensor defaults: {} beams, {}°..{}°, {} steps, {} Hz, {} m, σ {} cm, {}% dropout \
          (min range {} m).\n--sensor FILE.json may set any of: beams, fov_up_deg, fov_down_deg, \
          azimuth_steps, rate_hz, max_range, min_range, range_noise (m), dropout (0..1); \
-         missing fields keep the defaults, unknown fields are errors.",
+         missing fields keep the defaults, unknown fields are errors.\n\n{SPEED_HELP}",
         d.beams,
         signed(d.fov_up_deg),
         signed(d.fov_down_deg),
@@ -39,6 +39,16 @@ fn sensor_defaults_help() -> String {
         d.min_range,
     )
 }
+
+/// The `--help` paragraph on how the route is driven.
+const SPEED_HELP: &str = "Speed: by default each world's route is driven by a speed profile \
+    drawn from the seed (0–25 m/s, |acceleration| < 3 m/s²): urban starts from rest, cruises at \
+    8–13.5 m/s, slows for turns and stops before some junctions (2–12 s); highway cruises at \
+    11–18 m/s with gentle changes and slowdowns; tunnel 8–12.5 m/s; open starts from rest, \
+    4–10 m/s with a few stops. Frames stay 1/rate_hz s apart, so a waiting vehicle gives \
+    identical consecutive poses. world.json's world.route.profile records the plan and its \
+    segments of constant acceleration. --constant-speed drives at the world's fixed speed \
+    instead (urban 10, tunnel 12, highway 15, open 8, mixed 12 m/s), as before profiles existed.";
 
 fn parse_world(s: &str) -> Result<WorldKind, String> {
     s.parse::<WorldKind>().map_err(|e| e.to_string())
@@ -66,6 +76,9 @@ pub struct SimulateArgs {
     /// Add moving objects (cars driving) to the world.
     #[arg(long)]
     moving_objects: bool,
+    /// Drive at the world's constant speed instead of its speed profile (see below).
+    #[arg(long)]
+    constant_speed: bool,
     /// Also write a top-down PNG of the first frame's scan over the world.
     #[arg(long)]
     preview: Option<PathBuf>,
@@ -96,6 +109,7 @@ pub fn run(args: SimulateArgs) -> anyhow::Result<()> {
     };
     let options = WorldOptions {
         moving_objects: args.moving_objects,
+        constant_speed: args.constant_speed,
     };
     let world = worlds::build(args.world, args.seed, &options);
 

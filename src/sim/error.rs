@@ -13,16 +13,21 @@ pub enum SimError {
     #[error("frames must be at least 1, got 0")]
     NoFrames,
     #[error(
-        "{frames} frames need {distance:.1} m of route ({} frame intervals at {speed} m/s and \
-         {rate_hz} Hz) but world '{world}' has a {length:.1} m route: at most {max_frames} frames",
+        "{frames} frames need {time:.1} s of driving ({} frame intervals at {rate_hz} Hz) but \
+         world '{world}' drives its {length:.1} m route {speed} in {route_time:.1} s: at most \
+         {max_frames} frames",
         frames - 1
     )]
     RouteTooShort {
         world: String,
         frames: usize,
-        distance: f64,
+        /// Time of the last frame asked for (s).
+        time: f64,
         length: f64,
-        speed: f64,
+        /// Time to drive the whole route (s).
+        route_time: f64,
+        /// How the route is driven ("at 10 m/s", "by its speed profile, 0.0–13.2 m/s").
+        speed: String,
         rate_hz: f64,
         max_frames: usize,
     },

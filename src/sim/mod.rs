@@ -1,8 +1,9 @@
 //! A LiDAR simulator: deterministic synthetic worlds, a spinning multi-beam sensor ray-cast
 //! against them (parry3d), and sequences written in the KITTI odometry layout.
 //!
-//! [`world`] (primitives, scene), [`route`] (the vehicle's path), [`sensor`] (the beams),
-//! [`output`] (KITTI sequence writer), [`preview`] (top-down PNG), [`error`].
+//! [`world`] (primitives, scene), [`route`] (the vehicle's path), [`speed`] (how fast it drives
+//! along it), [`sensor`] (the beams), [`output`] (KITTI sequence writer), [`preview`] (top-down
+//! PNG), [`error`].
 
 pub mod error;
 pub mod output;
@@ -10,6 +11,7 @@ pub mod preview;
 mod raster;
 pub mod route;
 pub mod sensor;
+pub mod speed;
 pub mod world;
 pub mod worlds;
 

@@ -9,7 +9,8 @@
 //!   poses.txt             camera poses T_cam,k = Tr · world_from_sensor_k · Tr⁻¹
 //! ```
 //!
-//! Frame k is taken at t = k / rate_hz: the sensor at `route.sensor_pose_at_time(t)` scans
+//! Frame k is taken at t = k / rate_hz: the sensor at `route.sensor_pose_at_time(t)` (at the
+//! distance its speed profile, or constant speed, has reached by then) scans
 //! `world.scene_at(t)` with its own seed [`frame_seed`]`(seed, k)`, so the output is the same,
 //! byte for byte, for the same inputs and any thread count.
 //!
@@ -52,7 +53,7 @@ pub struct SequenceSummary {
     pub distance: f64,
     /// Simulated time of the last frame (s).
     pub duration: f64,
-    /// The most frames this world's route allows at this speed and rate.
+    /// The most frames this world's route allows at its speed (profile) and this rate.
     pub max_frames: usize,
     /// Wall-clock time the run took.
     pub elapsed: Duration,
@@ -89,19 +90,33 @@ pub fn frame_time(sensor: &SensorConfig, k: usize) -> f64 {
 }
 
 /// The most frames the world's route holds at the sensor's rate: the last one must not be
-/// beyond the route's end. A route with speed ≤ 0 (standing still) holds any number.
+/// beyond the route's end, reached at [`Route::duration`](super::route::Route::duration). A
+/// route that never gets there (constant speed ≤ 0: standing still) holds any number.
 pub fn max_frames(world: &World, sensor: &SensorConfig) -> usize {
     let route = &world.route;
-    if !(route.speed.is_finite() && route.speed > 0.0) {
+    let intervals = match &route.profile {
+        None if !(route.speed.is_finite() && route.speed > 0.0) => return usize::MAX,
+        None => route.length() * sensor.rate_hz / route.speed,
+        Some(profile) => profile.duration * sensor.rate_hz,
+    };
+    if !intervals.is_finite() {
         return usize::MAX;
     }
-    let intervals = route.length() * sensor.rate_hz / route.speed;
     // A hair of slack so that a route exactly N intervals long holds N + 1 frames.
     let intervals = (intervals * (1.0 + 1e-12) + 1e-9).floor();
     if intervals >= (usize::MAX / 2) as f64 {
         usize::MAX
     } else {
         intervals as usize + 1
+    }
+}
+
+/// Distance driven from the first frame to frame `k` (m).
+fn distance_at_frame(world: &World, sensor: &SensorConfig, k: usize) -> f64 {
+    let route = &world.route;
+    match &route.profile {
+        None => route.speed.max(0.0) * frame_time(sensor, k),
+        Some(_) => route.distance_at_time(frame_time(sensor, k)),
     }
 }
 
@@ -113,12 +128,20 @@ pub fn check_inputs(world: &World, sensor: &SensorConfig, frames: usize) -> Resu
     }
     let max = max_frames(world, sensor);
     if frames > max {
+        let route = &world.route;
         return Err(SimError::RouteTooShort {
             world: world.name.clone(),
             frames,
-            distance: world.route.speed * frame_time(sensor, frames - 1),
-            length: world.route.length(),
-            speed: world.route.speed,
+            time: frame_time(sensor, frames - 1),
+            length: route.length(),
+            route_time: route.duration(),
+            speed: match &route.profile {
+                None => format!("at {} m/s", route.speed),
+                Some(p) => {
+                    let (lo, hi, _) = p.extremes();
+                    format!("by its speed profile, {lo:.1}–{hi:.1} m/s")
+                }
+            },
             rate_hz: sensor.rate_hz,
             max_frames: max,
         });
@@ -150,7 +173,7 @@ pub fn scan_frame(
 #[derive(Serialize)]
 struct Manifest<'a> {
     scancov_version: &'static str,
-    note: &'static str,
+    note: String,
     seed: u64,
     frames: usize,
     rate_hz: f64,
@@ -168,6 +191,13 @@ const NOTE: &str = "Synthetic LiDAR sequence in the KITTI odometry layout. \
     y north, z up; the first pose is not the identity); world_from_sensor_k = Tr^-1 * T_cam,k * \
     Tr. times.txt: k / rate_hz. Frame k is at t = k / rate_hz along the route, scanning the \
     world with movers moved to t.";
+
+/// Added to [`NOTE`] for a route with a speed profile (a constant-speed world.json is as it was).
+const PROFILE_NOTE: &str = " The distance along the route at t is s(t) of world.route.profile's \
+    segments (from time t, at distance s and speed v, constant acceleration a for duration \
+    seconds: s + v*tau + a*tau^2/2), not world.route.speed * t; plan holds what shaped them \
+    (start, speed limits, stops with their waits). A stopped vehicle gives identical \
+    consecutive poses.";
 
 /// Writes `frames` frames of `sensor` driving `world`'s route into `out` (created if missing;
 /// refused if it exists and is not empty). `progress` is called with the number of frames
@@ -216,7 +246,10 @@ pub fn write_sequence(
     let m = tr.to_matrix();
     let manifest = Manifest {
         scancov_version: env!("CARGO_PKG_VERSION"),
-        note: NOTE,
+        note: match world.route.profile {
+            None => NOTE.to_string(),
+            Some(_) => format!("{NOTE}{PROFILE_NOTE}"),
+        },
         seed,
         frames,
         rate_hz: sensor.rate_hz,
@@ -250,7 +283,7 @@ pub fn write_sequence(
         points_per_frame_min: counts.iter().copied().min().unwrap_or(0),
         points_per_frame_max: counts.iter().copied().max().unwrap_or(0),
         route_length: world.route.length(),
-        distance: world.route.speed.max(0.0) * frame_time(sensor, frames - 1),
+        distance: distance_at_frame(world, sensor, frames - 1),
         duration: frame_time(sensor, frames - 1),
         max_frames: max_frames(world, sensor),
         elapsed: started.elapsed(),

@@ -1,23 +1,32 @@
 //! The route a sensor vehicle drives: a centripetal Catmull-Rom curve through waypoints on the ground,
-//! driven at constant speed. The vehicle frame is x forward, y left, z up (the Velodyne
-//! convention); the sensor sits `sensor_height` above the ground point.
+//! driven either at constant speed or by a [`SpeedProfile`] (accelerating, braking, stopping): the
+//! distance along the curve at time t is `speed·t` or the profile's s(t). The vehicle frame is x
+//! forward, y left, z up (the Velodyne convention); the sensor sits `sensor_height` above the
+//! ground point.
 
 use std::sync::OnceLock;
 
 use nalgebra::{Rotation3, Vector3};
 use serde::{Deserialize, Serialize};
 
+use super::speed::SpeedProfile;
 use crate::geometry::Se3;
 
 /// Arc-length samples per waypoint segment (chord error ≪ 1 cm for road curves).
 const SAMPLES_PER_SEGMENT: usize = 64;
 
-/// Waypoints `[x, y, z_ground]` (m, world frame), speed (m/s) and sensor height (m).
+/// Waypoints `[x, y, z_ground]` (m, world frame), speed (m/s), sensor height (m) and an optional
+/// speed profile.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct Route {
     pub waypoints: Vec<[f64; 3]>,
+    /// The constant speed (m/s) driven when there is no `profile`; with one, only the nominal
+    /// speed of the world (what `--constant-speed` drives) — never the speed at any instant.
     pub speed: f64,
     pub sensor_height: f64,
+    /// How the speed varies along the drive; `None` (left out of JSON): constant `speed`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub profile: Option<SpeedProfile>,
     /// The arc-length table, built on first use.
     #[serde(skip)]
     arc: OnceLock<Vec<(f64, f64)>>,
@@ -28,6 +37,7 @@ impl PartialEq for Route {
         self.waypoints == other.waypoints
             && self.speed == other.speed
             && self.sensor_height == other.sensor_height
+            && self.profile == other.profile
     }
 }
 
@@ -37,8 +47,15 @@ impl Route {
             waypoints,
             speed,
             sensor_height,
+            profile: None,
             arc: OnceLock::new(),
         }
+    }
+
+    /// The same route driven by `profile` instead of at constant speed.
+    pub fn with_profile(mut self, profile: SpeedProfile) -> Self {
+        self.profile = Some(profile);
+        self
     }
 
     fn point(&self, i: isize) -> Vector3<f64> {
@@ -151,9 +168,44 @@ impl Route {
             * Se3::from_translation(Vector3::new(0.0, 0.0, self.sensor_height))
     }
 
+    /// Distance along the route (m) driven by time `t` (s): the profile's s(t), or `speed·t`.
+    /// Not clamped to the route's length.
+    pub fn distance_at_time(&self, t: f64) -> f64 {
+        match &self.profile {
+            Some(p) => p.distance_at_time(t),
+            None => self.speed * t,
+        }
+    }
+
+    /// Speed (m/s) at time `t` (s).
+    pub fn speed_at_time(&self, t: f64) -> f64 {
+        match &self.profile {
+            Some(p) => p.speed_at_time(t),
+            None => self.speed,
+        }
+    }
+
+    /// The first time (s) the vehicle is `s` m along the route (∞ if it never gets there).
+    pub fn time_at_distance(&self, s: f64) -> f64 {
+        match &self.profile {
+            Some(p) => p.time_at_distance(s),
+            None if self.speed > 0.0 => s / self.speed,
+            None => f64::INFINITY,
+        }
+    }
+
+    /// Time (s) to drive the whole route (∞ when standing still).
+    pub fn duration(&self) -> f64 {
+        match &self.profile {
+            Some(p) => p.duration,
+            None if self.speed > 0.0 => self.length() / self.speed,
+            None => f64::INFINITY,
+        }
+    }
+
     /// `world_from_sensor` at time `t` (s) from the start.
     pub fn sensor_pose_at_time(&self, t: f64) -> Se3 {
-        self.world_from_sensor(self.speed * t)
+        self.world_from_sensor(self.distance_at_time(t))
     }
 }
 

@@ -7,6 +7,7 @@ use rand::RngExt;
 use rand::rngs::Xoshiro256PlusPlus;
 
 use super::Part;
+use super::drive::Style;
 use super::movers::Lane;
 use super::path::{P2, Polyline, along, left, scale, wavy};
 use super::shapes::{self, CONCRETE, METAL};
@@ -138,6 +139,8 @@ pub(super) fn part(rng: &mut Xoshiro256PlusPlus, length: f64) -> Part {
         path,
         lanes,
         x_range,
+        style: Style::Highway,
+        junctions: Vec::new(),
     }
 }
 

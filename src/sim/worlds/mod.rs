@@ -15,9 +15,15 @@
 //! | open    | 8 m/s  | 1.25 km            | flat lot, a few objects > 40 m from the route       |
 //! | mixed   | 12 m/s | 2.6–3.1 km         | urban → highway → tunnel → open                     |
 //!
+//! The speeds in the table are the constant speeds of [`WorldOptions::constant_speed`]. By
+//! default a world's route is driven by a [`SpeedProfile`] instead — accelerating, braking, and
+//! in `urban` stopping at junctions — drawn from its own random stream by [`drive`] (see there
+//! for each world's figures) and recorded in the route (world.json).
+//!
 //! Every route holds ≥ 1000 frames at 10 Hz. Nothing but the ground comes within 3 m of the
 //! sensor anywhere along a route; moving cars keep their footprint ≥ 2.5 m from it at all times.
 
+mod drive;
 mod highway;
 mod movers;
 mod open;
@@ -35,9 +41,11 @@ use std::str::FromStr;
 use rand::SeedableRng;
 use rand::rngs::Xoshiro256PlusPlus;
 
+use self::drive::{Junction, Stretch, Style};
 use self::movers::Lane;
-use self::path::{P2, Polyline, add};
+use self::path::{P2, Polyline, add, norm, sub};
 use super::route::Route;
+use super::speed::SpeedProfile;
 use super::world::{Object, ObjectKind, Primitive, World};
 
 /// Height of the sensor above the road (m), as on the KITTI car.
@@ -82,7 +90,7 @@ impl WorldKind {
         }
     }
 
-    /// The speed the vehicle drives at (m/s).
+    /// The speed the vehicle drives at with [`WorldOptions::constant_speed`] (m/s).
     pub fn speed(self) -> f64 {
         match self {
             WorldKind::Urban => 10.0,
@@ -119,10 +127,19 @@ impl FromStr for WorldKind {
 pub struct WorldOptions {
     /// Add other cars driving at constant velocity (5–15 m/s) in lanes beside the ego's.
     pub moving_objects: bool,
+    /// Drive the route at the world's constant [`WorldKind::speed`] (no speed profile), as
+    /// before profiles existed: the same world, route and output as then.
+    pub constant_speed: bool,
 }
 
-/// Builds a world; the same (kind, seed, options) always give the same world. Moving cars come
-/// from their own random stream, so switching them on leaves the static world unchanged.
+/// Seeds of the separate random streams (xor-ed into the world's seed).
+const MOVER_STREAM: u64 = 0x6d6f_7669_6e67_6361;
+const SPEED_STREAM: u64 = 0x7370_6565_645f_706c;
+
+/// Builds a world; the same (kind, seed, options) always give the same world. Moving cars and
+/// the speed profile come from their own random streams, so switching either on or off leaves
+/// the static world unchanged. Moving cars are placed clear of the ego as it drives its
+/// profile, so with a profile they differ from those of a constant-speed drive.
 pub fn build(kind: WorldKind, seed: u64, options: &WorldOptions) -> World {
     let mut rng = Xoshiro256PlusPlus::seed_from_u64(seed);
     let rng = &mut rng;
@@ -138,15 +155,38 @@ pub fn build(kind: WorldKind, seed: u64, options: &WorldOptions) -> World {
             open::part(rng, 400.0),
         ],
     };
-    let (objects, path, lanes, mover_count) = chain(parts);
+    let (objects, path, lanes, mover_count, mut stretches) = chain(parts);
 
+    let dense_length = Polyline::new(path.clone()).length();
     let line = Polyline::new(Polyline::new(path).resampled(WAYPOINT_STEP));
     let waypoints = line.points.iter().map(|p| [p[0], p[1], 0.0]).collect();
-    let route = Route::new(waypoints, kind.speed(), SENSOR_HEIGHT);
+    let mut route = Route::new(waypoints, kind.speed(), SENSOR_HEIGHT);
+    if !options.constant_speed {
+        // Distances along the dense path to distances along the route's curve (they differ by
+        // centimetres per turn: the curve cuts the corners of the 5 m resampling a little).
+        let length = route.length();
+        let k = length / dense_length;
+        for (i, st) in stretches.iter_mut().enumerate() {
+            st.from = if i == 0 { 0.0 } else { st.from * k };
+            for j in &mut st.junctions {
+                j.s *= k;
+                if let Some(turn) = &mut j.turn {
+                    turn.from *= k;
+                    turn.to *= k;
+                }
+            }
+        }
+        for i in 0..stretches.len() {
+            stretches[i].to = stretches.get(i + 1).map_or(length, |next| next.from);
+        }
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(seed ^ SPEED_STREAM);
+        let plan = drive::plan(&mut rng, &stretches);
+        route = route.with_profile(SpeedProfile::plan(plan, length));
+    }
     let mut all = vec![ground(&line)];
     all.extend(objects);
     let movers = if options.moving_objects {
-        let mut rng = Xoshiro256PlusPlus::seed_from_u64(seed ^ 0x6d6f_7669_6e67_6361);
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(seed ^ MOVER_STREAM);
         movers::generate(&mut rng, &all, &route, &line, &lanes, mover_count)
     } else {
         Vec::new()
@@ -172,6 +212,9 @@ struct Part {
     pub x_range: [f64; 2],
     /// How many moving cars to aim for.
     pub movers: usize,
+    /// How the ego drives this part, and its junctions (m along `path`).
+    pub style: Style,
+    pub junctions: Vec<Junction>,
 }
 
 impl Part {
@@ -196,15 +239,21 @@ impl Part {
                 .collect(),
             x_range: [self.x_range[0] + t[0], self.x_range[1] + t[0]],
             movers: self.movers,
+            style: self.style,
+            junctions: self.junctions,
         }
     }
 }
 
 /// Places the parts one after the other along x, each path continuing the previous one's
-/// lane: (objects, path, lanes, mover count).
-fn chain(parts: Vec<Part>) -> (Vec<Object>, Vec<P2>, Vec<Lane>, usize) {
+/// lane: (objects, path, lanes, mover count, one stretch per part). A stretch starts where its
+/// part's path does (m along the joined path; its `to` is left for the caller), so the
+/// connector before a part belongs to the part before it.
+fn chain(parts: Vec<Part>) -> (Vec<Object>, Vec<P2>, Vec<Lane>, usize, Vec<Stretch>) {
     let (mut objects, mut path, mut lanes, mut count) =
         (Vec::new(), Vec::<P2>::new(), Vec::new(), 0);
+    let mut stretches = Vec::new();
+    let mut length = 0.0;
     let mut x_end = None;
     for part in parts {
         let t = match (x_end, path.last()) {
@@ -216,12 +265,33 @@ fn chain(parts: Vec<Part>) -> (Vec<Object>, Vec<P2>, Vec<Lane>, usize) {
         };
         let part = part.translated(t);
         x_end = Some(part.x_range[1]);
+        if let Some(&last) = path.last() {
+            length += norm(sub(part.path[0], last));
+        }
+        stretches.push(Stretch {
+            style: part.style,
+            from: length,
+            to: f64::NAN,
+            junctions: part
+                .junctions
+                .iter()
+                .map(|j| Junction {
+                    s: j.s + length,
+                    turn: j.turn.map(|mut turn| {
+                        turn.from += length;
+                        turn.to += length;
+                        turn
+                    }),
+                })
+                .collect(),
+        });
+        length += Polyline::new(part.path.clone()).length();
         objects.extend(part.objects);
         path.extend(part.path);
         lanes.extend(part.lanes);
         count += part.movers;
     }
-    (objects, path, lanes, count)
+    (objects, path, lanes, count, stretches)
 }
 
 /// The ground: one slab with its top at z = 0 under the route and well beyond sensor range.

@@ -1,5 +1,8 @@
 //! Other cars, driving at constant velocity along straight stretches of lanes.
 //!
+//! The ego's position at time t is taken from its route: at constant speed, or by its speed
+//! profile (so a car is kept clear of an ego that waits at a junction, too).
+//!
 //! A candidate is put in a lane near where the ego vehicle is at a random time, heading along
 //! the lane there; it is kept only if, over the whole drive (sampled every [`DT`] s): it never
 //! comes within [`SENSOR_CLEARANCE`] m of the ego sensor nor [`BUMPER_CLEARANCE`] m of the
@@ -52,11 +55,25 @@ pub(super) fn generate(
     if count == 0 || lanes.is_empty() {
         return Vec::new();
     }
-    // Ego position and heading at each check, up to 5 s after the end of the route.
-    let steps = ((ego_path.length() / route.speed + 5.0) / DT).ceil() as usize;
+    // Ego position and heading at each check, up to 5 s after the end of the route: at
+    // constant speed, or where its speed profile has it then (stops included).
+    let (steps, distance): (usize, Box<dyn Fn(usize) -> f64 + '_>) = match &route.profile {
+        None => (
+            ((ego_path.length() / route.speed + 5.0) / DT).ceil() as usize,
+            Box::new(|k| route.speed * k as f64 * DT),
+        ),
+        Some(profile) => {
+            // The profile runs along the route's curve; the path is a hair longer or shorter.
+            let k_path = ego_path.length() / profile.length;
+            (
+                ((profile.duration + 5.0) / DT).ceil() as usize,
+                Box::new(move |k| profile.distance_at_time(k as f64 * DT) * k_path),
+            )
+        }
+    };
     let ego: Vec<(P2, P2)> = (0..=steps)
         .map(|k| {
-            let s = route.speed * k as f64 * DT;
+            let s = distance(k);
             (ego_path.at(s), ego_path.direction(s.min(ego_path.length())))
         })
         .collect();

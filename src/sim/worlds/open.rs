@@ -5,6 +5,7 @@ use rand::RngExt;
 use rand::rngs::Xoshiro256PlusPlus;
 
 use super::Part;
+use super::drive::Style;
 use super::movers::Lane;
 use super::path::{P2, Polyline, along, left, wavy};
 use super::shapes;
@@ -97,5 +98,7 @@ pub(super) fn part(rng: &mut Xoshiro256PlusPlus, length: f64) -> Part {
         path,
         lanes,
         x_range,
+        style: Style::Open,
+        junctions: Vec::new(),
     }
 }

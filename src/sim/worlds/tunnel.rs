@@ -7,6 +7,7 @@ use rand::RngExt;
 use rand::rngs::Xoshiro256PlusPlus;
 
 use super::Part;
+use super::drive::Style;
 use super::movers::Lane;
 use super::path::{P2, Polyline};
 use super::shapes::{self, CONCRETE};
@@ -120,6 +121,8 @@ pub(super) fn part(rng: &mut Xoshiro256PlusPlus, layout: &TunnelLayout) -> Part 
         path,
         lanes,
         x_range,
+        style: Style::Tunnel,
+        junctions: Vec::new(),
     }
 }
 

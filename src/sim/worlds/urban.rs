@@ -7,8 +7,9 @@ use rand::RngExt;
 use rand::rngs::Xoshiro256PlusPlus;
 
 use super::Part;
+use super::drive::{Junction, Style, Turn};
 use super::movers::Lane;
-use super::path::{P2, Polyline, add, along, fillet, left, right, scale, sub, unit};
+use super::path::{P2, Polyline, add, along, fillet, left, norm, right, scale, sub, unit};
 use super::shapes::{self, FacadeStyle, PAVEMENT};
 use crate::sim::world::{Object, ObjectKind};
 
@@ -102,11 +103,53 @@ pub(super) fn part(rng: &mut Xoshiro256PlusPlus, min_length: f64) -> Part {
     let x_range = super::x_extent(&objects, &path);
     Part {
         movers: (line.length() / 1000.0 * MOVERS_PER_KM).round() as usize,
+        junctions: junctions(&corners, &xs, &ys, &line),
         objects,
         path,
         lanes,
         x_range,
+        style: Style::Urban,
     }
+}
+
+/// The junctions the ego path `line` passes, in order: the interior `corners` (turns) and the
+/// streets (`xs`, `ys` centrelines) its legs cross on the way.
+fn junctions(corners: &[P2], xs: &[f64], ys: &[f64], line: &Polyline) -> Vec<Junction> {
+    // A 90° fillet of radius r: its arc is r·π/2 long, centred where the path passes the corner.
+    let half_arc = 0.25 * std::f64::consts::PI * TURN_RADIUS;
+    let mut out = Vec::new();
+    for (i, w) in corners.windows(2).enumerate() {
+        let (a, b) = (w[0], w[1]);
+        if i > 0 {
+            let s = line.project(a).0;
+            out.push(Junction {
+                s,
+                turn: Some(Turn {
+                    from: s - half_arc,
+                    to: s + half_arc,
+                    radius: TURN_RADIUS,
+                }),
+            });
+        }
+        let between = |v: f64, p: f64, q: f64| v > p.min(q) + 1.0 && v < p.max(q) - 1.0;
+        let mut crossings: Vec<P2> = if a[1] == b[1] {
+            xs.iter()
+                .filter(|&&x| between(x, a[0], b[0]))
+                .map(|&x| [x, a[1]])
+                .collect()
+        } else {
+            ys.iter()
+                .filter(|&&y| between(y, a[1], b[1]))
+                .map(|&y| [a[0], y])
+                .collect()
+        };
+        crossings.sort_by(|p, q| norm(sub(*p, a)).total_cmp(&norm(sub(*q, a))));
+        out.extend(crossings.into_iter().map(|c| Junction {
+            s: line.project(c).0,
+            turn: None,
+        }));
+    }
+    out
 }
 
 /// Extends street positions `v` to `n` streets, 74–114 m apart.
