@@ -63,6 +63,11 @@ fn row(job: i64, seq: &str, dir: &Path, spec: &LabelSpec, frame: usize) -> Expor
         covariance: cov(job, frame, 0),
         hessian_covariance: cov(job, frame, 1),
         samples: samples(job, frame),
+        // Frame-dependent flags, so a row-order mistake in inliers.npy shows.
+        inliers: (0..samples(job, frame).len())
+            .map(|i| !(i + frame).is_multiple_of(3))
+            .collect(),
+        self_hessian_covariance: cov(job, frame, 2),
         label_spec: spec.clone(),
     }
 }
@@ -152,9 +157,11 @@ fn export_writes_arrays_index_and_manifest_in_the_documented_order() {
             "covariance.npy",
             "hessian_covariance.npy",
             "index.json",
+            "inliers.npy",
             "manifest.json",
             "points.npy",
-            "samples.npy"
+            "samples.npy",
+            "self_hessian_covariance.npy"
         ]
     );
 
@@ -193,11 +200,16 @@ fn export_writes_arrays_index_and_manifest_in_the_documented_order() {
     assert_eq!(
         raw[0],
         serde_json::json!({"job_id": 1, "sequence": "seq-a", "frame": 0, "split": "train",
-                           "scenario": "localization", "sample_count": 2})
+                           "scenario": "localization", "sample_count": 2,
+                           "outlier_fraction": 0.5})
     );
 
     // Covariances: bit for bit, row-major, in that order.
-    for (file, kind) in [("covariance.npy", 0), ("hessian_covariance.npy", 1)] {
+    for (file, kind) in [
+        ("covariance.npy", 0),
+        ("hessian_covariance.npy", 1),
+        ("self_hessian_covariance.npy", 2),
+    ] {
         let (shape, values) = read_f64(&out.join(file)).unwrap();
         assert_eq!(shape, vec![18, 6, 6], "{file}");
         for (m, &(job, _, _, frame, _)) in want.iter().enumerate() {
@@ -226,6 +238,24 @@ fn export_writes_arrays_index_and_manifest_in_the_documented_order() {
                 }
             }
         }
+    }
+
+    // Inlier flags: one byte per sample in sample order, 0 in the padding; the index's
+    // outlier fraction agrees with them.
+    let (descr, shape, flags) = read_npy(&out.join("inliers.npy")).unwrap();
+    assert_eq!((descr.as_str(), shape), ("|u1", vec![18, 4]));
+    for (m, &(job, _, _, frame, _)) in want.iter().enumerate() {
+        let n = samples(job, frame).len();
+        let expect: Vec<u8> = (0..4)
+            .map(|i| (i < n && !(i + frame).is_multiple_of(3)) as u8)
+            .collect();
+        assert_eq!(flags[m * 4..(m + 1) * 4], expect[..], "row {m}");
+        let inliers = expect.iter().filter(|&&f| f == 1).count();
+        let fraction = 1.0 - inliers as f64 / n as f64;
+        assert!(
+            (index[m].outlier_fraction - fraction).abs() < 1e-12,
+            "row {m}"
+        );
     }
 
     // Points: exactly `preprocess.apply` of that frame's scan.
@@ -287,6 +317,20 @@ fn export_writes_arrays_index_and_manifest_in_the_documented_order() {
         serde_json::from_slice(&fs::read(out.join("manifest.json")).unwrap()).unwrap();
     assert_eq!(raw["preprocess"]["sampling"], "fps");
     assert_eq!(raw["label_specs"][1]["spec"]["samples"], 40);
+    assert_eq!(manifest.files.inliers.dtype, "|u1");
+    assert_eq!(manifest.files.self_hessian_covariance.shape, vec![18, 6, 6]);
+    let defs = &manifest.label_definitions;
+    assert_eq!(
+        defs.version,
+        scancov::dataset::export::LABEL_DEFINITIONS_VERSION
+    );
+    assert_eq!(defs.degeneracy_ratio, f.loc.icp.degeneracy_ratio);
+    assert_eq!(defs.converged_translation, f.loc.converged_translation);
+    assert!(
+        defs.inlier_rule.contains("range-scaled"),
+        "{}",
+        defs.inlier_rule
+    );
 }
 
 #[test]
@@ -304,6 +348,8 @@ fn the_same_rows_give_byte_identical_datasets() {
         "points.npy",
         "covariance.npy",
         "hessian_covariance.npy",
+        "self_hessian_covariance.npy",
+        "inliers.npy",
         "index.json",
     ] {
         assert_eq!(

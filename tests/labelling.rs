@@ -263,6 +263,61 @@ fn corridor_label_is_long_along_the_corridor_axis_in_the_sensor_frame() {
     // The start spread is isotropic in x–y: only ICP leaves the axis alone.
     assert!(ratio > 100.0, "λ1/λ2 = {ratio}");
     assert!(label.reference.degenerate, "{:?}", label.reference);
+
+    // The inlier rule (DESIGN §4) ignores the spread along the axis: runs that slid metres along
+    // the corridor are not converged but are inliers; a run is an outlier only when its part
+    // across the free axis is off.
+    // The axis (and, range-scaled, possibly the weakly held roll about it) is left out.
+    let constrained = label.reference.constrained_directions.unwrap();
+    assert!(constrained < 6, "{constrained} constrained directions");
+    let slid: Vec<usize> = (0..40)
+        .filter(|&i| {
+            let rho = label.samples[i].fixed_rows::<3>(0).into_owned();
+            let across = rho - want * want.dot(&rho);
+            rho.norm() > 0.5
+                && across.norm() < 0.1
+                && label.samples[i].fixed_rows::<3>(3).norm() < 0.01
+        })
+        .collect();
+    assert!(
+        slid.len() >= 5,
+        "only {} runs slid along the axis",
+        slid.len()
+    );
+    for &i in &slid {
+        assert!(!label.runs[i].near_reference, "run {i}");
+        assert_eq!(
+            label.runs[i].inlier,
+            Some(true),
+            "run {i}: {:?}",
+            label.samples[i]
+        );
+    }
+    let inliers = label.runs.iter().filter(|r| r.inlier == Some(true)).count();
+    assert_eq!(label.outlier_fraction, 1.0 - inliers as f64 / 40.0);
+    assert!(
+        label.outlier_fraction < 1.0 - label.converged_fraction,
+        "outliers {} vs not converged {}",
+        label.outlier_fraction,
+        1.0 - label.converged_fraction
+    );
+    // The scan alone already shows the corridor: its self-Hessian is degenerate and its inverse
+    // is largest along the axis.
+    let self_condition = label.reference.self_condition.unwrap();
+    assert!(self_condition < 1e-2, "self condition {self_condition}");
+    let t: Matrix3<f64> = label
+        .self_hessian_covariance
+        .fixed_view::<3, 3>(0, 0)
+        .into_owned();
+    let eig = SymmetricEigen::new(t);
+    let k = (0..3)
+        .max_by(|&a, &b| eig.eigenvalues[a].total_cmp(&eig.eigenvalues[b]))
+        .unwrap();
+    let axis = eig.eigenvectors.column(k).into_owned();
+    assert!(
+        axis.dot(&want).abs() > 0.95,
+        "self-Hessian's free axis {axis}"
+    );
 }
 
 fn same_result(a: &Label, b: &Label) {
@@ -474,6 +529,12 @@ fn a_failed_run_keeps_its_start_offset() {
     assert!((label.mean - mean).amax() < 1e-15);
     let near = label.runs.iter().filter(|r| r.near_reference).count();
     assert_eq!(label.converged_fraction, near as f64 / 12.0);
+    // Every run has an inlier flag; in a room every direction is constrained, so the rule is the
+    // converged test.
+    assert_eq!(label.reference.constrained_directions, Some(6));
+    for (i, run) in label.runs.iter().enumerate() {
+        assert_eq!(run.inlier, Some(run.near_reference), "run {i}");
+    }
 }
 
 /// The map is the window's scans placed in scan k's frame, merged, then voxelised once at

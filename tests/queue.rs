@@ -50,6 +50,8 @@ fn label(job_id: i64, frame: i64) -> LabelRow {
         samples: vec![Vector6::repeat(0.1 * frame as f64), Vector6::repeat(-0.25)],
         mean: Vector6::repeat(0.5),
         converged_fraction: 0.75,
+        outlier_fraction: Some(0.5),
+        self_hessian_covariance: Some(y * 1e-2),
         stats: LabelStats {
             runs: vec![],
             reference: ReferenceStats {
@@ -58,6 +60,8 @@ fn label(job_id: i64, frame: i64) -> LabelRow {
                 residual_variance: 1e-4,
                 condition: 0.3,
                 degenerate: false,
+                constrained_directions: Some(6),
+                self_condition: Some(0.2),
             },
             window: MapWindow {
                 first: 0,

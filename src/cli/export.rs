@@ -8,7 +8,7 @@ use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 
 use scancov::cloud::preprocess::{Preprocess, Sampling};
-use scancov::dataset::export::{ExportRow, export};
+use scancov::dataset::export::{ExportRow, FORMAT_VERSION, export};
 use scancov::jobs::queue::parse_spec;
 use scancov::jobs::spec::JobSpec;
 use scancov::labelling::LabelSpec;
@@ -75,6 +75,24 @@ pub fn run(args: ExportArgs) -> anyhow::Result<()> {
             for label in labels {
                 let label_spec: LabelSpec = serde_json::from_str(&label.label_spec)
                     .with_context(|| format!("job {id} frame {}: label spec", label.frame))?;
+                let frame = label.frame;
+                let old = |what: &str| {
+                    anyhow::anyhow!(
+                        "job {id} frame {frame}: the label has no {what}: it was made before \
+                         scancov stored them (dataset format {FORMAT_VERSION} needs them); \
+                         relabel the job with this scancov"
+                    )
+                };
+                let inliers: Vec<bool> = label
+                    .stats
+                    .runs
+                    .iter()
+                    .map(|r| r.inlier)
+                    .collect::<Option<_>>()
+                    .ok_or_else(|| old("per-sample inlier flags"))?;
+                let self_hessian_covariance = label
+                    .self_hessian_covariance
+                    .ok_or_else(|| old("self_hessian_covariance"))?;
                 rows.push(ExportRow {
                     job_id: id,
                     sequence: spec.sequence.clone(),
@@ -84,6 +102,8 @@ pub fn run(args: ExportArgs) -> anyhow::Result<()> {
                     covariance: label.covariance,
                     hessian_covariance: label.hessian_covariance,
                     samples: label.samples,
+                    inliers,
+                    self_hessian_covariance,
                     label_spec,
                 });
             }

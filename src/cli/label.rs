@@ -124,14 +124,16 @@ pub fn run(args: LabelArgs) -> anyhow::Result<()> {
             {
                 let t = label.stats.timings;
                 bar.set_message(format!(
-                    "frame {}: {:.0}% converged",
+                    "frame {}: {:.0}% converged, {:.0}% outliers",
                     label.frame,
-                    label.converged_fraction * 100.0
+                    label.converged_fraction * 100.0,
+                    label.outlier_fraction.unwrap_or(f64::NAN) * 100.0
                 ));
                 frames.push(serde_json::json!({
                     "frame": label.frame,
                     "covariance": rows(&label.covariance),
                     "converged_fraction": label.converged_fraction,
+                    "outlier_fraction": label.outlier_fraction,
                     "seconds": t.load + t.map_build + t.normals + t.icp,
                 }));
             }

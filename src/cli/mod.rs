@@ -47,7 +47,7 @@ enum Command {
     ///
     /// Writes the same jobs, work items and labels tables as the server's workers and prints the
     /// job id (or, with --json, {"job_id", "frames": [{frame, covariance, converged_fraction,
-    /// seconds}]}). Defaults (DESIGN §4): map voxel 1.0 m, scan voxel 0.1 m, normals k = 20,
+    /// outlier_fraction, seconds}]}). Defaults (DESIGN §4): map voxel 1.0 m, scan voxel 0.1 m, normals k = 20,
     /// start σ = (1 m, 1 m, 0.2 m, 5°, 5°, 10°) applied in the sensor frame, ICP 2.0 m / 50
     /// iterations / 1e-4 m / 1e-5 rad, no kernel. Labels are bit-identical for any --threads.
     Label(label::LabelArgs),

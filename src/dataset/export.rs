@@ -6,7 +6,9 @@
 //! | `covariance.npy` | `<f8` [M, 6, 6]: the Monte Carlo label Y_k (m², m·rad, rad²; ξ = [ρ; φ]) |
 //! | `hessian_covariance.npy` | `<f8` [M, 6, 6]: the Censi σ̂²H⁻¹ baseline at the reference pose |
 //! | `samples.npy` | `<f8` [M, S, 6]: the Monte Carlo samples ξ_i of each label in sample order; S is the largest sample count, a row with fewer has NaN after its `sample_count` samples |
-//! | `index.json` | array, row m: `{job_id, sequence, frame, split, scenario, sample_count}` |
+//! | `inliers.npy` | `\|u1` [M, S]: 1 where sample i is an inlier by the model-free rule of DESIGN §4 ([`crate::icp::is_inlier`]), 0 otherwise and in the padding |
+//! | `self_hessian_covariance.npy` | `<f8` [M, 6, 6]: the scan-only H_self⁻¹ baseline (unscaled) |
+//! | `index.json` | array, row m: `{job_id, sequence, frame, split, scenario, sample_count, outlier_fraction}` |
 //! | `manifest.json` | [`Manifest`]: preprocessing, label specs with their jobs, counts, conventions |
 //!
 //! **Row order.** Rows are sorted by (job id, sequence name, scenario name, frame); row m of every
@@ -31,7 +33,7 @@ use std::path::{Path, PathBuf};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use super::npy::{Dtype, NpyError, NpyWriter, write_f64};
+use super::npy::{Dtype, NpyError, NpyWriter, write_f64, write_u8};
 use crate::cloud::io::FormatError;
 use crate::cloud::io::sequence::Sequence;
 use crate::geometry::{Cov6, Tangent};
@@ -39,7 +41,13 @@ use crate::labelling::{LabelSpec, Scenario};
 use crate::model::{Preprocess, PreprocessError};
 
 /// Version of the directory layout and manifest, bumped on any incompatible change.
-pub const FORMAT_VERSION: u32 = 2;
+/// 3 (issue 15): `inliers.npy`, `self_hessian_covariance.npy`, `outlier_fraction` per index entry
+/// and the manifest's `label_definitions`.
+pub const FORMAT_VERSION: u32 = 3;
+
+/// Version of the definitions in [`LabelDefinitions`] (the inlier rule, the self-Hessian),
+/// bumped whenever either changes meaning.
+pub const LABEL_DEFINITIONS_VERSION: u32 = 1;
 
 /// One labelled frame to export.
 #[derive(Debug, Clone)]
@@ -57,6 +65,10 @@ pub struct ExportRow {
     pub hessian_covariance: Cov6,
     /// The Monte Carlo samples ξ_i behind `covariance`, in sample order (at least one).
     pub samples: Vec<Tangent>,
+    /// The inlier flag of each sample (one per sample).
+    pub inliers: Vec<bool>,
+    /// The scan-only H_self⁻¹.
+    pub self_hessian_covariance: Cov6,
     /// The spec the label was made with (its scenario must be `scenario`).
     pub label_spec: LabelSpec,
 }
@@ -120,6 +132,22 @@ pub struct Manifest {
     pub sequences: Vec<SequenceEntry>,
     pub files: Files,
     pub conventions: Conventions,
+    pub label_definitions: LabelDefinitions,
+}
+
+/// What `inliers.npy`, `outlier_fraction` and `self_hessian_covariance.npy` mean (DESIGN §4),
+/// with the thresholds of the dataset's label spec.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LabelDefinitions {
+    pub version: u32,
+    pub inlier_rule: String,
+    /// λ/λ_max at or above which a direction of the range-scaled reference Hessian is constrained.
+    pub degeneracy_ratio: f64,
+    /// Thresholds on the constrained part (m, rad).
+    pub converged_translation: f64,
+    pub converged_rotation: f64,
+    pub outlier_fraction: String,
+    pub self_hessian_rule: String,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -155,6 +183,8 @@ pub struct Files {
     pub covariance: ArrayFile,
     pub hessian_covariance: ArrayFile,
     pub samples: ArrayFile,
+    pub inliers: ArrayFile,
+    pub self_hessian_covariance: ArrayFile,
     pub index: String,
 }
 
@@ -264,7 +294,7 @@ fn io_err(path: &Path) -> impl Fn(std::io::Error) -> ExportError + '_ {
 }
 
 /// One entry of `index.json`.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct IndexEntry {
     pub job_id: i64,
     pub sequence: String,
@@ -273,6 +303,8 @@ pub struct IndexEntry {
     pub scenario: Scenario,
     /// How many of the row's `samples.npy` entries are samples (the rest are NaN).
     pub sample_count: usize,
+    /// 1 − (inlier samples / sample_count).
+    pub outlier_fraction: f64,
 }
 
 /// Removes the partial directory unless the export reached its rename.
@@ -366,6 +398,18 @@ pub fn export(
         }
     }
     write_f64(&partial.join("samples.npy"), &[m, s, 6], &samples)?;
+    let mut inliers = vec![0u8; m * s];
+    for (slot, &i) in inliers.chunks_exact_mut(s).zip(&order) {
+        for (dst, &flag) in slot.iter_mut().zip(&rows[i].inliers) {
+            *dst = flag as u8;
+        }
+    }
+    write_u8(&partial.join("inliers.npy"), &[m, s], &inliers)?;
+    write_f64(
+        &partial.join("self_hessian_covariance.npy"),
+        &[m, 6, 6],
+        &covs(|r| &r.self_hessian_covariance),
+    )?;
 
     let index: Vec<IndexEntry> = order
         .iter()
@@ -376,6 +420,7 @@ pub fn export(
             split: splits[i],
             scenario: rows[i].scenario,
             sample_count: rows[i].samples.len(),
+            outlier_fraction: outlier_fraction(&rows[i].inliers),
         })
         .collect();
     write_json(&partial.join("index.json"), &index)?;
@@ -452,6 +497,7 @@ fn row_order(rows: &[ExportRow]) -> Result<Vec<usize>, ExportError> {
         for (name, c) in [
             ("covariance", &r.covariance),
             ("hessian_covariance", &r.hessian_covariance),
+            ("self_hessian_covariance", &r.self_hessian_covariance),
         ] {
             if c.iter().any(|v| !v.is_finite()) {
                 return Err(bad_row(r, format!("{name} has a non-finite entry")));
@@ -462,6 +508,14 @@ fn row_order(rows: &[ExportRow]) -> Result<Vec<usize>, ExportError> {
         }
         if r.samples.iter().any(|xi| xi.iter().any(|v| !v.is_finite())) {
             return Err(bad_row(r, "a Monte Carlo sample has a non-finite entry"));
+        }
+        if r.inliers.len() != r.samples.len() {
+            let why = format!(
+                "{} inlier flags for {} samples",
+                r.inliers.len(),
+                r.samples.len()
+            );
+            return Err(bad_row(r, why));
         }
     }
     let key = |r: &ExportRow| (r.job_id, r.sequence.clone(), r.scenario.as_str(), r.frame);
@@ -637,9 +691,51 @@ fn manifest(
             covariance: array("covariance.npy", Dtype::F64, vec![m, 6, 6]),
             hessian_covariance: array("hessian_covariance.npy", Dtype::F64, vec![m, 6, 6]),
             samples: array("samples.npy", Dtype::F64, vec![m, max_samples(rows), 6]),
+            inliers: array("inliers.npy", Dtype::U8, vec![m, max_samples(rows)]),
+            self_hessian_covariance: array(
+                "self_hessian_covariance.npy",
+                Dtype::F64,
+                vec![m, 6, 6],
+            ),
             index: "index.json".into(),
         },
         conventions: Conventions::current(),
+        label_definitions: LabelDefinitions::of(&rows[order[0]].label_spec),
+    }
+}
+
+/// 1 − the fraction of true flags (0 for no flags).
+pub fn outlier_fraction(inliers: &[bool]) -> f64 {
+    if inliers.is_empty() {
+        return 0.0;
+    }
+    1.0 - inliers.iter().filter(|&&f| f).count() as f64 / inliers.len() as f64
+}
+
+impl LabelDefinitions {
+    /// The definitions with `spec`'s thresholds (the first row's; a dataset of several specs
+    /// records each spec in `label_specs`, and the trainer refuses to mix them).
+    fn of(spec: &LabelSpec) -> Self {
+        LabelDefinitions {
+            version: LABEL_DEFINITIONS_VERSION,
+            inlier_rule: "sample xi = [rho; phi] is an inlier when |P_c rho| < converged_translation \
+                          and |P_c phi| < converged_rotation, P_c projecting (in u = [rho; L phi], L \
+                          the RMS range of the inlier scan points) onto the eigenvectors of the \
+                          range-scaled reference Hessian S H S, S = diag(I, I/L), with lambda / \
+                          lambda_max >= degeneracy_ratio; H is point-to-plane ICP of the scan \
+                          against its map at the reference pose"
+                .into(),
+            degeneracy_ratio: spec.icp.degeneracy_ratio,
+            converged_translation: spec.converged_translation,
+            converged_rotation: spec.converged_rotation,
+            outlier_fraction: "1 - (inlier samples) / sample_count, per row".into(),
+            self_hessian_rule: "floored pseudo-inverse (eigenvalues >= 1e-12 lambda_max) of H_self \
+                                = sum J_i^T J_i, J_i = [n_i; p_i x n_i] over the scan's own \
+                                scan_voxel voxels with PCA normals over normal_neighbours \
+                                neighbours, planar points only; unscaled (a baseline fits one \
+                                scale s)"
+                .into(),
+        }
     }
 }
 

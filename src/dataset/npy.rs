@@ -45,6 +45,8 @@ fn io_err(path: &Path) -> impl Fn(std::io::Error) -> NpyError + '_ {
 pub enum Dtype {
     F32,
     F64,
+    /// `|u1`: one byte per value (flags).
+    U8,
 }
 
 impl Dtype {
@@ -53,6 +55,7 @@ impl Dtype {
         match self {
             Dtype::F32 => "<f4",
             Dtype::F64 => "<f8",
+            Dtype::U8 => "|u1",
         }
     }
 
@@ -60,6 +63,7 @@ impl Dtype {
         match self {
             Dtype::F32 => 4,
             Dtype::F64 => 8,
+            Dtype::U8 => 1,
         }
     }
 }
@@ -167,6 +171,11 @@ impl NpyWriter {
         Ok(())
     }
 
+    pub fn push_u8(&mut self, values: &[u8]) -> Result<(), NpyError> {
+        self.check(Dtype::U8, values.len())?;
+        self.out.write_all(values).map_err(io_err(&self.path))
+    }
+
     /// Flushes and syncs the file; an error if fewer values than the shape holds were written.
     pub fn finish(self) -> Result<(), NpyError> {
         if self.written != self.expected {
@@ -191,6 +200,13 @@ pub fn write_f32(path: &Path, shape: &[usize], data: &[f32]) -> Result<(), NpyEr
 pub fn write_f64(path: &Path, shape: &[usize], data: &[f64]) -> Result<(), NpyError> {
     let mut w = NpyWriter::create(path, Dtype::F64, shape)?;
     w.push_f64(data)?;
+    w.finish()
+}
+
+/// Writes a whole `|u1` array (`data` in C order, `shape`'s product long).
+pub fn write_u8(path: &Path, shape: &[usize], data: &[u8]) -> Result<(), NpyError> {
+    let mut w = NpyWriter::create(path, Dtype::U8, shape)?;
+    w.push_u8(data)?;
     w.finish()
 }
 

@@ -2,10 +2,12 @@
 //!
 //! One stage per file: [`config`] (every default), [`kernel`] (robust weights), [`target`]
 //! (normals + tree, built once), [`correspondences`] (nearest neighbours, cached across
-//! iterations), [`linearize`] (correspondences → normal equations),
+//! iterations), [`linearize`] (correspondences → normal equations), [`constraints`] (how well a
+//! Hessian pins the pose: degeneracy, the labels' inlier rule, the scan-only self-Hessian),
 //! [`registration`] (the iteration and the Censi-style covariance), [`prepare`] (voxel/normals).
 
 pub mod config;
+pub mod constraints;
 pub mod correspondences;
 pub mod error;
 pub mod kernel;
@@ -15,6 +17,7 @@ pub mod registration;
 pub mod target;
 
 pub use config::IcpConfig;
+pub use constraints::{Conditioning, ScanConstraints, ScanDiagnostics, is_inlier, self_hessian};
 pub use error::IcpError;
 pub use kernel::RobustKernel;
 pub use prepare::{PrepareConfig, prepare_source, prepare_target};

@@ -2,6 +2,7 @@
 
 use nalgebra::{Matrix6, Point3, Vector6};
 
+use super::constraints::Conditioning;
 use super::correspondences::CorrespondenceCache;
 use super::error::require_finite;
 use super::linearize::{NormalEquations, linearize_cached};
@@ -56,31 +57,29 @@ pub struct HessianCovariance {
     pub residual_variance: f64,
     pub condition: f64,
     pub weakest_direction: Vector6<f64>,
+    /// The range-scaled eigen-analysis behind `condition` (and the labels' inlier rule).
+    pub conditioning: Conditioning,
 }
 
 /// Censi-style covariance σ̂²H⁻¹ of normal equations (`None` if H has no positive eigenvalue),
 /// with H floored at [`COVARIANCE_FLOOR_RATIO`].
 ///
-/// The conditioning is judged on the *range-scaled* Hessian S H S, S = diag(I₃, I₃/L), L the RMS
-/// range of the inlier source points: a rotation δφ moves points by about L·δφ metres, so all six
-/// eigenvalues are in the same units and their ratio does not depend on the scene's size.
+/// The conditioning is judged on the range-scaled Hessian ([`Conditioning`]), L the RMS range of
+/// the inlier source points.
 pub fn hessian_covariance(eq: &NormalEquations) -> Option<HessianCovariance> {
     let inv = floored_inverse(&eq.hessian, COVARIANCE_FLOOR_RATIO)?;
     let dof = eq.inliers.saturating_sub(6).max(1) as f64;
     let residual_variance = (eq.weighted_sum_squared / dof).max(MIN_RESIDUAL_VARIANCE);
-    let lever = (eq.sum_range_squared / eq.inliers.max(1) as f64)
-        .sqrt()
-        .max(1e-3);
-    let mut s = Matrix6::identity();
-    for i in 3..6 {
-        s[(i, i)] = 1.0 / lever;
-    }
-    let scaled = floored_inverse(&(s * eq.hessian * s), COVARIANCE_FLOOR_RATIO)?;
+    let conditioning = Conditioning::new(
+        &eq.hessian,
+        Conditioning::lever_of(eq.sum_range_squared, eq.inliers),
+    )?;
     Some(HessianCovariance {
         covariance: inv.inverse * residual_variance,
         residual_variance,
-        condition: scaled.eigenvalues[0].max(0.0) / scaled.eigenvalues[5],
-        weakest_direction: scaled.eigenvectors.column(0).into_owned(),
+        condition: conditioning.condition(),
+        weakest_direction: conditioning.weakest_direction(),
+        conditioning,
     })
 }
 

@@ -146,6 +146,7 @@ impl ItemError {
                 | LabelError::InvalidSpec(_)
                 | LabelError::FrameOutOfRange { .. }
                 | LabelError::EmptyWindow { .. }
+                | LabelError::ScanUnconstrained { .. }
                 | LabelError::Icp { .. } => false,
             },
             ItemError::Evaluation(e) => !e.is_permanent(),
@@ -161,6 +162,7 @@ impl From<LabelError> for ItemError {
             | LabelError::FrameOutOfRange { .. }
             | LabelError::EmptyWindow { .. }
             | LabelError::Format(_)
+            | LabelError::ScanUnconstrained { .. }
             | LabelError::Icp { .. }) => ItemError::Label(e),
         }
     }

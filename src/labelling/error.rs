@@ -17,6 +17,15 @@ pub enum LabelError {
     FrameOutOfRange { frame: usize, len: usize },
     #[error("frame {frame}: the map window is empty (no other scan in the sequence)")]
     EmptyWindow { frame: usize },
+    /// Fewer than six of the scan's own points have a planar normal: no self-Hessian exists.
+    #[error(
+        "frame {frame}: only {planar} of the scan's {points} voxels have a planar normal; the scan-only self-Hessian needs 6"
+    )]
+    ScanUnconstrained {
+        frame: usize,
+        planar: usize,
+        points: usize,
+    },
     /// A scan file could not be read.
     #[error(transparent)]
     Format(#[from] FormatError),

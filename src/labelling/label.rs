@@ -19,6 +19,11 @@ pub struct RunStats {
     pub rmse: f64,
     /// Set when ICP failed outright; the sample is then the start offset itself.
     pub error: Option<String>,
+    /// The model-free inlier flag of DESIGN §4 ([`crate::icp::is_inlier`] with the reference
+    /// Hessian's conditioning and the spec's thresholds). `None` in labels made before the rule
+    /// existed (they cannot be exported for training).
+    #[serde(default)]
+    pub inlier: Option<bool>,
 }
 
 /// The scans that built the map of a frame. Near the sequence ends the window is short:
@@ -41,6 +46,13 @@ pub struct ReferenceStats {
     /// λ_min/λ_max of the range-scaled Hessian.
     pub condition: f64,
     pub degenerate: bool,
+    /// Directions with λ/λ_max ≥ `degeneracy_ratio`: what the inlier rule projects onto (absent in
+    /// labels made before the rule).
+    #[serde(default)]
+    pub constrained_directions: Option<usize>,
+    /// λ_min/λ_max of the scan-only self-Hessian (absent in older labels).
+    #[serde(default)]
+    pub self_condition: Option<f64>,
 }
 
 /// Wall-clock seconds per stage.
@@ -68,10 +80,14 @@ pub struct Label {
     pub mean: Tangent,
     /// Fraction of runs with [`RunStats::near_reference`].
     pub converged_fraction: f64,
+    /// 1 − the fraction of runs with [`RunStats::inlier`]: the observed outlier fraction.
+    pub outlier_fraction: f64,
     /// One per sample, in sample order.
     pub runs: Vec<RunStats>,
     /// σ̂² H⁻¹ of the scan at the reference pose (floored pseudo-inverse, never Inf).
     pub hessian_covariance: Cov6,
+    /// The scan-only baseline H_self⁻¹ (floored pseudo-inverse, unscaled; [`crate::icp::self_hessian`]).
+    pub self_hessian_covariance: Cov6,
     pub reference: ReferenceStats,
     pub window: MapWindow,
     /// Points in the voxelised map and scan.

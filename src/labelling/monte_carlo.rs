@@ -9,7 +9,11 @@
 //!    sensor frame, DESIGN §3), and records ξ_i = Log(T̄⁻¹·T̂_i). A run whose ICP fails outright
 //!    keeps ξ_i = ξ_o (ICP did not move it) with the error in its [`RunStats`].
 //! 3. Y = 1/(n−1) Σ ξ_i ξ_iᵀ, about the reference, not the sample mean (as in the paper).
-//! 4. The Censi-style σ̂²H⁻¹ of scan k at the reference pose is stored as a baseline.
+//! 4. The Censi-style σ̂²H⁻¹ of scan k at the reference pose is stored as a baseline, and so is
+//!    the scan-only H_self⁻¹ ([`crate::icp::self_hessian`] of the voxelised scan k).
+//! 5. Each sample gets the model-free inlier flag ([`crate::icp::is_inlier`]: its projection onto
+//!    the directions the reference Hessian constrains is within the converged thresholds); the
+//!    label records the observed outlier fraction.
 //!
 //! **Determinism.** Runs are spread over the rayon pool one sample per task, each ICP on one
 //! thread (`parallel = false`), results collected in sample order and summed in that order; the
@@ -28,9 +32,12 @@ use rayon::prelude::*;
 use super::map::{FrameMap, ScanCache, build_frame_map};
 use super::{Label, LabelError, LabelSpec, ReferenceStats, RunStats};
 use crate::cloud::io::sequence::Sequence;
+use crate::cloud::normals::{NormalConfig, estimate_with_index};
 use crate::geometry::{Cov6, Se3, Tangent};
 use crate::icp::linearize::linearize;
-use crate::icp::{IcpConfig, IcpError, hessian_covariance, register};
+use crate::icp::{
+    Conditioning, IcpConfig, IcpError, hessian_covariance, is_inlier, register, self_hessian,
+};
 
 /// Labels frame `frame` of `sequence` with `spec` (Algorithm 1, see the module docs).
 /// Reads the scans it needs; to label many frames of one sequence, a [`Labeller`] keeps the
@@ -128,8 +135,21 @@ fn run(
         window,
         mut timings,
     } = frame_map;
-    let (hessian_covariance, reference) = reference_statistics(&source, &target, &spec.icp)
-        .map_err(|source| LabelError::Icp { frame, source })?;
+    let (hessian_covariance, conditioning, mut reference) =
+        reference_statistics(&source, &target, &spec.icp)
+            .map_err(|source| LabelError::Icp { frame, source })?;
+    let normals = NormalConfig {
+        neighbours: spec.normal_neighbours,
+        ..NormalConfig::default()
+    };
+    let scan = self_hessian(&source, &normals, spec.icp.degeneracy_ratio).ok_or_else(|| {
+        LabelError::ScanUnconstrained {
+            frame,
+            planar: planar_count(&source, &normals),
+            points: source.len(),
+        }
+    })?;
+    reference.self_condition = Some(scan.condition);
 
     let config = IcpConfig {
         parallel: false,
@@ -153,11 +173,19 @@ fn run(
                         inlier_ratio: r.inlier_ratio,
                         rmse: r.rmse,
                         error: None,
+                        inlier: None,
                     },
                 ),
                 Err(e) => (start, failed_run(&e)),
             };
             stats.near_reference = near_reference(&xi, spec);
+            stats.inlier = Some(is_inlier(
+                &xi,
+                &conditioning,
+                spec.icp.degeneracy_ratio,
+                spec.converged_translation,
+                spec.converged_rotation,
+            ));
             Ok((xi, stats))
         })
         .collect::<Result<_, LabelError>>()?;
@@ -167,14 +195,17 @@ fn run(
     let n = samples.len() as f64;
     let mean = samples.iter().fold(Tangent::zeros(), |acc, xi| acc + xi) / n;
     let converged = runs.iter().filter(|r| r.near_reference).count();
+    let inliers = runs.iter().filter(|r| r.inlier == Some(true)).count();
     Ok(Label {
         frame,
         covariance: monte_carlo_covariance(&samples),
         mean,
         converged_fraction: converged as f64 / n,
+        outlier_fraction: 1.0 - inliers as f64 / n,
         samples,
         runs,
         hessian_covariance,
+        self_hessian_covariance: scan.covariance,
         reference,
         window,
         map_points: target.len(),
@@ -230,15 +261,17 @@ fn failed_run(e: &IcpError) -> RunStats {
         inlier_ratio: 0.0,
         rmse: 0.0,
         error: Some(e.to_string()),
+        inlier: None,
     }
 }
 
-/// σ̂²H⁻¹ of the scan against the map at the reference (identity) pose, with its diagnostics.
+/// σ̂²H⁻¹ of the scan against the map at the reference (identity) pose, with the conditioning the
+/// inlier rule projects with, and its diagnostics.
 fn reference_statistics(
     source: &[nalgebra::Point3<f32>],
     target: &crate::icp::Target,
     config: &IcpConfig,
-) -> Result<(Cov6, ReferenceStats), IcpError> {
+) -> Result<(Cov6, Conditioning, ReferenceStats), IcpError> {
     let eq = linearize(source, target, &Se3::identity(), config);
     let too_few = IcpError::TooFewCorrespondences {
         found: eq.inliers,
@@ -252,14 +285,31 @@ fn reference_statistics(
     let hc = hessian_covariance(&eq).ok_or(too_few)?;
     Ok((
         hc.covariance,
+        hc.conditioning,
         ReferenceStats {
             inliers: eq.inliers,
             rmse: (eq.sum_squared / eq.inliers as f64).sqrt(),
             residual_variance: hc.residual_variance,
             condition: hc.condition,
             degenerate: hc.condition < config.degeneracy_ratio,
+            constrained_directions: Some(
+                hc.conditioning
+                    .constrained_directions(config.degeneracy_ratio),
+            ),
+            self_condition: None,
         },
     ))
+}
+
+/// How many of `points` get a planar normal (for the error message of a scan without any).
+fn planar_count(points: &[nalgebra::Point3<f32>], normals: &NormalConfig) -> usize {
+    let Some(index) = crate::cloud::knn::PointIndex::build(points) else {
+        return 0;
+    };
+    estimate_with_index(points, &index, normals, &nalgebra::Point3::origin())
+        .iter()
+        .filter(|n| n.planar)
+        .count()
 }
 
 /// SplitMix64's finaliser (the same mixer as the simulator's frame seeds).

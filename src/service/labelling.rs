@@ -164,6 +164,10 @@ pub struct LabelView {
     pub hessian_covariance: [[f64; 6]; 6],
     pub sample_count: usize,
     pub converged_fraction: f64,
+    /// 1 − the inlier fraction (absent for labels made before the inlier rule).
+    pub outlier_fraction: Option<f64>,
+    /// The scan-only H_self⁻¹ (absent for older labels).
+    pub self_hessian_covariance: Option<[[f64; 6]; 6]>,
     pub mean: [f64; 6],
     pub stats: LabelStats,
     pub label_spec: LabelSpec,
@@ -191,6 +195,8 @@ impl LabelView {
             hessian_covariance: rows(&row.hessian_covariance),
             sample_count: row.samples.len(),
             converged_fraction: row.converged_fraction,
+            outlier_fraction: row.outlier_fraction,
+            self_hessian_covariance: row.self_hessian_covariance.as_ref().map(rows),
             mean: row.mean.into(),
             stats: row.stats.clone(),
             label_spec: serde_json::from_str(&row.label_spec)

@@ -35,6 +35,10 @@ pub struct LabelRow {
     pub samples: Vec<Tangent>,
     pub mean: Tangent,
     pub converged_fraction: f64,
+    /// 1 − the inlier fraction (`None` for labels made before the inlier rule).
+    pub outlier_fraction: Option<f64>,
+    /// The scan-only H_self⁻¹ (`None` for labels made before it was stored).
+    pub self_hessian_covariance: Option<Cov6>,
     pub stats: LabelStats,
     /// JSON of the [`crate::labelling::LabelSpec`].
     pub label_spec: String,
@@ -60,6 +64,8 @@ impl LabelRow {
             samples: label.samples.clone(),
             mean: label.mean,
             converged_fraction: label.converged_fraction,
+            outlier_fraction: Some(label.outlier_fraction),
+            self_hessian_covariance: Some(label.self_hessian_covariance),
             stats: LabelStats {
                 runs: label.runs.clone(),
                 reference: label.reference,
@@ -75,7 +81,8 @@ impl LabelRow {
 }
 
 const COLUMNS: &str = "id, job_id, sequence, frame, scenario, covariance, hessian_covariance, \
-                       sample_count, samples, mean, converged_fraction, stats, label_spec, created_at";
+                       sample_count, samples, mean, converged_fraction, stats, label_spec, created_at, \
+                       outlier_fraction, self_hessian_covariance";
 
 fn matrix(bytes: &[u8], what: &str) -> Result<Cov6, StoreError> {
     let v = decode_f64s(bytes, what)?;
@@ -125,6 +132,11 @@ fn from_row(row: &SqliteRow) -> Result<LabelRow, StoreError> {
             .collect(),
         mean: Vector6::from_column_slice(&mean),
         converged_fraction: row.try_get("converged_fraction")?,
+        outlier_fraction: row.try_get("outlier_fraction")?,
+        self_hessian_covariance: row
+            .try_get::<Option<&[u8]>, _>("self_hessian_covariance")?
+            .map(|b| matrix(b, &what("self_hessian_covariance")))
+            .transpose()?,
         stats: serde_json::from_str(&stats)
             .map_err(|e| StoreError::Corrupt(format!("{}: {e}", what("stats"))))?,
         label_spec: row.try_get("label_spec")?,
@@ -146,8 +158,9 @@ pub(crate) async fn insert_label(
         .map_err(|e| StoreError::Corrupt(format!("label stats: {e}")))?;
     sqlx::query(
         "INSERT INTO labels (job_id, sequence, frame, scenario, covariance, hessian_covariance, \
-         sample_count, samples, mean, converged_fraction, stats, label_spec, created_at) \
-         VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13) \
+         sample_count, samples, mean, converged_fraction, stats, label_spec, created_at, \
+         outlier_fraction, self_hessian_covariance) \
+         VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14, ?15) \
          ON CONFLICT (job_id, sequence, frame) DO NOTHING",
     )
     .bind(label.job_id)
@@ -165,6 +178,8 @@ pub(crate) async fn insert_label(
     .bind(stats)
     .bind(&label.label_spec)
     .bind(now)
+    .bind(label.outlier_fraction)
+    .bind(label.self_hessian_covariance.as_ref().map(row_major))
     .execute(&mut *tx)
     .await?;
     Ok(())

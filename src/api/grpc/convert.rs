@@ -186,6 +186,7 @@ pub fn label_stats(s: &LabelStats) -> pb::LabelStats {
                 inlier_ratio: r.inlier_ratio,
                 rmse: r.rmse,
                 error: r.error.clone(),
+                inlier: r.inlier,
             })
             .collect(),
         reference: Some(pb::ReferenceStats {
@@ -194,6 +195,8 @@ pub fn label_stats(s: &LabelStats) -> pb::LabelStats {
             residual_variance: s.reference.residual_variance,
             condition: s.reference.condition,
             degenerate: s.reference.degenerate,
+            constrained_directions: s.reference.constrained_directions.map(|n| n as u64),
+            self_condition: s.reference.self_condition,
         }),
         window: Some(pb::MapWindow {
             first: s.window.first as u64,
@@ -352,6 +355,14 @@ pub fn serving_model(i: &ModelInfo) -> pb::ServingModel {
             .ok()
             .as_ref()
             .map(label_spec),
+        floor: i.floor.0.to_vec(),
+        outlier_probability: i.outlier_probability,
+        loss: i.loss.clone().unwrap_or_default(),
+        calibration_json: i
+            .calibration
+            .as_ref()
+            .map(|c| c.to_string())
+            .unwrap_or_default(),
     }
 }
 

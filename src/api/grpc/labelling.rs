@@ -57,6 +57,14 @@ fn label(view: LabelView) -> pb::Label {
         hessian_covariance: view.hessian_covariance.iter().flatten().copied().collect(),
         samples: view.sample_count as u64,
         converged_fraction: view.converged_fraction,
+        outlier_fraction: view.outlier_fraction,
+        self_hessian_covariance: view
+            .self_hessian_covariance
+            .iter()
+            .flatten()
+            .flatten()
+            .copied()
+            .collect(),
         stats_json,
         stats: Some(convert::label_stats(&view.stats)),
         mean: view.mean.to_vec(),

@@ -1,0 +1,314 @@
+//! How well a point-to-plane Hessian pins the pose, judged on the *range-scaled* Hessian
+//! S H S, S = diag(I₃, I₃/L), L the RMS range of the points: a rotation δφ moves points by about
+//! L·δφ metres, so in the coordinates u = S⁻¹ξ = [ρ; L·φ] all six eigenvalues are in the same
+//! units and their ratios do not depend on the scene's size.
+//!
+//! Three users, one analysis (DESIGN §4):
+//! - the degeneracy flag of every ICP result (`condition < degeneracy_ratio`);
+//! - the model-free **inlier rule** of the labels: a Monte Carlo sample ξ is an inlier when its
+//!   projection onto the well-constrained directions (λ/λ_max ≥ `degeneracy_ratio`) is within the
+//!   converged thresholds — spread along a tunnel's axis is never an outlier;
+//! - the **scan-only self-Hessian** H_self = Σ JᵢᵀJᵢ, Jᵢ = [nᵢ; pᵢ × nᵢ] over a scan's own voxels
+//!   with PCA normals (planar points only): what a pre-ICP method can know about the scene's
+//!   constraints, a baseline (`self_hessian_covariance`) and the diagnostics of every Predict.
+
+use nalgebra::{Matrix6, Point3, SymmetricEigen, Vector6};
+use rayon::prelude::*;
+
+use crate::cloud::knn::PointIndex;
+use crate::cloud::normals::{NormalConfig, estimate_with_index};
+use crate::geometry::covariance::{Cov6, floored_inverse, symmetrize};
+use crate::geometry::se3::Tangent;
+
+/// Below this the lever arm L is clamped (m): a scene of points at the origin still gets a finite S.
+const MIN_LEVER: f64 = 1e-3;
+
+/// The eigen-analysis of a range-scaled Hessian.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Conditioning {
+    /// L (m).
+    pub lever: f64,
+    /// Eigenvalues of S H S, ascending (m² per m² of motion, any negative rounding kept).
+    pub eigenvalues: [f64; 6],
+    /// Unit eigenvectors (columns, in `eigenvalues`' order), in u = [ρ; L·φ] coordinates.
+    pub eigenvectors: Matrix6<f64>,
+}
+
+impl Conditioning {
+    /// `None` when `hessian` is not finite or has no positive eigenvalue.
+    pub fn new(hessian: &Matrix6<f64>, lever: f64) -> Option<Self> {
+        if hessian.iter().any(|v| !v.is_finite()) || !lever.is_finite() {
+            return None;
+        }
+        let lever = lever.max(MIN_LEVER);
+        let s = scaling(lever);
+        let eig = SymmetricEigen::new(symmetrize(&(s * hessian * s)));
+        let mut order: [usize; 6] = [0, 1, 2, 3, 4, 5];
+        order.sort_by(|&a, &b| eig.eigenvalues[a].total_cmp(&eig.eigenvalues[b]));
+        if eig.eigenvalues[order[5]] <= 0.0 {
+            return None;
+        }
+        let mut eigenvectors = Matrix6::zeros();
+        for (k, &i) in order.iter().enumerate() {
+            eigenvectors.set_column(k, &eig.eigenvectors.column(i));
+        }
+        Some(Self {
+            lever,
+            eigenvalues: order.map(|i| eig.eigenvalues[i]),
+            eigenvectors,
+        })
+    }
+
+    /// The lever arm of points with Σ‖p‖² = `sum_range_squared` over `count` points.
+    pub fn lever_of(sum_range_squared: f64, count: usize) -> f64 {
+        (sum_range_squared / count.max(1) as f64).sqrt()
+    }
+
+    /// λ_min/λ_max (1 = isotropic, 0 = singular).
+    pub fn condition(&self) -> f64 {
+        self.eigenvalues[0].max(0.0) / self.eigenvalues[5]
+    }
+
+    /// Unit eigenvector of λ_min, `[ρ; L·φ]` (translation first).
+    pub fn weakest_direction(&self) -> Vector6<f64> {
+        self.eigenvectors.column(0).into_owned()
+    }
+
+    /// How many directions have λ/λ_max ≥ `ratio`.
+    pub fn constrained_directions(&self, ratio: f64) -> usize {
+        let max = self.eigenvalues[5];
+        self.eigenvalues
+            .iter()
+            .filter(|&&l| l >= ratio * max)
+            .count()
+    }
+
+    /// P_c ξ: the part of `xi` along the eigenvectors with λ/λ_max ≥ `ratio`, projected in
+    /// u-coordinates and mapped back to ξ = [ρ; φ].
+    pub fn constrained_part(&self, xi: &Tangent, ratio: f64) -> Tangent {
+        let max = self.eigenvalues[5];
+        let u = scaling(self.lever)
+            .try_inverse()
+            .expect("diagonal, positive")
+            * xi;
+        let mut projected = Vector6::zeros();
+        for (k, &l) in self.eigenvalues.iter().enumerate() {
+            if l >= ratio * max {
+                let v = self.eigenvectors.column(k);
+                projected += v * v.dot(&u);
+            }
+        }
+        scaling(self.lever) * projected
+    }
+}
+
+/// S = diag(I₃, I₃/L).
+fn scaling(lever: f64) -> Matrix6<f64> {
+    let mut s = Matrix6::identity();
+    for i in 3..6 {
+        s[(i, i)] = 1.0 / lever;
+    }
+    s
+}
+
+/// The model-free inlier rule of DESIGN §4: ‖P_c ρ‖ < `max_translation` (m) and
+/// ‖P_c φ‖ < `max_rotation` (rad), P_c from `conditioning` with λ/λ_max ≥ `ratio`.
+pub fn is_inlier(
+    xi: &Tangent,
+    conditioning: &Conditioning,
+    ratio: f64,
+    max_translation: f64,
+    max_rotation: f64,
+) -> bool {
+    let c = conditioning.constrained_part(xi, ratio);
+    c.fixed_rows::<3>(0).norm() < max_translation && c.fixed_rows::<3>(3).norm() < max_rotation
+}
+
+/// Eigenvalues of H_self below this fraction of λ_max are floored before inversion (as for the
+/// Censi covariance: finite, huge, never Inf along what the scan leaves free).
+pub const SELF_HESSIAN_FLOOR_RATIO: f64 = 1e-12;
+
+/// What a scan alone says about the constraints on its pose.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ScanConstraints {
+    /// H_self = Σ JᵢᵀJᵢ over the planar points (m⁰ / m / m² blocks; unit-free weights).
+    pub hessian: Matrix6<f64>,
+    /// The floored pseudo-inverse H_self⁻¹ (unscaled: a baseline multiplies it by one fitted s).
+    pub covariance: Cov6,
+    pub condition: f64,
+    /// `condition < degeneracy_ratio`.
+    pub degenerate: bool,
+    /// Unit eigenvector of the weakest direction, `[ρ; L·φ]`.
+    pub weakest_direction: Vector6<f64>,
+    /// Points with a planar normal (the ones in H_self), and all points considered.
+    pub planar_points: usize,
+    pub points: usize,
+}
+
+/// H_self of `points` (one scan in its sensor frame, already voxelised — DESIGN §4 uses the
+/// 0.1 m scan voxel), normals by PCA over `normals.neighbours` neighbours. `None` when fewer than
+/// six points are planar or H_self has no positive eigenvalue.
+///
+/// Deterministic for any thread count: normals are per point, and the sum runs in point order.
+pub fn self_hessian(
+    points: &[Point3<f32>],
+    normals: &NormalConfig,
+    degeneracy_ratio: f64,
+) -> Option<ScanConstraints> {
+    let index = PointIndex::build(points)?;
+    let fitted = estimate_with_index(points, &index, normals, &Point3::origin());
+    let mut hessian = Matrix6::zeros();
+    let mut range_squared = 0.0;
+    let mut planar = 0usize;
+    let jacobians: Vec<Option<Vector6<f64>>> = points
+        .par_iter()
+        .zip(fitted.par_iter())
+        .map(|(p, n)| {
+            n.planar.then(|| {
+                let n = n.direction.cast::<f64>();
+                let p = p.coords.cast::<f64>();
+                let m = p.cross(&n);
+                Vector6::new(n.x, n.y, n.z, m.x, m.y, m.z)
+            })
+        })
+        .collect();
+    for (p, j) in points.iter().zip(&jacobians) {
+        if let Some(j) = j {
+            hessian += j * j.transpose();
+            range_squared += p.coords.cast::<f64>().norm_squared();
+            planar += 1;
+        }
+    }
+    if planar < 6 {
+        return None;
+    }
+    let conditioning = Conditioning::new(&hessian, Conditioning::lever_of(range_squared, planar))?;
+    let inverse = floored_inverse(&hessian, SELF_HESSIAN_FLOOR_RATIO)?;
+    let condition = conditioning.condition();
+    Some(ScanConstraints {
+        hessian,
+        covariance: inverse.inverse,
+        condition,
+        degenerate: condition < degeneracy_ratio,
+        weakest_direction: conditioning.weakest_direction(),
+        planar_points: planar,
+        points: points.len(),
+    })
+}
+
+/// The scan-only diagnostics every Predict answer carries, as `scancov icp` reports its own
+/// conditioning: from the raw scan with DESIGN §4's defaults (0.1 m voxels, k = 20 PCA normals,
+/// `degeneracy_ratio` 1e-2), whatever the model.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct ScanDiagnostics {
+    /// λ_min/λ_max of the range-scaled self-Hessian.
+    pub condition: f64,
+    /// `condition` < 1e-2: the scan leaves some direction (nearly) free — a tunnel's axis.
+    pub degenerate: bool,
+    /// Unit eigenvector of the weakest direction, `[ρ; φ·L]` (translation first).
+    pub weakest_direction: [f64; 6],
+    pub planar_points: usize,
+    /// Voxels (0.1 m) of the scan.
+    pub points: usize,
+}
+
+/// Voxel, neighbours and degeneracy ratio of [`ScanDiagnostics`] (DESIGN §4).
+pub const DIAGNOSTICS_VOXEL: f32 = 0.1;
+pub const DIAGNOSTICS_DEGENERACY_RATIO: f64 = 1e-2;
+
+impl ScanDiagnostics {
+    /// `None` when the scan has fewer than six planar voxels (nothing to judge).
+    pub fn of(cloud: &crate::cloud::PointCloud) -> Option<Self> {
+        let points = super::prepare_source(cloud, Some(DIAGNOSTICS_VOXEL)).ok()?;
+        let c = self_hessian(
+            &points,
+            &NormalConfig::default(),
+            DIAGNOSTICS_DEGENERACY_RATIO,
+        )?;
+        Some(ScanDiagnostics {
+            condition: c.condition,
+            degenerate: c.degenerate,
+            weakest_direction: c.weakest_direction.into(),
+            planar_points: c.planar_points,
+            points: c.points,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Points on the two walls and the floor of a corridor along x (no end walls): x is free.
+    fn corridor() -> Vec<Point3<f32>> {
+        let mut out = Vec::new();
+        for i in 0..200 {
+            let x = -10.0 + i as f32 * 0.1;
+            for k in 0..20 {
+                let z = k as f32 * 0.1;
+                out.push(Point3::new(x, -2.0, z));
+                out.push(Point3::new(x, 2.0, z));
+                let y = -2.0 + 0.2 * k as f32;
+                out.push(Point3::new(x, y, -0.5));
+            }
+        }
+        out
+    }
+
+    /// A closed box: every direction is pinned.
+    fn room() -> Vec<Point3<f32>> {
+        let mut out = corridor();
+        for j in 0..40 {
+            for k in 0..20 {
+                let y = -2.0 + j as f32 * 0.1;
+                let z = k as f32 * 0.1;
+                out.push(Point3::new(-10.0, y, z));
+                out.push(Point3::new(8.0, y, z + 0.05));
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn a_corridor_leaves_its_axis_free_and_a_room_does_not() {
+        let normals = NormalConfig::default();
+        let c = self_hessian(&corridor(), &normals, 1e-2).unwrap();
+        assert!(c.degenerate, "condition {}", c.condition);
+        assert!(
+            c.weakest_direction[0].abs() > 0.99,
+            "weakest {:?}",
+            c.weakest_direction
+        );
+        assert!(
+            c.covariance[(0, 0)] > 1e3 * c.covariance[(1, 1)],
+            "σ²x {} σ²y {}",
+            c.covariance[(0, 0)],
+            c.covariance[(1, 1)]
+        );
+        let r = self_hessian(&room(), &normals, 1e-2).unwrap();
+        assert!(!r.degenerate, "condition {}", r.condition);
+        assert!(r.planar_points > r.points / 2);
+        assert!(self_hessian(&corridor()[..4], &normals, 1e-2).is_none());
+    }
+
+    #[test]
+    fn the_inlier_rule_ignores_spread_along_an_unconstrained_axis() {
+        let normals = NormalConfig::default();
+        let h = self_hessian(&corridor(), &normals, 1e-2).unwrap().hessian;
+        let c = Conditioning::new(&h, 5.0).unwrap();
+        assert_eq!(c.constrained_directions(1e-2), 5);
+        let along = Tangent::new(7.7, 0.0, 0.0, 0.0, 0.0, 0.0);
+        let across = Tangent::new(0.0, 0.6, 0.0, 0.0, 0.0, 0.0);
+        let turned = Tangent::new(0.0, 0.0, 0.0, 0.0, 0.0, 3.0_f64.to_radians());
+        let rule = |xi: &Tangent| is_inlier(xi, &c, 1e-2, 0.5, 2.0_f64.to_radians());
+        assert!(rule(&along));
+        assert!(!rule(&across));
+        assert!(!rule(&turned));
+        assert!(rule(&(along + across * 0.5)));
+        // With every direction counted, the rule is the plain converged test.
+        let all = Conditioning::new(&Matrix6::identity(), 5.0).unwrap();
+        assert!(!is_inlier(&along, &all, 1e-2, 0.5, 0.1));
+        let p = all.constrained_part(&turned, 1e-2);
+        assert!((p - turned).amax() < 1e-12);
+    }
+}
