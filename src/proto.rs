@@ -3,6 +3,10 @@
 //! (`api::grpc`) renders service results into them; clients (`scancov loadtest`, tests) call the
 //! server with them. The use cases in `service/` never see them.
 
+// A PredictStream result holds a whole PredictResponse beside a small error; boxing generated
+// oneof variants is not prost's choice to make here.
+#![allow(clippy::large_enum_variant)]
+
 tonic::include_proto!("scancov.v1");
 
 /// The encoded descriptor set, for gRPC reflection.

@@ -19,6 +19,7 @@ use tonic::transport::Channel;
 mod support;
 use support::models::{
     assert_close, box_scan, fixture, linear_preprocess, linear_reference, pack, put_model,
+    two_part_reference,
 };
 use support::{Endpoint, Server, ServerProcess, wait_for};
 
@@ -116,6 +117,11 @@ async fn predictions_and_every_bad_input() {
     assert_eq!(r.points_used, 256);
     assert_eq!(r.counts.unwrap().input, 4000);
     assert!(r.covariance_world_axes.is_empty());
+    // A one-output model has no p; every answer carries the scan-only diagnostics.
+    assert_eq!(r.outlier_probability, None);
+    let d = r.scan_diagnostics.expect("a box has planar walls");
+    assert!(!d.degenerate && d.condition > 1e-2, "{d:?}");
+    assert_eq!(d.weakest_direction.len(), 6);
     let t = r.timings.unwrap();
     assert!(t.total_ms >= t.inference_ms && t.inference_ms > 0.0);
 
@@ -206,7 +212,7 @@ async fn predictions_and_every_bad_input() {
         &mut c,
         tonic::Request::new(request("fragile", &far)),
         Code::Internal,
-        "invalid covariance factor",
+        "invalid output for this scan: model output L[0][0]",
     )
     .await;
     assert!(c.predict(request("fragile", &scan)).await.is_ok());
@@ -321,6 +327,104 @@ async fn predictions_and_every_bad_input() {
         tonic_health::pb::health_check_response::ServingStatus::NotServing as i32
     );
     drop(server);
+}
+
+/// A two-part model (DESIGN §5 v2): Σ = L Lᵀ + Λ with Λ from `scancov.floor`, p beside it, both
+/// in the model status; a model whose p is outside [0, 1] (for every scan) fails its probe and is
+/// never served. (Per request, a bad p goes through the same check as a bad factor, whose
+/// INTERNAL answer `predictions_and_every_bad_input` shows.)
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_two_part_model_adds_its_floor_and_returns_its_outlier_probability() {
+    let dir = tempfile::tempdir().unwrap();
+    let models = dir.path().join("models");
+    put_model(&models, "localization", 1, "two_part.onnx");
+    put_model(&models, "broken", 1, "bad_probability.onnx");
+    let server = start(dir.path(), &models, &[]);
+    let mut c = client(&server).await;
+    let scan = box_scan(1.5, 4000);
+    let r = c
+        .predict(request("localization", &scan))
+        .await
+        .unwrap()
+        .into_inner();
+    let (want_sigma, want_p) = two_part_reference(&linear_preprocess().apply(&scan).unwrap());
+    assert_close(&matrix(&r.covariance), &want_sigma, 1e-5);
+    // The floor is added: each rotation variance matches L Lᵀ + 1e-8 to a tenth of the floor
+    // (float32 rounding of L is ~1e-11 rad² here), so a missing or ε-sized floor fails.
+    let sigma = matrix(&r.covariance);
+    for i in 3..6 {
+        let d = (sigma[(i, i)] - want_sigma[(i, i)]).abs();
+        assert!(d < 1e-9, "Σ[{i}][{i}] off by {d:e}");
+    }
+    let p = r.outlier_probability.expect("a two-part model answers p");
+    assert!((p - want_p).abs() < 1e-5, "p {p}, expected {want_p}");
+    assert!(r.scan_diagnostics.is_some());
+
+    let status = c
+        .get_model(pb::GetModelRequest {
+            name: "localization".into(),
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    let serving = status.serving.unwrap();
+    assert_eq!(serving.floor, vec![1e-6, 1e-6, 1e-6, 1e-8, 1e-8, 1e-8]);
+    assert!(serving.outlier_probability);
+    assert_eq!(serving.loss, "mixture");
+    let calibration: serde_json::Value = serde_json::from_str(&serving.calibration_json).unwrap();
+    assert!(calibration.is_object(), "{calibration}");
+
+    expect_status(
+        &mut c,
+        tonic::Request::new(request("broken", &scan)),
+        Code::Unavailable,
+        "outlier_probability = 1.",
+    )
+    .await;
+    let broken = c
+        .get_model(pb::GetModelRequest {
+            name: "broken".into(),
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    assert!(!broken.ready);
+    assert!(
+        broken.versions[0]
+            .error
+            .contains("not a probability in [0, 1]"),
+        "{:?}",
+        broken.versions[0]
+    );
+}
+
+/// The scan-only diagnostics tell a tunnel from a room without any trusted model: a corridor
+/// along x (two walls, floor and ceiling, open ends) is degenerate along x.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn diagnostics_flag_a_corridor_and_name_its_free_axis() {
+    use scancov::cloud::synthetic::{corridor, sample};
+    let dir = tempfile::tempdir().unwrap();
+    let models = dir.path().join("models");
+    put_model(&models, "slam", 1, "linear.onnx");
+    let server = start(dir.path(), &models, &[]);
+    let mut c = client(&server).await;
+    let tunnel = sample(
+        &corridor(60.0, 4.0, 3.0),
+        20.0,
+        0.002,
+        &scancov::geometry::Se3::identity(),
+        3,
+    );
+    let r = c
+        .predict(request("slam", &tunnel))
+        .await
+        .unwrap()
+        .into_inner();
+    let d = r.scan_diagnostics.expect("the corridor's walls are planar");
+    assert!(d.degenerate, "{d:?}");
+    assert!(d.condition < 1e-2, "{d:?}");
+    assert!(d.weakest_direction[0].abs() > 0.95, "{d:?}");
+    assert!(d.planar_points > d.points / 2, "{d:?}");
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -612,6 +716,12 @@ fn predict_cli_prints_the_documented_json() {
         assert_eq!(v["model"]["version"], version);
         assert_eq!(v["model"]["sha256"], sha.as_str());
         assert_eq!(v["points_used"], 256);
+        assert!(
+            v["outlier_probability"].is_null(),
+            "a one-output model has no p"
+        );
+        assert_eq!(v["scan_diagnostics"]["degenerate"], false);
+        assert!(v["scan_diagnostics"]["condition"].as_f64().unwrap() > 1e-2);
         for key in ["preprocess", "queue", "inference", "total"] {
             assert!(v["timings_ms"][key].is_number(), "timings_ms.{key}");
         }

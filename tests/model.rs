@@ -8,7 +8,7 @@ use std::sync::{Arc, mpsc};
 use std::time::{Duration, Instant};
 
 use scancov::model::batcher::{BatchConfig, Batcher, InferError, Inference};
-use scancov::model::onnx::{self, ModelError, SessionOptions};
+use scancov::model::onnx::{self, Floor, ModelError, SessionOptions};
 use scancov::model::repository::{
     LookupError, Repository, RepositoryConfig, VersionState, probe_scan,
 };
@@ -56,6 +56,7 @@ fn linear_fixture_matches_its_formula_through_preprocessing_and_batching() {
         "t",
         model.sessions,
         256,
+        Floor::default(),
         BatchConfig {
             max_batch: 4,
             max_delay: Duration::from_millis(50),
@@ -101,7 +102,14 @@ fn linear_fixture_matches_its_formula_through_preprocessing_and_batching() {
 #[test]
 fn expired_requests_are_answered_without_running() {
     let model = load("linear.onnx").unwrap();
-    let batcher = Batcher::start("t", model.sessions, 256, BatchConfig::default()).unwrap();
+    let batcher = Batcher::start(
+        "t",
+        model.sessions,
+        256,
+        Floor::default(),
+        BatchConfig::default(),
+    )
+    .unwrap();
     let (tx, rx) = mpsc::channel();
     batcher.submit(
         vec![[1.0, 2.0, 3.0]; 256],
@@ -119,7 +127,14 @@ fn expired_requests_are_answered_without_running() {
 #[test]
 fn bad_factor_fails_only_that_request_and_is_counted() {
     let model = load("negative_diagonal.onnx").unwrap();
-    let batcher = Batcher::start("t", model.sessions, 256, BatchConfig::default()).unwrap();
+    let batcher = Batcher::start(
+        "t",
+        model.sessions,
+        256,
+        Floor::default(),
+        BatchConfig::default(),
+    )
+    .unwrap();
     // Near scans (mean |p|² < 2000 m²) get a positive diagonal, far ones a negative one.
     let near = model.info.preprocess.apply(&box_scan(1.0, 3000)).unwrap();
     let far = model.info.preprocess.apply(&box_scan(8.0, 3000)).unwrap();

@@ -152,19 +152,24 @@ async fn simulate_label_export_train_serve() {
     assert_eq!(record["export"]["ir_version"].as_i64().unwrap(), 10);
     assert!(record["history"].as_array().unwrap().len() <= 2);
 
-    // What onnxruntime gives in Python for the exported rows (points.npy, made by Rust's export).
+    // What onnxruntime gives in Python for the exported rows (points.npy, made by Rust's export):
+    // Σ = L Lᵀ + diag(scancov.floor) and p, the default (mixture) loss's two outputs.
     let index: Vec<serde_json::Value> =
         serde_json::from_slice(&std::fs::read(d.join("ds/index.json")).unwrap()).unwrap();
     let reference = run(Command::new(python()).current_dir(d).args([
         "-c",
         "import json, numpy as np, onnxruntime as ort, sys\n\
          s = ort.InferenceSession(sys.argv[1], providers=['CPUExecutionProvider'])\n\
-         l = s.run(['cholesky'], {'points': np.load('ds/points.npy')})[0].astype(np.float64)\n\
-         print(json.dumps((l @ np.swapaxes(l, 1, 2)).reshape(len(l), 36).tolist()))",
+         l, p = s.run(['cholesky', 'outlier_probability'], {'points': np.load('ds/points.npy')})\n\
+         floor = json.loads(s.get_modelmeta().custom_metadata_map['scancov.floor'])\n\
+         sigma = l.astype(np.float64) @ np.swapaxes(l, 1, 2).astype(np.float64) + np.diag(floor)\n\
+         print(json.dumps({'sigma': sigma.reshape(len(l), 36).tolist(), 'p': p.tolist()}))",
         model_file.to_str().unwrap(),
     ]));
-    let reference: Vec<Vec<f64>> = serde_json::from_str(&reference).unwrap();
-    assert_eq!(reference.len(), index.len());
+    let reference: serde_json::Value = serde_json::from_str(&reference).unwrap();
+    let sigmas: Vec<Vec<f64>> = serde_json::from_value(reference["sigma"].clone()).unwrap();
+    let probabilities: Vec<f64> = serde_json::from_value(reference["p"].clone()).unwrap();
+    assert_eq!(sigmas.len(), index.len());
 
     let server = Server::start(
         &d.join("scancov.db"),
@@ -207,9 +212,17 @@ async fn simulate_label_export_train_serve() {
         let m = r.model.unwrap();
         assert_eq!((m.name.as_str(), m.version), ("slam", 1));
         assert_eq!(m.sha256, sha);
-        // The server's Σ adds 1e-12·I; float32 inference may differ in the last bits.
-        let want = Matrix6::from_row_slice(&reference[row]) + Matrix6::identity() * 1e-12;
+        // Float32 inference may differ in the last bits.
+        let want = Matrix6::from_row_slice(&sigmas[row]);
         assert_close(&sigma, &want, 1e-4);
+        let p = r
+            .outlier_probability
+            .expect("the default loss is the two-part mixture");
+        assert!(
+            (p - probabilities[row]).abs() < 1e-5,
+            "frame {frame}: p {p} vs {}",
+            probabilities[row]
+        );
     }
 
     // The model the server reports is the trained one, with the dataset's preprocessing.
@@ -221,4 +234,6 @@ async fn simulate_label_export_train_serve() {
         .unwrap();
     assert_eq!(status["serving_version"], 1, "{status}");
     assert_eq!(status["serving"]["arch"], "pointnet2", "{status}");
+    assert_eq!(status["serving"]["loss"], "mixture", "{status}");
+    assert_eq!(status["serving"]["outlier_probability"], true, "{status}");
 }

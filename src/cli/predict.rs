@@ -10,6 +10,7 @@ use serde_json::json;
 
 use scancov::cloud::io::read_cloud;
 use scancov::cloud::preprocess::MIN_SCAN_POINTS;
+use scancov::icp::ScanDiagnostics;
 use scancov::model::onnx::{self, SessionOptions};
 use scancov::model::repository::MODEL_FILE;
 use scancov::model::runtime;
@@ -97,9 +98,11 @@ pub fn run(args: PredictArgs) -> anyhow::Result<()> {
     let factors = onnx::infer(&mut model.sessions[0], &flat, info.preprocess.num_points)
         .map_err(anyhow::Error::msg)?;
     let inference = t.elapsed();
-    let sigma = onnx::covariance_from_cholesky(&factors[0])
+    let answer = onnx::answer(&factors[0], &info.floor)
         .map_err(|e| anyhow::anyhow!("model {}: {e}", file.display()))?;
+    let sigma = answer.covariance;
     let total = start.elapsed();
+    let scan_constraints = ScanDiagnostics::of(&scan);
     let rows: Vec<Vec<f64>> = (0..6)
         .map(|i| (0..6).map(|j| sigma[(i, j)]).collect())
         .collect();
@@ -109,6 +112,8 @@ pub fn run(args: PredictArgs) -> anyhow::Result<()> {
             "covariance": rows,
             "model": { "name": info.name, "version": info.version, "sha256": info.sha256,
                        "arch": info.arch, "trained_on": info.trained_on },
+            "outlier_probability": answer.outlier_probability,
+            "scan_diagnostics": scan_constraints,
             "points_used": prepared.counts.distinct,
             "counts": prepared.counts,
             "timings_ms": { "preprocess": ms(preprocessed), "queue": 0.0,
@@ -145,6 +150,24 @@ pub fn run(args: PredictArgs) -> anyhow::Result<()> {
         sd(4).to_degrees(),
         sd(5).to_degrees()
     );
+    if let Some(p) = answer.outlier_probability {
+        println!(
+            "outlier probability p = {p:.3} (scene ambiguity under the label spec's start error)"
+        );
+    }
+    match &scan_constraints {
+        Some(d) => println!(
+            "scan alone: condition {:.2e}{}, weakest direction [{}] ([ρ; φ·L])",
+            d.condition,
+            if d.degenerate { " — DEGENERATE" } else { "" },
+            d.weakest_direction
+                .iter()
+                .map(|v| format!("{v:.2}"))
+                .collect::<Vec<_>>()
+                .join(", ")
+        ),
+        None => println!("scan alone: too few planar points to judge its constraints"),
+    }
     println!(
         "preprocess {:.2} ms, inference {:.2} ms",
         ms(preprocessed),

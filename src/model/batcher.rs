@@ -17,7 +17,7 @@ use crossbeam_channel::{Receiver, RecvTimeoutError, Sender, TryRecvError};
 use ort::session::Session;
 use serde::Serialize;
 
-use super::onnx::{covariance_from_cholesky, infer};
+use super::onnx::{Floor, answer, infer};
 use crate::geometry::Cov6;
 
 /// Batch size and wait limits.
@@ -41,8 +41,10 @@ impl Default for BatchConfig {
 /// One answer.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Inference {
-    /// Σ = L Lᵀ + εI, sensor frame, SI units.
+    /// Σ = L Lᵀ + Λ, sensor frame, SI units.
     pub covariance: Cov6,
+    /// p, for a two-part model.
+    pub outlier_probability: Option<f64>,
     /// From [`Batcher::submit`] until its batch started.
     pub queued: Duration,
     /// The batch's `Session::run`.
@@ -55,8 +57,8 @@ pub struct Inference {
 pub enum InferError {
     #[error("the deadline passed while the request waited for inference")]
     DeadlineExceeded,
-    /// The model's output for this request was not a valid Cholesky factor.
-    #[error("the model returned an invalid covariance factor: {0}")]
+    /// The model's output for this request was not a valid Cholesky factor or probability.
+    #[error("the model returned an invalid output: {0}")]
     BadOutput(String),
     #[error("ONNX Runtime failed: {0}")]
     Runtime(String),
@@ -112,11 +114,13 @@ pub struct Batcher {
 }
 
 impl Batcher {
-    /// One thread per session (named `infer-<label>-<i>`); every input has `num_points` points.
+    /// One thread per session (named `infer-<label>-<i>`); every input has `num_points` points;
+    /// every answer's Σ gets `floor` (the model's Λ).
     pub fn start(
         label: &str,
         sessions: Vec<Session>,
         num_points: usize,
+        floor: Floor,
         config: BatchConfig,
     ) -> std::io::Result<Batcher> {
         let (tx, rx) = crossbeam_channel::unbounded::<Request>();
@@ -127,7 +131,7 @@ impl Batcher {
             // Detached: it exits once the queue is closed and drained.
             std::thread::Builder::new()
                 .name(format!("infer-{label}-{i}"))
-                .spawn(move || run_thread(session, rx, num_points, config, &counters))?;
+                .spawn(move || run_thread(session, rx, num_points, floor, config, &counters))?;
         }
         Ok(Batcher {
             tx: Some(tx),
@@ -168,6 +172,7 @@ fn run_thread(
     mut session: Session,
     rx: Receiver<Request>,
     num_points: usize,
+    floor: Floor,
     config: BatchConfig,
     counters: &Counters,
 ) {
@@ -216,10 +221,11 @@ fn run_thread(
         let batch_size = live.len();
         match result {
             Ok(factors) => {
-                for (r, l) in live.into_iter().zip(factors) {
-                    let answer = covariance_from_cholesky(&l)
-                        .map(|covariance| Inference {
-                            covariance,
+                for (r, raw) in live.into_iter().zip(factors) {
+                    let answer = answer(&raw, &floor)
+                        .map(|a| Inference {
+                            covariance: a.covariance,
+                            outlier_probability: a.outlier_probability,
                             queued: started - r.submitted,
                             inference,
                             batch_size,

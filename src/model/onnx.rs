@@ -3,8 +3,10 @@
 //!
 //! Contract: input `points` float32 [B, N, 3] (N fixed, equal to `scancov.num_points`), output
 //! `cholesky` float32 [B, 6, 6], lower-triangular with a positive diagonal, SI units, sensor frame,
-//! tangent order (ρ; φ). Σ = L Lᵀ + εI is formed here in f64 (ε = [`EPSILON`]) from the lower
-//! triangle only, so float32 rounding can never make a returned Σ indefinite.
+//! tangent order (ρ; φ), and optionally `outlier_probability` float32 [B] in [0, 1] (a two-part
+//! model, DESIGN §4). Σ = L Lᵀ + Λ is formed here in f64 from the lower triangle only, so float32
+//! rounding can never make a returned Σ indefinite: Λ = diag(`scancov.floor`) for a model that
+//! declares it (v2), εI (ε = [`EPSILON`]) for one that does not.
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -24,13 +26,46 @@ pub const EPSILON: f64 = 1e-12;
 
 pub const INPUT: &str = "points";
 pub const OUTPUT: &str = "cholesky";
+/// The optional second output of a two-part model.
+pub const OUTPUT_OUTLIER: &str = "outlier_probability";
 
 pub const KEY_SCENARIO: &str = "scancov.scenario";
 pub const KEY_ARCH: &str = "scancov.arch";
 pub const KEY_TRAINED_ON: &str = "scancov.trained_on";
 pub const KEY_LABEL_SPEC: &str = "scancov.label_spec";
 pub const KEY_SENSOR: &str = "scancov.sensor";
+/// JSON array of the 6 diagonal entries of Λ (m², m², m², rad², rad², rad²).
+pub const KEY_FLOOR: &str = "scancov.floor";
+pub const KEY_LOSS: &str = "scancov.loss";
+/// JSON object, informational (already folded into the graph, never re-applied).
+pub const KEY_CALIBRATION: &str = "scancov.calibration";
 
+/// Λ = diag(floor), added to every L Lᵀ. Models without `scancov.floor` get εI.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Floor(pub [f64; 6]);
+
+impl Default for Floor {
+    fn default() -> Self {
+        Floor([EPSILON; 6])
+    }
+}
+
+impl Floor {
+    /// Parses `scancov.floor`: six finite values > 0.
+    pub fn parse(text: &str) -> Result<Floor, String> {
+        let values: Vec<f64> = serde_json::from_str(text)
+            .map_err(|e| format!("{KEY_FLOOR} is not a JSON array of numbers: {e}"))?;
+        let values: [f64; 6] = values
+            .try_into()
+            .map_err(|v: Vec<f64>| format!("{KEY_FLOOR} has {} values, expected 6", v.len()))?;
+        if let Some(bad) = values.iter().find(|v| !(v.is_finite() && **v > 0.0)) {
+            return Err(format!(
+                "{KEY_FLOOR} holds {bad}: every entry must be finite and > 0"
+            ));
+        }
+        Ok(Floor(values))
+    }
+}
 /// What a model file declares about itself, plus where it came from.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct ModelInfo {
@@ -47,6 +82,14 @@ pub struct ModelInfo {
     pub sensor: String,
     /// The LabelSpec of the training labels (a JSON object).
     pub label_spec: serde_json::Value,
+    /// Λ added to every L Lᵀ.
+    pub floor: Floor,
+    /// The model has the `outlier_probability` output.
+    pub outlier_probability: bool,
+    /// `scancov.loss`, when declared.
+    pub loss: Option<String>,
+    /// `scancov.calibration` (JSON object), when declared.
+    pub calibration: Option<serde_json::Value>,
 }
 
 /// How sessions are built.
@@ -127,7 +170,7 @@ pub fn load(
     let session = &sessions[0];
     let props = metadata(session).map_err(|e| load_err(format!("reading metadata: {e}")))?;
     let preprocess = Preprocess::from_metadata(&props).map_err(contract)?;
-    check_io(session, preprocess.num_points).map_err(contract)?;
+    let outlier_probability = check_io(session, preprocess.num_points).map_err(contract)?;
     let text = |key: &str| -> Result<String, ModelError> {
         props
             .get(key)
@@ -140,6 +183,22 @@ pub fn load(
     if !label_spec.is_object() {
         return Err(contract(format!("{KEY_LABEL_SPEC} is not a JSON object")));
     }
+    let optional = |key: &str| props.get(key).map(|v| v.trim()).filter(|v| !v.is_empty());
+    let floor = optional(KEY_FLOOR)
+        .map(Floor::parse)
+        .transpose()
+        .map_err(contract)?
+        .unwrap_or_default();
+    let calibration = optional(KEY_CALIBRATION)
+        .map(
+            |text| match serde_json::from_str::<serde_json::Value>(text) {
+                Ok(v) if v.is_object() => Ok(v),
+                Ok(_) => Err(format!("{KEY_CALIBRATION} is not a JSON object")),
+                Err(e) => Err(format!("{KEY_CALIBRATION} is not JSON: {e}")),
+            },
+        )
+        .transpose()
+        .map_err(contract)?;
     let info = ModelInfo {
         name: name.to_string(),
         version,
@@ -152,6 +211,10 @@ pub fn load(
         trained_on: text(KEY_TRAINED_ON)?,
         sensor: text(KEY_SENSOR)?,
         label_spec,
+        floor,
+        outlier_probability,
+        loss: optional(KEY_LOSS).map(str::to_string),
+        calibration,
     };
     Ok(LoadedModel { info, sessions })
 }
@@ -165,8 +228,9 @@ fn metadata(session: &Session) -> Result<HashMap<String, String>, String> {
         .collect())
 }
 
-/// One float32 input `points` [B, N, 3] and one float32 output `cholesky` [B, 6, 6].
-fn check_io(session: &Session, n: usize) -> Result<(), String> {
+/// One float32 input `points` [B, N, 3], the float32 output `cholesky` [B, 6, 6] and optionally
+/// the float32 output `outlier_probability` [B]. Returns whether that second output is there.
+fn check_io(session: &Session, n: usize) -> Result<bool, String> {
     let describe = |dims: &[i64]| {
         let d: Vec<String> = dims
             .iter()
@@ -174,13 +238,7 @@ fn check_io(session: &Session, n: usize) -> Result<(), String> {
             .collect();
         format!("[{}]", d.join(", "))
     };
-    let check = |outlets: &[ort::value::Outlet], what: &str, want: &str, dims: [i64; 2]| {
-        let [outlet] = outlets else {
-            return Err(format!(
-                "expected one {what} `{want}`, found {}",
-                outlets.len()
-            ));
-        };
+    let check = |outlet: &ort::value::Outlet, what: &str, want: &str, dims: [i64; 2]| {
         if outlet.name() != want {
             return Err(format!(
                 "the {what} is named `{}`, expected `{want}`",
@@ -207,14 +265,86 @@ fn check_io(session: &Session, n: usize) -> Result<(), String> {
         }
         Ok(())
     };
-    check(session.inputs(), "input", INPUT, [n as i64, 3])?;
-    check(session.outputs(), "output", OUTPUT, [6, 6])?;
-    Ok(())
+    let [input] = session.inputs() else {
+        return Err(format!(
+            "expected one input `{INPUT}`, found {}",
+            session.inputs().len()
+        ));
+    };
+    check(input, "input", INPUT, [n as i64, 3])?;
+    let outputs = session.outputs();
+    let names: Vec<&str> = outputs.iter().map(|o| o.name()).collect();
+    let Some(cholesky) = outputs.iter().find(|o| o.name() == OUTPUT) else {
+        return Err(format!("expected the output `{OUTPUT}`, found {names:?}"));
+    };
+    check(cholesky, "output", OUTPUT, [6, 6])?;
+    let rest: Vec<&ort::value::Outlet> = outputs.iter().filter(|o| o.name() != OUTPUT).collect();
+    match rest.as_slice() {
+        [] => Ok(false),
+        [p] if p.name() == OUTPUT_OUTLIER => {
+            let dtype = p.dtype();
+            if dtype.tensor_type() != Some(TensorElementType::Float32) {
+                return Err(format!("output `{OUTPUT_OUTLIER}` is not a float32 tensor"));
+            }
+            let shape = dtype.tensor_shape().map(|s| s.to_vec()).unwrap_or_default();
+            if shape.len() != 1 {
+                return Err(format!(
+                    "output `{OUTPUT_OUTLIER}` has shape {}, expected [batch]",
+                    describe(&shape)
+                ));
+            }
+            Ok(true)
+        }
+        other => {
+            let names: Vec<&str> = other.iter().map(|o| o.name()).collect();
+            Err(format!(
+                "unexpected outputs {names:?}: a model has `{OUTPUT}` and optionally \
+                 `{OUTPUT_OUTLIER}`"
+            ))
+        }
+    }
+}
+
+/// One batch item's raw outputs.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RawOutput {
+    /// L, row-major 6×6.
+    pub cholesky: [f32; 36],
+    /// Present when the model has `outlier_probability`.
+    pub outlier_probability: Option<f32>,
+}
+
+/// One batch item's answer, as every caller serves it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ModelAnswer {
+    /// Σ = L Lᵀ + Λ, sensor frame, SI units.
+    pub covariance: Cov6,
+    /// p in [0, 1], for a two-part model.
+    pub outlier_probability: Option<f64>,
+}
+
+/// Σ = L Lᵀ + Λ and a checked p: the one place raw outputs become an answer. A bad factor (see
+/// [`covariance_from_cholesky`]) or a p that is not finite or outside [0, 1] is an error naming it.
+pub fn answer(raw: &RawOutput, floor: &Floor) -> Result<ModelAnswer, String> {
+    let covariance = covariance_from_cholesky(&raw.cholesky, floor)?;
+    let outlier_probability = match raw.outlier_probability {
+        None => None,
+        Some(p) if p.is_finite() && (0.0..=1.0).contains(&p) => Some(p as f64),
+        Some(p) => {
+            return Err(format!(
+                "model output {OUTPUT_OUTLIER} = {p} is not a probability in [0, 1]"
+            ));
+        }
+    };
+    Ok(ModelAnswer {
+        covariance,
+        outlier_probability,
+    })
 }
 
 /// Runs `points` (B·N·3 floats, batch-major) through `session`; one L (36 floats, row-major) per
-/// batch item.
-pub fn infer(session: &mut Session, points: &[f32], n: usize) -> Result<Vec<[f32; 36]>, String> {
+/// batch item, with p when the model has `outlier_probability`.
+pub fn infer(session: &mut Session, points: &[f32], n: usize) -> Result<Vec<RawOutput>, String> {
     let per = n * 3;
     if per == 0 || !points.len().is_multiple_of(per) {
         return Err(format!(
@@ -236,15 +366,35 @@ pub fn infer(session: &mut Session, points: &[f32], n: usize) -> Result<Vec<[f32
             &**shape
         ));
     }
+    let probabilities = match outputs.get(OUTPUT_OUTLIER) {
+        None => None,
+        Some(value) => {
+            let (shape, p) = value
+                .try_extract_tensor::<f32>()
+                .map_err(|e| format!("output `{OUTPUT_OUTLIER}`: {e}"))?;
+            if **shape != [batch as i64] {
+                return Err(format!(
+                    "output `{OUTPUT_OUTLIER}` has shape {:?} for a batch of {batch}, expected \
+                     [{batch}]",
+                    &**shape
+                ));
+            }
+            Some(p.to_vec())
+        }
+    };
     Ok(data
         .chunks_exact(36)
-        .map(|c| c.try_into().expect("36 floats"))
+        .enumerate()
+        .map(|(i, c)| RawOutput {
+            cholesky: c.try_into().expect("36 floats"),
+            outlier_probability: probabilities.as_ref().map(|p| p[i]),
+        })
         .collect())
 }
 
-/// Σ = L Lᵀ + εI in f64 from the lower triangle of `l` (row-major 6×6). A non-finite entry in the
+/// Σ = L Lᵀ + Λ in f64 from the lower triangle of `l` (row-major 6×6). A non-finite entry in the
 /// lower triangle or a diagonal ≤ 0 is an error naming the entry, never a covariance.
-pub fn covariance_from_cholesky(l: &[f32; 36]) -> Result<Cov6, String> {
+pub fn covariance_from_cholesky(l: &[f32; 36], floor: &Floor) -> Result<Cov6, String> {
     let mut m = Matrix6::<f64>::zeros();
     for i in 0..6 {
         for j in 0..=i {
@@ -263,7 +413,7 @@ pub fn covariance_from_cholesky(l: &[f32; 36]) -> Result<Cov6, String> {
     }
     let mut sigma = m * m.transpose();
     for i in 0..6 {
-        sigma[(i, i)] += EPSILON;
+        sigma[(i, i)] += floor.0[i];
     }
     // Exactly symmetric (the product already is up to rounding order).
     for i in 0..6 {
@@ -288,7 +438,8 @@ mod tests {
         }
         l[6] = 0.25; // L[1][0]
         l[1] = 99.0; // upper triangle: ignored
-        let s = covariance_from_cholesky(&l).unwrap();
+        let eps = Floor::default();
+        let s = covariance_from_cholesky(&l, &eps).unwrap();
         assert!((s[(0, 0)] - (0.25 + EPSILON)).abs() < 1e-15);
         assert!((s[(1, 0)] - 0.125).abs() < 1e-15);
         assert_eq!(s[(1, 0)], s[(0, 1)]);
@@ -297,15 +448,62 @@ mod tests {
 
         let mut bad = l;
         bad[14] = -1.0;
-        let e = covariance_from_cholesky(&bad).unwrap_err();
+        let e = covariance_from_cholesky(&bad, &eps).unwrap_err();
         assert!(e.contains("L[2][2]") && e.contains("not positive"), "{e}");
         let mut bad = l;
         bad[12] = f32::NAN;
-        let e = covariance_from_cholesky(&bad).unwrap_err();
+        let e = covariance_from_cholesky(&bad, &eps).unwrap_err();
         assert!(e.contains("L[2][0]") && e.contains("not finite"), "{e}");
         let mut zero = l;
         zero[0] = 0.0;
-        assert!(covariance_from_cholesky(&zero).is_err());
+        assert!(covariance_from_cholesky(&zero, &eps).is_err());
+    }
+
+    #[test]
+    fn the_declared_floor_is_added_and_probabilities_are_checked() {
+        let mut l = [0.0f32; 36];
+        for i in 0..6 {
+            l[7 * i] = 1e-3;
+        }
+        let floor = Floor::parse("[1e-6, 1e-6, 1e-6, 1e-8, 1e-8, 1e-8]").unwrap();
+        let raw = RawOutput {
+            cholesky: l,
+            outlier_probability: Some(0.25),
+        };
+        let a = answer(&raw, &floor).unwrap();
+        let l2 = (1e-3f32 as f64).powi(2);
+        assert!((a.covariance[(0, 0)] - (l2 + 1e-6)).abs() < 1e-18);
+        assert!((a.covariance[(5, 5)] - (l2 + 1e-8)).abs() < 1e-18);
+        assert_eq!(a.outlier_probability, Some(0.25));
+        let without = answer(
+            &RawOutput {
+                outlier_probability: None,
+                ..raw
+            },
+            &Floor::default(),
+        )
+        .unwrap();
+        assert_eq!(without.outlier_probability, None);
+        assert!((without.covariance[(0, 0)] - (l2 + EPSILON)).abs() < 1e-18);
+        for bad in [1.5f32, -0.1, f32::NAN, f32::INFINITY] {
+            let e = answer(
+                &RawOutput {
+                    outlier_probability: Some(bad),
+                    ..raw
+                },
+                &floor,
+            )
+            .unwrap_err();
+            assert!(e.contains("outlier_probability"), "{e}");
+        }
+        for text in [
+            "[1e-6]",
+            "{}",
+            "[1e-6, 1e-6, 1e-6, 1e-8, 1e-8, 0]",
+            "[1,2,3,4,5,NaN]",
+        ] {
+            assert!(Floor::parse(text).is_err(), "{text}");
+        }
     }
 
     #[test]

@@ -129,13 +129,13 @@ impl PinnedModel {
             let flat: Vec<f32> = inputs.iter().flatten().flatten().copied().collect();
             let factors =
                 onnx::infer(&mut self.model.sessions[0], &flat, n).map_err(PinnedError::Infer)?;
-            for (offset, l) in factors.iter().enumerate() {
-                let sigma =
-                    onnx::covariance_from_cholesky(l).map_err(|message| PinnedError::Output {
-                        index: start + offset,
-                        message,
-                    })?;
-                out.push(sigma);
+            let floor = self.model.info.floor;
+            for (offset, raw) in factors.iter().enumerate() {
+                let answer = onnx::answer(raw, &floor).map_err(|message| PinnedError::Output {
+                    index: start + offset,
+                    message,
+                })?;
+                out.push(answer.covariance);
             }
             progress(end);
         }

@@ -415,6 +415,7 @@ impl Repository {
             &format!("{name}-{version}"),
             sessions,
             num_points,
+            loaded.info.floor,
             self.config.batch,
         )
         .map_err(|e| ModelError::Load {
@@ -621,8 +622,9 @@ fn probe(session: &mut ort::session::Session, info: &ModelInfo) -> Result<(), St
     let mut flat: Vec<f32> = points.iter().flatten().copied().collect();
     flat.extend_from_within(..);
     let out = onnx::infer(session, &flat, n).map_err(|e| format!("inference: {e}"))?;
-    let a = onnx::covariance_from_cholesky(&out[0])?;
-    let b = onnx::covariance_from_cholesky(&out[1])?;
+    let a = onnx::answer(&out[0], &info.floor)?;
+    let b = onnx::answer(&out[1], &info.floor)?;
+    let (a, b) = (a.covariance, b.covariance);
     // Batched kernels may round the two rows differently; more than float32 noise is a bug.
     let diff = (a - b).abs().max();
     if diff > 1e-4 * a.abs().max() {

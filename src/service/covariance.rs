@@ -2,8 +2,9 @@
 //!
 //! A prediction: admission (at most `queue_capacity` requests in flight, else RESOURCE_EXHAUSTED)
 //! → the serving version of the model, pinned for the whole request → preprocessing as its
-//! metadata declares, on the rayon pool → the model's batcher → Σ (and B Σ Bᵀ at the pose, if
-//! any). The deadline is honoured at every step.
+//! metadata declares, on the rayon pool → the model's batcher → Σ = L Lᵀ + Λ, p for a two-part
+//! model (and B Σ Bᵀ at the pose, if any). Beside it, on the same pool and concurrently, the
+//! model-free scan diagnostics ([`ScanDiagnostics`]). The deadline is honoured at every step.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -16,6 +17,7 @@ use crate::cloud::PointCloud;
 use crate::cloud::preprocess::{PointCounts, PreprocessError};
 use crate::geometry::covariance::body_to_world_axes;
 use crate::geometry::{Cov6, Se3};
+use crate::icp::ScanDiagnostics;
 use crate::model::batcher::InferError;
 use crate::model::repository::{ModelStatus, Repository};
 
@@ -54,6 +56,10 @@ pub struct Prediction {
     pub covariance: Cov6,
     /// `B Σ Bᵀ`, B = blockdiag(R, R) of the pose: world axes at the pose.
     pub covariance_world_axes: Option<Cov6>,
+    /// p in [0, 1], when the model is a two-part model.
+    pub outlier_probability: Option<f64>,
+    /// What the scan alone says about its constraints (`None`: too few planar points).
+    pub scan_diagnostics: Option<ScanDiagnostics>,
     pub model: ModelRef,
     pub counts: PointCounts,
     pub timings: Timings,
@@ -132,7 +138,14 @@ impl CovarianceService {
         let slot = Arc::new(self.admit()?);
         let served = self.repository.serving(&input.model)?;
         let preprocess = served.info.preprocess.clone();
-        let scan = input.scan;
+        let scan = Arc::new(input.scan);
+        let (diagnostics_tx, diagnostics_rx) = oneshot::channel();
+        let (held, for_diagnostics) = (slot.clone(), scan.clone());
+        self.pool.spawn(move || {
+            let diagnostics = ScanDiagnostics::of(&for_diagnostics);
+            drop(held);
+            let _ = diagnostics_tx.send(diagnostics);
+        });
         let (tx, rx) = oneshot::channel();
         let held = slot.clone();
         self.pool.spawn(move || {
@@ -175,7 +188,7 @@ impl CovarianceService {
                     expired(deadline, start, "while queued for inference")
                 }
                 InferError::BadOutput(m) => ServiceError::Internal(format!(
-                    "model {} v{} returned an invalid covariance factor for this scan: {m}",
+                    "model {} v{} returned an invalid output for this scan: {m}",
                     served.info.name, served.info.version
                 )),
                 InferError::Runtime(m) => ServiceError::Internal(format!(
@@ -183,12 +196,18 @@ impl CovarianceService {
                     served.info.name, served.info.version
                 )),
             })?;
+        let scan_diagnostics = until(deadline, diagnostics_rx)
+            .await
+            .ok_or_else(|| expired(deadline, start, "during the scan diagnostics"))?
+            .map_err(|_| ServiceError::Internal("the scan diagnostics stopped".into()))?;
         let covariance_world_axes = input
             .pose
             .map(|pose| body_to_world_axes(&pose, &inference.covariance));
         Ok(Prediction {
             covariance: inference.covariance,
             covariance_world_axes,
+            outlier_probability: inference.outlier_probability,
+            scan_diagnostics,
             model: ModelRef {
                 name: served.info.name.clone(),
                 version: served.info.version,

@@ -37,19 +37,46 @@ pub fn linear_preprocess() -> Preprocess {
 /// `linear.onnx` recomputed in f64 from linear.json, on the model's input points: h = mean(p²)
 /// per axis, z = hW + b, L[i][i] = dscale[i]·softplus(z_k), L[i][j<i] = 0.001·z_k, Σ = L Lᵀ.
 pub fn linear_reference(points: &[[f32; 3]]) -> Matrix6<f64> {
-    let spec: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(fixture("linear.json")).unwrap()).unwrap();
-    let w: Vec<Vec<f64>> = serde_json::from_value(spec["W"].clone()).unwrap();
-    let b: Vec<f64> = serde_json::from_value(spec["b"].clone()).unwrap();
-    let dscale: Vec<f64> = serde_json::from_value(spec["dscale"].clone()).unwrap();
-    let off = spec["offdiag_scale"].as_f64().unwrap();
+    factor_reference("linear.json", points)
+}
+
+/// `two_part.onnx` recomputed in f64 from two_part.json: the same L as `linear.onnx` (its own W,
+/// b), Σ = L Lᵀ + diag(floor), p = sigmoid(h · p_weights + p_bias).
+pub fn two_part_reference(points: &[[f32; 3]]) -> (Matrix6<f64>, f64) {
+    let spec = fixture_spec("two_part.json");
+    let floor: Vec<f64> = serde_json::from_value(spec["floor"].clone()).unwrap();
+    let w: Vec<f64> = serde_json::from_value(spec["p_weights"].clone()).unwrap();
+    let b = spec["p_bias"].as_f64().unwrap();
+    let h = mean_squares(points);
+    let z: f64 = b + (0..3).map(|a| h[a] * w[a]).sum::<f64>();
+    let floor = nalgebra::Vector6::from_column_slice(&floor);
+    let sigma = factor_reference("two_part.json", points) + Matrix6::from_diagonal(&floor);
+    (sigma, 1.0 / (1.0 + (-z).exp()))
+}
+
+fn fixture_spec(name: &str) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(fixture(name)).unwrap()).unwrap()
+}
+
+/// Per axis, the mean of the squared coordinates.
+fn mean_squares(points: &[[f32; 3]]) -> [f64; 3] {
     let mut h = [0.0f64; 3];
     for p in points {
         for a in 0..3 {
             h[a] += (p[a] as f64).powi(2);
         }
     }
-    h.iter_mut().for_each(|v| *v /= points.len() as f64);
+    h.map(|v| v / points.len() as f64)
+}
+
+/// L Lᵀ of the linear-factor fixtures described by `json`.
+fn factor_reference(json: &str, points: &[[f32; 3]]) -> Matrix6<f64> {
+    let spec = fixture_spec(json);
+    let w: Vec<Vec<f64>> = serde_json::from_value(spec["W"].clone()).unwrap();
+    let b: Vec<f64> = serde_json::from_value(spec["b"].clone()).unwrap();
+    let dscale: Vec<f64> = serde_json::from_value(spec["dscale"].clone()).unwrap();
+    let off = spec["offdiag_scale"].as_f64().unwrap();
+    let h = mean_squares(points);
     let mut l = Matrix6::zeros();
     let mut k = 0;
     for i in 0..6 {

@@ -138,6 +138,14 @@ fn response(p: Prediction, request_id: String) -> pb::PredictResponse {
         }),
         request_id,
         batch_size: p.batch_size as u32,
+        outlier_probability: p.outlier_probability,
+        scan_diagnostics: p.scan_diagnostics.map(|d| pb::ScanDiagnostics {
+            condition: d.condition,
+            degenerate: d.degenerate,
+            weakest_direction: d.weakest_direction.to_vec(),
+            planar_points: d.planar_points as u64,
+            points: d.points as u64,
+        }),
     }
 }
 
