@@ -1232,6 +1232,20 @@ async fn evaluations_run_end_to_end_with_progress_results_plots_and_idempotency(
             .as_f64()
             .unwrap();
         assert!(mean.is_finite() && mean >= 0.0, "{}", run["name"]);
+        // Filter rows carry the gated count and the measurement NEES with its bounds.
+        let nees = &run["measurement_nees"];
+        if run["name"] == "odometry" {
+            assert!(nees.is_null() && run["gated_frames"].is_null());
+        } else {
+            assert_eq!(nees["frames"], FRAMES - 1, "{}", run["name"]);
+            let (m, lo, hi) = (
+                nees["mean"].as_f64().unwrap(),
+                nees["lower"].as_f64().unwrap(),
+                nees["upper"].as_f64().unwrap(),
+            );
+            assert!(m.is_finite() && m > 0.0 && lo < 6.0 && 6.0 < hi, "{nees}");
+            assert!(run["gated_frames"].as_u64().unwrap() < FRAMES as u64);
+        }
     }
     let improvement = &result["improvement"];
     for key in ["ape_percent", "rpe_percent"] {

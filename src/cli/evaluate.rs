@@ -117,16 +117,21 @@ pub fn run(args: EvaluateArgs) -> anyhow::Result<()> {
         if p.tuned { " (tuned on fixed)" } else { "" }
     );
     println!(
-        "{:<10} {:>14} {:>14} {:>10}",
-        "run", "mean APE (m)", "mean RPE (m)", "mean NIS"
+        "{:<10} {:>14} {:>14} {:>10} {:>7} {:>24}",
+        "run", "mean APE (m)", "mean RPE (m)", "mean NIS", "gated", "meas. NEES [95% bounds]"
     );
     for run in &result.runs {
         println!(
-            "{:<10} {:>14.4} {:>14.4} {:>10}",
+            "{:<10} {:>14.4} {:>14.4} {:>10} {:>7} {:>24}",
             run.name,
             run.windows.mean_ape_translation_rmse,
             run.windows.mean_rpe_translation_rmse,
-            run.mean_nis.map_or("-".into(), |n| format!("{n:.1}"))
+            run.mean_nis.map_or("-".into(), |n| format!("{n:.1}")),
+            run.gated_frames.map_or("-".into(), |n| n.to_string()),
+            run.measurement_nees.map_or("-".into(), |n| format!(
+                "{:.3} [{:.2}, {:.2}]",
+                n.mean, n.lower, n.upper
+            ))
         );
     }
     if let Some(imp) = &result.improvement {

@@ -4,7 +4,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::labelling::Scenario;
-use crate::metrics::{KittiErrors, Statistics, WindowEvaluation};
+use crate::metrics::{KittiErrors, MeasurementNees, Statistics, WindowEvaluation};
 
 use super::job::ModelPin;
 
@@ -28,6 +28,13 @@ pub struct RunResult {
     pub whole: WholeTrajectory,
     /// Mean normalised innovation squared (χ²₆: 6 when the noise is consistent); filter runs.
     pub mean_nis: Option<f64>,
+    /// Frames the NIS gate skipped; filter runs (absent in results stored before it was kept).
+    #[serde(default)]
+    pub gated_frames: Option<usize>,
+    /// Whether the fused covariances describe the registrations' errors; filter runs (absent in
+    /// older results).
+    #[serde(default)]
+    pub measurement_nees: Option<MeasurementNees>,
 }
 
 /// Per-frame over fixed, in % (positive: per-frame is better).

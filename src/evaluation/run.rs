@@ -111,14 +111,17 @@ pub fn run(
     let mut runs_xy = vec![("odometry".to_string(), xy(&poses))];
     for (mode, out) in &filtered {
         let estimate: Vec<Se3> = out.iter().map(|f| f.pose).collect();
-        let nis = filter::mean_nis(out);
-        runs.push(evaluate_run(
+        let mut run = evaluate_run(
             mode.as_str(),
             reference,
             &estimate,
             job.window,
-            Some(nis),
-        )?);
+            Some(filter::mean_nis(out)),
+        )?;
+        run.gated_frames = Some(out.iter().filter(|f| f.gated).count());
+        let noise: Vec<_> = out.iter().map(|f| f.measurement_noise).collect();
+        run.measurement_nees = Some(metrics::measurement_nees(reference, &poses, &noise)?);
+        runs.push(run);
         runs_xy.push((mode.as_str().to_string(), xy(&estimate)));
     }
     let find = |name: &str| runs.iter().find(|r| r.name == name);
@@ -193,6 +196,8 @@ fn evaluate_run(
                 .filter(|k| k.segments > 0),
         },
         mean_nis,
+        gated_frames: None,
+        measurement_nees: None,
     })
 }
 

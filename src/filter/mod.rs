@@ -154,4 +154,6 @@ pub struct FilteredPose {
     pub nis: f64,
     /// The NIS gate rejected this frame's measurement.
     pub gated: bool,
+    /// R̃: the measurement covariance the filter used for this frame (its sensor frame).
+    pub measurement_noise: Cov6,
 }

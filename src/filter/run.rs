@@ -37,12 +37,8 @@ pub fn filter(
     };
 
     let first = &measurements[0];
-    let mut ekf = Ekf::new(
-        &first.pose,
-        &noise_at(first),
-        &config.initial,
-        config.process,
-    );
+    let first_noise = noise_at(first);
+    let mut ekf = Ekf::new(&first.pose, &first_noise, &config.initial, config.process);
     let mut out = Vec::with_capacity(measurements.len());
     out.push(FilteredPose {
         time: first.time,
@@ -50,17 +46,20 @@ pub fn filter(
         covariance: ekf.pose_covariance(),
         nis: 0.0,
         gated: false,
+        measurement_noise: first_noise,
     });
     for pair in measurements.windows(2) {
         let (previous, m) = (&pair[0], &pair[1]);
         ekf.predict(m.time - previous.time)?;
-        let update = ekf.update(&m.pose, &noise_at(m), config.gate_chi2)?;
+        let measurement_noise = noise_at(m);
+        let update = ekf.update(&m.pose, &measurement_noise, config.gate_chi2)?;
         out.push(FilteredPose {
             time: m.time,
             pose: ekf.pose(),
             covariance: ekf.pose_covariance(),
             nis: update.nis,
             gated: update.gated,
+            measurement_noise,
         });
     }
     Ok(out)

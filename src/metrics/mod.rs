@@ -16,7 +16,8 @@
 //!   (paper §IV-D), and [`improvement_percent`].
 //!
 //! Covariance metrics ([`covariance_metrics`]: KL, block KLs, MAE, NLL, 95% coverage) and
-//! consistency tests ([`nees`], [`nees_bounds`], [`chi2_quantile`]).
+//! consistency tests ([`nees`], [`nees_bounds`], [`chi2_quantile`], and a filter run's
+//! [`measurement_nees`]).
 //!
 //! Poses are `world_from_sensor` ([`Se3`]) and are used **as read**: a rotation block from a text
 //! file that is orthonormal only to its printed digits (KITTI files: ~1e-7) is kept unchanged,
@@ -25,6 +26,7 @@
 
 mod align;
 mod chi2;
+mod consistency;
 mod covariance;
 mod kitti;
 mod pose_error;
@@ -35,6 +37,7 @@ mod window;
 
 pub use align::{Aligned, Alignment, align, origin_alignment, umeyama};
 pub use chi2::{chi2_cdf, chi2_quantile, nees_bounds};
+pub use consistency::{MeasurementNees, NEES_CONFIDENCE, measurement_nees};
 pub use covariance::{
     CHI2_6_95, CovarianceMetrics, CovarianceRow, block_kl, covariance_metrics, kl_to_label, nees,
     sample_nll,

@@ -284,6 +284,14 @@ fn run_result(r: &RunResult) -> pb::RunResult {
         windows: Some(windows(&r.windows)),
         whole: Some(whole(&r.whole)),
         mean_nis: r.mean_nis,
+        gated_frames: r.gated_frames.map(|n| n as u64),
+        measurement_nees: r.measurement_nees.map(|n| pb::MeasurementNees {
+            mean: n.mean,
+            frames: n.frames as u64,
+            lower: n.lower,
+            upper: n.upper,
+            above_p999: n.above_p999 as u64,
+        }),
     }
 }
 
