@@ -190,6 +190,8 @@ impl SpeedProfile {
             }
         }
         knots.retain(|s| s.is_finite() && (0.0..=length).contains(s));
+        // −0 (a crossing at the start) would read oddly in world.json.
+        knots.iter_mut().for_each(|k| *k += 0.0);
         // A stop is a knot at exactly its position (where w is exactly 0), whatever rounding
         // put a crossing a hair off it.
         for k in knots.iter_mut() {
