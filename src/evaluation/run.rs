@@ -6,7 +6,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
 use crate::cloud::io::sequence::Sequence;
-use crate::filter::{self, FilterConfig, FilteredPose, Measurement, NoiseModel, RunMode};
+use crate::filter::{self, FilteredPose, Measurement, NoiseModel, RunMode};
 use crate::geometry::Se3;
 use crate::geometry::covariance::rows;
 use crate::metrics::{self, Delta, EvalError, PairsFrom, improvement_percent};
@@ -85,7 +85,7 @@ pub fn run(
         progress("tuning the process noise on the fixed baseline".into());
         tune::tune(reference, &measurements, &fixed, job.window)?
     } else {
-        let d = FilterConfig::default();
+        let d = tune::evaluation_config();
         let used = ProcessNoiseUsed {
             jerk_psd: d.process.jerk_psd,
             angular_jerk_psd: d.process.angular_jerk_psd,

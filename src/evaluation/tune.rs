@@ -13,7 +13,16 @@ use super::result::ProcessNoiseUsed;
 pub const TUNING_GRID: (std::ops::RangeInclusive<i32>, std::ops::RangeInclusive<i32>) =
     (-10..=2, -12..=0);
 
-/// The grid search of [`TUNING_GRID`] on the fixed baseline.
+/// The filter settings of every evaluation row (DESIGN §4 "Gating"): the defaults with the NIS
+/// gate at χ²₆'s 0.999 quantile, the same for odometry-fed fixed and per-frame runs.
+pub(super) fn evaluation_config() -> FilterConfig {
+    FilterConfig {
+        gate_chi2: Some(filter::CHI2_6_P999),
+        ..FilterConfig::default()
+    }
+}
+
+/// The grid search of [`TUNING_GRID`] on the fixed baseline (with the evaluation's gate).
 pub(super) fn tune(
     reference: &[Se3],
     measurements: &[Measurement],
@@ -23,7 +32,7 @@ pub(super) fn tune(
     let mut best: Option<(f64, FilterConfig)> = None;
     for a in TUNING_GRID.0 {
         for b in TUNING_GRID.1.clone() {
-            let mut config = FilterConfig::default();
+            let mut config = evaluation_config();
             config.process.jerk_psd = 10f64.powi(a);
             config.process.angular_jerk_psd = 10f64.powi(b);
             let out = filter::filter(measurements, fixed, &config)?;
