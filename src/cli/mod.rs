@@ -30,8 +30,8 @@ enum Command {
     /// Generate a synthetic LiDAR sequence in the KITTI layout.
     ///
     /// Writes OUT/velodyne/NNNNNN.bin (scans in the sensor frame), poses.txt (camera-frame poses
-    /// as in KITTI, with calib.txt's Tr), calib.txt, times.txt and world.json (the world, seed and
-    /// sensor). The same arguments give byte-identical output for any thread count. OUT must not
+    /// as in KITTI, with calib.txt's Tr), calib.txt, times.txt and world.json (the world, seed,
+    /// sensor and the route's speed profile). The same arguments give byte-identical output for any thread count. OUT must not
     /// exist or must be empty: nothing is ever overwritten.
     Simulate(simulate::SimulateArgs),
     /// Run the server: gRPC (LabellingService, CovarianceService, health, reflection) and REST,
