@@ -1,12 +1,14 @@
 //! The covariance service's per-request work without gRPC: preprocessing a 125k-point urban scan
-//! (KITTI HDL-64 layout from the simulator) under the sampling choices a model can declare, and
-//! inference of the committed linear fixture at batch 1 and 8. A PointNet-size model's own
-//! throughput is measured by `scancov loadtest --direct` (`make loadtest`).
+//! (KITTI HDL-64 layout from the simulator) under the sampling choices a model can declare, the
+//! scan-only diagnostics of every Predict, and inference of the committed linear fixture at batch
+//! 1 and 8. A PointNet-size model's own throughput is measured by `scancov loadtest --direct`
+//! (`make loadtest`).
 
 use std::hint::black_box;
 use std::path::Path;
 
 use criterion::{Criterion, criterion_group, criterion_main};
+use scancov::icp::ScanDiagnostics;
 use scancov::model::onnx::{self, SessionOptions};
 use scancov::model::{Preprocess, Sampling};
 use scancov::sim::sensor::{SensorConfig, scan};
@@ -14,7 +16,7 @@ use scancov::sim::worlds::{WorldKind, WorldOptions, build};
 
 fn benches(c: &mut Criterion) {
     let world = build(WorldKind::Urban, 1, &WorldOptions::default());
-    let t = 150.0 / world.route.speed;
+    let t = world.route.time_at_distance(150.0);
     let scene = world.scene_at(t).expect("urban has objects");
     let cloud = scan(
         &scene,
@@ -39,6 +41,12 @@ fn benches(c: &mut Criterion) {
             b.iter(|| p.apply(black_box(&cloud)).unwrap())
         });
     }
+
+    // The model-free diagnostics every Predict computes beside preprocessing (0.1 m voxels,
+    // k = 20 normals, the self-Hessian's eigen-analysis).
+    c.bench_function("scan_diagnostics/urban_scan", |b| {
+        b.iter(|| ScanDiagnostics::of(black_box(&cloud)).unwrap())
+    });
 
     let env = scancov::model::runtime::environment(None).expect("run `make onnxruntime`");
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/models/linear.onnx");

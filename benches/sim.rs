@@ -9,7 +9,7 @@ use scancov::sim::worlds::{WorldKind, WorldOptions, build};
 fn benches(c: &mut Criterion) {
     let world = build(WorldKind::Urban, 1, &WorldOptions::default());
     let sensor = SensorConfig::default();
-    let t = 150.0 / world.route.speed;
+    let t = world.route.time_at_distance(150.0);
     let scene = world.scene_at(t).expect("urban has objects");
     let pose = world.route.sensor_pose_at_time(t);
     eprintln!(
