@@ -21,6 +21,8 @@ def _train(args):
         weight_power=args.weight_power,
         sensor=args.sensor, trained_on=args.trained_on, threads=args.threads,
         loss=args.loss, calibrate=not args.no_calibrate,
+        inlier_weighting=args.inlier_weighting, clip=args.clip,
+        feature_norm=not args.no_feature_norm,
     )
     train(cfg, resume=args.resume)
 
@@ -70,8 +72,10 @@ def main(argv=None):
                    help="run directory: checkpoints, training.json, model.onnx (e.g. "
                         "models/<name>/<version>/ to serve it directly)")
     t.add_argument("--epochs", type=int, default=100)
-    t.add_argument("--batch-size", type=int, default=32)
-    t.add_argument("--lr", type=float, default=1e-3)
+    t.add_argument("--batch-size", type=int, default=None,
+                   help="default: 16 for the likelihood losses, 32 for --loss paper")
+    t.add_argument("--lr", type=float, default=None,
+                   help="default: 3e-3 for the likelihood losses, 1e-3 for --loss paper")
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--device", choices=["cpu", "cuda"], default="cpu")
     t.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.pt")
@@ -83,9 +87,22 @@ def main(argv=None):
                         "the paper's, smaller evens out heavy-tailed labels (default: 1 for "
                         "--loss paper, 0 = uniform for mixture and gaussian)")
     t.add_argument("--loss", choices=LOSSES, default="mixture",
-                   help="mixture: two-part NLL of the samples (Σ and outlier probability p); "
+                   help="mixture: two-part complete-data NLL of the samples (Σ and outlier "
+                        "probability p), each sample's component given by its model-free inlier "
+                        "flag (departs from DESIGN §4's latent mixture, which traded Σ against p "
+                        "on out/trial); mixture-latent: the two-part NLL with the component "
+                        "latent; "
                         "gaussian: Gaussian NLL of the samples (forward KL); paper: the paper's "
                         "reverse KL + Huber (DESIGN §4)")
+    t.add_argument("--inlier-weighting", choices=["sample", "frame"], default="sample",
+                   help="--loss mixture: the Σ term per sample (the plain likelihood: a frame's Σ "
+                        "term weighs by its inlier fraction) or per frame (mean over its inlier "
+                        "samples, the evaluation's inlier NLL)")
+    t.add_argument("--clip", type=float, default=None,
+                   help="gradient-norm clip, 0: none (default: none for the likelihood losses, "
+                        "10 for --loss paper)")
+    t.add_argument("--no-feature-norm", action="store_true",
+                   help="no BatchNorm on the pooled global feature before the head (v2's net)")
     t.add_argument("--no-calibrate", action="store_true",
                    help="skip the post-training calibration on val (D = I, logit offset 0)")
     t.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: torch's default)")

@@ -247,8 +247,8 @@ def render(summary: dict) -> str:
         "## Training",
         "",
         *training_lines(summary),
-        f"- Random yaw augmentation; Adam, cosine schedule, batch 32, lr 1e-3; **{r['epochs']} "
-        f"epochs** (the trainer's default: 100), device {r['device']}.",
+        f"- Random yaw augmentation; Adam, cosine schedule, {optimiser_text(summary)}; "
+        f"**{r['epochs']} epochs** (the trainer's default: 100), device {r['device']}.",
         f"- Sampling: P(row) ∝ (max |Ȳ_ij|)^**{r['weight_power']}** (the paper's: 1; the "
         "trainer's default: 1 for the paper loss, 0 = uniform for the likelihood losses).",
         "",
@@ -314,13 +314,35 @@ def _inlier_frames(table: dict) -> int:
     return next(iter(table["rows"].values()))["inlier_frames"] if table["rows"] else 0
 
 
+def optimiser_text(summary: dict) -> str:
+    """Batch size, learning rate, gradient clip and (two-part) inlier weighting of the runs, from
+    their configs (older records lack the last two: clip 10, weighting n/a)."""
+    seen = []
+    for s in summary["scenarios"].values():
+        for tr in s["training"].values():
+            c = tr["config"]
+            clip = c.get("clip", 10.0)
+            text = (f"batch {c.get('batch_size', 32)}, lr {c.get('lr', 1e-3):g}, gradient clip "
+                    + (f"{clip:g}" if clip and clip > 0 else "none"))
+            if c.get("loss") == "mixture":
+                text += f", inlier weighting {c.get('inlier_weighting', 'sample')}"
+            if text not in seen:
+                seen.append(text)
+    return "; ".join(seen) if seen else "batch 32, lr 1e-3, gradient clip 10"
+
+
 def training_lines(summary: dict) -> list[str]:
     """What loss the runs used (from their configs)."""
     used = sorted({tr["config"].get("loss", "paper") for s in summary["scenarios"].values()
                    for tr in s["training"].values()})
     text = {
-        "mixture": "mixture (default): the NLL of all of a frame's samples under the two-part "
-                   "model (1 − p)·N(0, Σ) + p·N(0, Σ_out); Σ = L Lᵀ + Λ, start Σ₀ = O, p₀ = 0.05",
+        "mixture": "mixture (default): the complete-data NLL of all of a frame's samples under the "
+                   "two-part model, each sample's component given by its model-free inlier flag: "
+                   "f·[ln(1 − p) + ln N(0, Σ)] + (1 − f)·[ln p + ln N(0, Σ_out)]; Σ = L Lᵀ + Λ, "
+                   "start Σ₀ = O, p₀ = 0.05",
+        "mixture-latent": "mixture-latent: the NLL of all of a frame's samples under the two-part "
+                          "model (1 − p)·N(0, Σ) + p·N(0, Σ_out), the component latent; Σ = L Lᵀ + Λ, "
+                          "start Σ₀ = O, p₀ = 0.05",
         "gaussian": "gaussian: the Gaussian NLL of the samples (forward KL), start Σ₀ = O",
         "paper": "paper: 0.01·KL(N(0,Ŷ) ‖ N(0,Ȳ_reg)) + 1.0·Σ Huber(upper triangle of Ŷ − Ȳ), "
                  "Huber δ = 1.0",

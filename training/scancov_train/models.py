@@ -98,17 +98,27 @@ class CholeskyHead(nn.Module):
         return m * d.unsqueeze(1)
 
 
-class PointNet(nn.Module):
-    """Shared per-point MLP 3 → 64 → 128 → 256, max pool over points, MLP head."""
+def _feature_norm(width, enabled):
+    """BatchNorm over the pooled global feature (`feature_norm`), or the identity. Measured on
+    out/trial: at PyTorch's default init a max-pooled feature varies across scans by ~10 % of its
+    value (std over frames 0.006 vs mean 0.07), so the head saw almost the same input for a street
+    and an open field and learned one constant Σ and p; standardising it over the batch (running
+    statistics at export: a plain BatchNormalization) lets the head tell scenes apart at once."""
+    return nn.BatchNorm1d(width) if enabled else nn.Identity()
 
-    def __init__(self, max_range: float, two_part: bool = False):
+
+class PointNet(nn.Module):
+    """Shared per-point MLP 3 → 64 → 128 → 256, max pool over points, [BatchNorm,] MLP head."""
+
+    def __init__(self, max_range: float, two_part: bool = False, feature_norm: bool = False):
         super().__init__()
         self.register_buffer("inv_range", torch.tensor(1.0 / max_range))
         self.point_mlp = _mlp([3, 64, 128, 256])
+        self.norm = _feature_norm(256, feature_norm)
         self.head = CholeskyHead(256, two_part)
 
     def features(self, points):
-        return self.point_mlp(points * self.inv_range).max(dim=1).values
+        return self.norm(self.point_mlp(points * self.inv_range).max(dim=1).values)
 
     def forward(self, points):
         return self.head(self.features(points))
@@ -155,7 +165,8 @@ class PointNet2(nn.Module):
     """PointNet++ (single-scale grouping): SA(256 centroids, k = 24) → SA(64, k = 16) → global
     PointNet over the 64 centroids → head. Needs N ≥ 256, FPS-ordered input."""
 
-    def __init__(self, max_range: float, num_points: int, two_part: bool = False):
+    def __init__(self, max_range: float, num_points: int, two_part: bool = False,
+                 feature_norm: bool = False):
         super().__init__()
         if num_points < 256:
             raise ValueError(f"pointnet2 needs at least 256 input points, the data has {num_points}")
@@ -163,13 +174,14 @@ class PointNet2(nn.Module):
         self.sa1 = SetAbstraction(256, 24, 0, [32, 32, 64], radius=0.05)
         self.sa2 = SetAbstraction(64, 16, 64, [64, 64, 128], radius=0.15)
         self.global_mlp = _mlp([3 + 128, 128, 256])
+        self.norm = _feature_norm(256, feature_norm)
         self.head = CholeskyHead(256, two_part)
 
     def features(self, points):
         xyz = points * self.inv_range
         xyz1, f1 = self.sa1(xyz, None)
         xyz2, f2 = self.sa2(xyz1, f1)
-        return self.global_mlp(torch.cat([xyz2, f2], dim=-1)).max(dim=1).values
+        return self.norm(self.global_mlp(torch.cat([xyz2, f2], dim=-1)).max(dim=1).values)
 
     def forward(self, points):
         return self.head(self.features(points))
@@ -179,11 +191,12 @@ class PointNet2(nn.Module):
         return self.head.both(self.features(points))
 
 
-def build(arch: str, max_range: float, num_points: int, two_part: bool = False) -> nn.Module:
+def build(arch: str, max_range: float, num_points: int, two_part: bool = False,
+          feature_norm: bool = False) -> nn.Module:
     if arch == "pointnet":
-        return PointNet(max_range, two_part)
+        return PointNet(max_range, two_part, feature_norm)
     if arch == "pointnet2":
-        return PointNet2(max_range, num_points, two_part)
+        return PointNet2(max_range, num_points, two_part, feature_norm)
     raise ValueError(f"unknown arch {arch!r}; one of {', '.join(ARCHS)}")
 
 

@@ -4,7 +4,8 @@ Per epoch: len(train) rows drawn with replacement ∝ (max |Ȳ_ij|, scaled)^weig
 power is 1 — the paper's — for `--loss paper` and 0, uniform, for the likelihood losses, whose
 per-frame NLL needs no re-weighting), each rotated by a uniform random yaw about the sensor origin
 with its label and samples transformed by blockdiag(R_z, R_z); Adam with a cosine learning-rate
-schedule; then the validation metrics (metrics.py). The kept epoch (`best.pt`) is the one with the
+schedule (batch size, lr and gradient clip by loss: TrainConfig.resolved); then the validation
+metrics (metrics.py). The kept epoch (`best.pt`) is the one with the
 lowest val **inlier NLL** for `mixture`/`gaussian`, the lowest val KL for `paper`. Every epoch
 writes `checkpoint.pt`; `--resume` continues from it; all randomness is derived from (seed, epoch),
 so a resumed run equals an uninterrupted one.
@@ -24,7 +25,7 @@ from __future__ import annotations
 import json
 import math
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -53,14 +54,21 @@ BEST = "best.pt"
 P0 = 0.05
 
 
+#: Defaults of batch size, learning rate and gradient clip per loss family (TrainConfig.resolved).
+PAPER_DYNAMICS = {"batch_size": 32, "lr": 1e-3, "clip": 10.0}
+LIKELIHOOD_DYNAMICS = {"batch_size": 16, "lr": 3e-3, "clip": 0.0}
+
+
 @dataclass
 class TrainConfig:
     data: str
     arch: str
     out: str
     epochs: int = 100
-    batch_size: int = 32
-    lr: float = 1e-3
+    #: None: by loss (LIKELIHOOD_DYNAMICS / PAPER_DYNAMICS, see `resolved`).
+    batch_size: int | None = None
+    #: None: by loss.
+    lr: float | None = None
     weight_decay: float = 1e-5
     seed: int = 0
     device: str = "cpu"
@@ -73,10 +81,29 @@ class TrainConfig:
     sensor: str = "unknown"
     trained_on: str = ""
     threads: int = 0
-    #: `mixture` (two-part, default), `gaussian` or `paper` (losses.py).
+    #: `mixture` (two-part, labelled components, default), `mixture-latent`, `gaussian` or
+    #: `paper` (losses.py).
     loss: str = "mixture"
+    #: `mixture` only: the Σ term per sample (`sample`, the plain likelihood) or per frame's
+    #: inliers (`frame`) — losses.labelled_mixture_loss.
+    inlier_weighting: str = "sample"
+    #: Gradient-norm clip (≤ 0: no clipping; None: by loss).
+    clip: float | None = None
+    #: BatchNorm on the pooled global feature (models._feature_norm).
+    feature_norm: bool = True
     #: Fit D (and the logit offset) on val after training and fold them into the graph.
     calibrate: bool = True
+
+    def resolved(self) -> "TrainConfig":
+        """This config with batch size, lr and clip filled in by loss where None: the paper loss
+        keeps v1's (32, 1e-3, clip 10); the likelihood losses use (16, 3e-3, no clip), chosen on
+        out/trial's val split (training/README.md): at 140 train rows a batch of 32 is 5 Adam steps
+        an epoch, too few for the log-diagonal to travel from Σ₀ = O to mm on a street and tens of
+        m on an open field in 40 epochs, and a norm clip of 10 against per-frame NLLs in the
+        thousands (inliers tens of metres along an open field's degenerate axes) rescaled every
+        step by the batch's worst frame, which starved the outlier logit of a usable gradient."""
+        table = PAPER_DYNAMICS if self.loss == "paper" else LIKELIHOOD_DYNAMICS
+        return replace(self, **{k: v for k, v in table.items() if getattr(self, k) is None})
 
     def power(self) -> float:
         if self.weight_power is not None:
@@ -159,8 +186,12 @@ def _score(loss: str, val: dict) -> float:
 
 
 def train(cfg: TrainConfig, resume: bool = False, log=_log) -> dict:
+    cfg = cfg.resolved()
     if cfg.loss not in losses.LOSSES:
         raise ValueError(f"unknown loss {cfg.loss!r}; one of {', '.join(losses.LOSSES)}")
+    if cfg.inlier_weighting not in losses.INLIER_WEIGHTINGS:
+        raise ValueError(f"unknown inlier weighting {cfg.inlier_weighting!r}; one of "
+                         f"{', '.join(losses.INLIER_WEIGHTINGS)}")
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
     torch.use_deterministic_algorithms(True, warn_only=True)
@@ -187,7 +218,8 @@ def train(cfg: TrainConfig, resume: bool = False, log=_log) -> dict:
     train_rate = train_set.outlier_rate()
 
     torch.manual_seed(cfg.seed)
-    net = build(cfg.arch, float(preprocess["max_range"]), data.num_points, two_part=two_part)
+    net = build(cfg.arch, float(preprocess["max_range"]), data.num_points, two_part=two_part,
+                feature_norm=cfg.feature_norm)
     if cfg.loss == "paper":
         # Start at the geometric mean of the (regularised, scaled) train labels.
         net.head.init_from(log_euclidean_mean(to_scaled(regularize(train_set.covariance))))
@@ -228,6 +260,8 @@ def train(cfg: TrainConfig, resume: bool = False, log=_log) -> dict:
         for rows, yaws in _epoch_batches(train_set, cfg, epoch):
             if cfg.max_steps is not None and steps >= cfg.max_steps:
                 break
+            if cfg.feature_norm and len(rows) < 2:
+                continue  # BatchNorm needs two rows for batch statistics
             pts, cov, xi = train_set.points[rows], train_set.covariance[rows], train_set.samples[rows]
             mask = torch.as_tensor(train_set.sample_mask[rows], device=device)
             if cfg.augment:
@@ -241,6 +275,10 @@ def train(cfg: TrainConfig, resume: bool = False, log=_log) -> dict:
             else:
                 xi_scaled = torch.as_tensor(xi, device=device) * scale
                 if cfg.loss == "mixture":
+                    inl = torch.as_tensor(train_set.inlier_mask[rows], device=device)
+                    per_frame = losses.labelled_mixture_loss(chol, logit, xi_scaled, mask, inl,
+                                                             sigma_out_scaled, cfg.inlier_weighting)
+                elif cfg.loss == "mixture-latent":
                     per_frame = losses.mixture_loss(chol, logit, xi_scaled, mask, sigma_out_scaled)
                 else:
                     per_frame = losses.gaussian_loss(chol, xi_scaled, mask)
@@ -250,7 +288,8 @@ def train(cfg: TrainConfig, resume: bool = False, log=_log) -> dict:
                     continue
             optimiser.zero_grad(set_to_none=True)
             loss.backward()
-            torch.nn.utils.clip_grad_norm_(net.parameters(), 10.0)
+            if cfg.clip is not None and cfg.clip > 0:
+                torch.nn.utils.clip_grad_norm_(net.parameters(), cfg.clip)
             optimiser.step()
             sums += [loss.item(), *extra]
             batches += 1

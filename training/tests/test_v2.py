@@ -394,7 +394,7 @@ def test_frame_metrics_against_independent_computation():
 # ------------------------------------------------------------------------------- end to end
 
 
-@pytest.mark.parametrize("loss", ["mixture", "gaussian", "paper"])
+@pytest.mark.parametrize("loss", ["mixture", "mixture-latent", "gaussian", "paper"])
 def test_train_end_to_end_per_loss(tmp_path, loss):
     """A 2-epoch run per loss on a tiny format-3 dataset writes model.onnx (two outputs only for
     mixture), strict-JSON training.json with the calibration, the selection rule and the
@@ -413,12 +413,12 @@ def test_train_end_to_end_per_loss(tmp_path, loss):
     assert stored["best_epoch"] == int(np.argmin(scores)) + 1
     proto = onnx.load(str(out / "model.onnx"))
     names = [o.name for o in proto.graph.output]
-    assert names == (["cholesky", "outlier_probability"] if loss == "mixture" else ["cholesky"])
+    assert names == (["cholesky", "outlier_probability"] if loss in losses.TWO_PART else ["cholesky"])
     props = {e.key: e.value for e in proto.metadata_props}
     assert props["scancov.loss"] == loss
     c = json.loads(props["scancov.calibration"])
     assert c == stored["calibration"] and c["s_t"] > 0 and c["s_r"] > 0 and c["s_t"] != 1.0
-    assert (c["p_logit_offset"] is None) == (loss != "mixture")
+    assert (c["p_logit_offset"] is None) == (loss not in losses.TWO_PART)
     assert c["inlier_rule"] == synthetic.LABEL_DEFINITIONS["inlier_rule"]
     assert "val split" in c["fitted_on"]
     # the graph's cholesky is the calibrated network's, and its Σ is what the record scored
@@ -442,7 +442,8 @@ def test_train_no_calibrate_keeps_identity(tmp_path):
     synthetic.write_dataset(data, rows=8, n=8, samples=3, splits=["train"] * 6 + ["val"] * 2)
     out = tmp_path / "run"
     assert main(["train", "--data", str(data), "--arch", "pointnet", "--out", str(out),
-                 "--epochs", "1", "--loss", "mixture", "--no-calibrate", "--threads", "1"]) is None
+                 "--epochs", "1", "--loss", "mixture", "--inlier-weighting", "frame", "--no-calibrate",
+                 "--threads", "1"]) is None
     c = json.loads((out / "training.json").read_text())["calibration"]
     assert (c["s_t"], c["s_r"], c["p_logit_offset"]) == (1.0, 1.0, 0.0)
     assert "not calibrated" in c["fitted_on"]
@@ -470,3 +471,138 @@ def test_resume_equals_uninterrupted_run(tmp_path):
         other = cfg(tmp_path / "b", 3)
         other.loss = "gaussian"
         tr.train(other, resume=True, log=quiet)
+
+
+# ------------------------------------------------------------------------------- labelled mixture
+
+
+def _out_scaled():
+    return torch.as_tensor(cv.outlier_covariance(synthetic.LABEL_SPEC, scaled=True))
+
+
+def test_labelled_mixture_all_inliers_is_gaussian_plus_log_one_minus_p():
+    """With every flag inlier the complete-data loss is the Gaussian NLL − ln(1 − p), for both
+    weightings, and Σ_out plays no part."""
+    rng = np.random.default_rng(11)
+    chol = torch.as_tensor(np.linalg.cholesky(random_spd(rng, 3, 1e-3, 1.0)))
+    xi = torch.as_tensor(rng.standard_normal((3, 5, 6)) * 0.3)
+    mask = torch.ones(3, 5, dtype=torch.bool)
+    mask[2, 3:] = False
+    logit = torch.tensor([-3.0, 0.0, 1.5], dtype=torch.float64)
+    g = losses.gaussian_loss(chol, xi, mask)
+    for w in losses.INLIER_WEIGHTINGS:
+        m = losses.labelled_mixture_loss(chol, logit, xi, mask, mask, _out_scaled(), w)
+        np.testing.assert_allclose(m.numpy(), (g - torch.nn.functional.logsigmoid(-logit)).numpy(),
+                                   rtol=1e-12)
+        m2 = losses.labelled_mixture_loss(chol, logit, xi, mask, mask, 7.0 * _out_scaled(), w)
+        np.testing.assert_allclose(m2.numpy(), m.numpy(), rtol=1e-12)
+
+
+def test_labelled_mixture_matches_a_per_sample_loop():
+    """The per-sample definition f·[ln(1−p) + ln N(ξ;0,Σ)] + (1−f)·[ln p + ln N(ξ;0,Σ_out)], by
+    torch.distributions in a loop; `frame` weighting averages the Σ term over inliers only."""
+    rng = np.random.default_rng(12)
+    sigma_np = random_spd(rng, 2, 1e-2, 1.0)
+    chol = torch.as_tensor(np.linalg.cholesky(sigma_np))
+    xi = rng.standard_normal((2, 6, 6)) * 0.2
+    xi[0, 1] = [4.0, -3.0, 0.5, 6.0, 2.0, -9.0]
+    flags = np.ones((2, 6), bool)
+    flags[0, 1] = flags[1, 4] = flags[1, 5] = False
+    mask = np.ones((2, 6), bool)
+    mask[1, 5] = False
+    padded = xi.copy()
+    padded[~mask] = np.nan
+    logit = np.array([-1.0, 0.7])
+    out = _out_scaled().numpy()
+    sig = sigma_np + np.diag(cv.floor_diagonal(scaled=True))
+    lin = mvn_logpdf(xi, sig).numpy()
+    lout = mvn_logpdf(xi, np.broadcast_to(out, (2, 6, 6))).numpy()
+    lp, l1p = -np.log1p(np.exp(-logit)), -np.log1p(np.exp(logit))
+    per = np.where(flags, l1p[:, None] + lin, lp[:, None] + lout)
+    ref_sample = [-per[b][mask[b]].mean() for b in range(2)]
+    ref_frame = [-lin[b][flags[b] & mask[b]].mean()
+                 - np.where(flags, l1p[:, None], lp[:, None] + lout)[b][mask[b]].mean() for b in range(2)]
+    args = (chol, torch.as_tensor(logit), torch.as_tensor(padded), torch.as_tensor(mask),
+            torch.as_tensor(flags), torch.as_tensor(out))
+    np.testing.assert_allclose(losses.labelled_mixture_loss(*args, "sample").numpy(), ref_sample, rtol=1e-10)
+    np.testing.assert_allclose(losses.labelled_mixture_loss(*args, "frame").numpy(), ref_frame, rtol=1e-10)
+
+
+def test_labelled_mixture_logit_gradient_pushes_p_to_observed_outlier_fraction():
+    """d loss / d logit = p − (observed outlier fraction) per frame (× 1/B in the batch mean), so
+    gradient descent moves p toward the fraction: up when p is below it, down when above, zero
+    at it; an outlier metres away gives Σ no gradient (unlike the latent mixture)."""
+    rng = np.random.default_rng(13)
+    chol = torch.tensor(np.eye(6)[None].repeat(3, 0) * 0.1, requires_grad=True)
+    xi = torch.as_tensor(rng.standard_normal((3, 10, 6)) * 0.05)
+    xi[:, 0] = 50.0  # one far outlier per frame
+    flags = torch.ones(3, 10, dtype=torch.bool)
+    flags[:, :3] = False  # observed outlier fraction 0.3
+    mask = torch.ones(3, 10, dtype=torch.bool)
+    p = np.array([0.05, 0.3, 0.8])
+    logit = torch.tensor(np.log(p / (1 - p)), requires_grad=True)
+    loss = losses.batch_mean(losses.labelled_mixture_loss(chol, logit, xi, mask, flags, _out_scaled()), mask)
+    loss.backward()
+    np.testing.assert_allclose(logit.grad.numpy(), (p - 0.3) / 3, atol=1e-12)
+    assert logit.grad[0] < 0 < logit.grad[2]
+    g_far = chol.grad.clone()
+    # moving the flagged outliers anywhere changes nothing for Σ
+    xi2 = xi.clone()
+    xi2[:, :3] = -7.0
+    chol.grad = None
+    losses.batch_mean(losses.labelled_mixture_loss(chol, logit.detach(), xi2, mask, flags, _out_scaled()),
+                      mask).backward()
+    np.testing.assert_allclose(chol.grad.numpy(), g_far.numpy(), rtol=1e-12)
+
+
+def test_labelled_mixture_does_not_reward_shrinking_sigma_below_inlier_spread():
+    """Inlier samples spread ~N(0, S) (S anisotropic: metres along one axis, mm on the others) and
+    a few outliers: over Σ = c·S the complete-data loss is lowest near c = 1, and a Σ shrunk 100×
+    costs far more; and p's optimum is the observed outlier fraction."""
+    rng = np.random.default_rng(14)
+    s = np.diag([4.0, 1e-4, 1e-4, 1e-2, 1e-2, 1e-2])
+    xi = rng.multivariate_normal(np.zeros(6), s, size=(1, 200))
+    xi[0, :200:10, :] *= 1e-3  # a tight cluster of converged runs among the spread ones
+    flags = torch.ones(1, 200, dtype=torch.bool)
+    xi[0, 5:200:50] = [30.0, 20.0, 3.0, 20.0, 20.0, 20.0]  # 4 outliers
+    flags[0, 5:200:50] = False
+    mask = torch.ones(1, 200, dtype=torch.bool)
+    xi = torch.as_tensor(xi)
+    inl_cov = np.cov(xi[0][flags[0]].numpy().T, bias=True)
+    cs = 10.0 ** np.linspace(-3, 2, 51)
+
+    def loss(c, p, latent=False):
+        chol = torch.as_tensor(np.linalg.cholesky(c * inl_cov))[None]
+        z = torch.tensor([math.log(p / (1 - p))], dtype=torch.float64)
+        if latent:
+            return losses.mixture_loss(chol, z, xi, mask, _out_scaled()).item()
+        return losses.labelled_mixture_loss(chol, z, xi, mask, flags, _out_scaled()).item()
+
+    vals = [loss(c, 0.02) for c in cs]
+    best = cs[int(np.argmin(vals))]
+    assert 0.7 < best < 1.4
+    assert loss(0.01, 0.02) > loss(1.0, 0.02) + 10
+    # p's optimum is the observed fraction (0.02), whatever Σ is
+    ps = np.linspace(0.005, 0.5, 100)
+    assert abs(ps[int(np.argmin([loss(1.0, q) for q in ps]))] - 0.02) < 0.006
+
+
+def test_feature_norm_run_exports_and_matches_torch(tmp_path):
+    """--feature-norm (BatchNorm on the pooled feature): a 1-epoch mixture run with a last batch
+    of one row (skipped: BatchNorm needs two) exports a graph whose Σ is the calibrated
+    network's in eval mode (running statistics), and the head still starts near Σ₀ = O."""
+    data = tmp_path / "ds"
+    synthetic.write_dataset(data, rows=12, n=16, samples=4, splits=["train"] * 9 + ["val"] * 3)
+    out = tmp_path / "run"
+    record = tr.train(tr.TrainConfig(data=str(data), arch="pointnet", out=str(out), epochs=1,
+                                     batch_size=4, loss="mixture", feature_norm=True, threads=1,
+                                     lr=1e-6), log=lambda _m: None)
+    assert record["history"][0]["steps"] == 2  # 9 rows: 4 + 4, the batch of 1 skipped
+    assert record["export"]["max_relative_deviation"] <= 1e-4
+    net = models.build("pointnet", 80.0, 16, two_part=True, feature_norm=True)
+    net.head.init_from(np.diag([1.0, 1.0, 0.04, 25.0, 25.0, 100.0]), p0=0.05)
+    net.eval()
+    chol, logit = net.outputs(torch.as_tensor(np.load(data / "points.npy")[:3]))
+    d = torch.diagonal(chol @ chol.transpose(-1, -2), dim1=-2, dim2=-1).detach().numpy()
+    np.testing.assert_allclose(d, np.broadcast_to([1.0, 1.0, 0.04, 25.0, 25.0, 100.0], d.shape), rtol=0.3)
+    np.testing.assert_allclose(torch.sigmoid(logit).detach().numpy(), 0.05, rtol=0.3)
