@@ -8,7 +8,7 @@
 #   make simulate  a 100-frame mixed-world sequence in out/sim-mixed, with a preview PNG
 #   make loadtest  the covariance service under load (benches/loadtest.sh), figures in the README
 #   make fixtures  regenerate tests/fixtures/models with training/'s generator
-#   make default-models  the shipped models/localization/1, models/slam/1 and models/README.md, from
+#   make default-models  the shipped models/localization/2, models/slam/2 and models/README.md, from
 #               nothing (simulate, label, export, train, evaluate; < 2 h on 2 cores; see models/README.md)
 
 CARGO ?= cargo

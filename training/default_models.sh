@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # The shipped default models, from nothing: simulate → label (both scenarios) → export → train
-# PointNet and PointNet++ → evaluate (Table II) → models/localization/1, models/slam/1 and the model
-# card models/README.md. `make default-models` runs it; see models/README.md for what it did last.
+# PointNet and PointNet++ → evaluate (Table II) → models/localization/$MODEL_VERSION,
+# models/slam/$MODEL_VERSION (2 by default: the v2 recipe of issue 15) and the model card
+# models/README.md. `make default-models` runs it; see models/README.md for what it did last.
 #
 # Every stage leaves its output under $WORK and is skipped when that output is already there, so
 # a run that was interrupted goes on where it stopped (a labelling job cut off midway is redone).
@@ -42,11 +43,13 @@ ARCHS=${ARCHS:-"pointnet2 pointnet"}
 SHIP_ARCH=${SHIP_ARCH:-best}   # best: the arch with the better val score (inlier NLL); or pointnet / pointnet2
 DEVICE=${DEVICE:-cpu}
 MODELS=${MODELS:-models}
+MODEL_VERSION=${MODEL_VERSION:-2}   # ships models/<scenario>/$MODEL_VERSION (v1 stays beside it)
 # Real data for evaluation only (never trained on): riverside02 from $SCANCOV_REAL_DATA, frames
-# REAL_FRAMES every REAL_STRIDE-th (from ~216 on its poses have diverged; see the README).
+# REAL_FRAMES every REAL_STRIDE-th: 125–165 (its poses are valid for keyframes 0–165 only, and
+# 0–110 is kept for training on real labels).
 REAL_DATA=${REAL_DATA:-${SCANCOV_REAL_DATA:-}}
-REAL_FRAMES=${REAL_FRAMES:-10..210}
-REAL_STRIDE=${REAL_STRIDE:-5}
+REAL_FRAMES=${REAL_FRAMES:-125..166}
+REAL_STRIDE=${REAL_STRIDE:-1}
 
 mkdir -p "$WORK/data" "$WORK/jobs" "$WORK/times"
 
@@ -153,7 +156,7 @@ evaluate_and_ship() {
     done
     stage "evaluate, ship and write the model card"
     "$PYTHON" -m scancov_train card --runs "$WORK/runs" "${runs[@]}" --ship "$SHIP_ARCH" \
-        --models "$MODELS" --times "$WORK/times" --recipe "$(recipe)"
+        --models "$MODELS" --model-version "$MODEL_VERSION" --times "$WORK/times" --recipe "$(recipe)"
 }
 
 recipe() {

@@ -50,7 +50,7 @@ def _card(args):
         name, _, path = spec.partition("=")
         heldout[name] = Path(path)
     card(Path(args.runs), scenarios, args.ship, Path(args.models), Path(args.times),
-         json.loads(args.recipe), heldout)
+         json.loads(args.recipe), heldout, args.model_version)
 
 
 def _kl_fixture(args):
@@ -125,6 +125,8 @@ def main(argv=None):
     c.add_argument("--heldout", action="append", metavar="NAME=DATASET_DIR",
                    help="also evaluate on every row of this dataset (real data, never trained on)")
     c.add_argument("--models", default="models")
+    c.add_argument("--model-version", type=int, default=2,
+                   help="ship as models/<scenario>/<version>/ (default 2: the v2 models)")
     c.add_argument("--times", required=True, help="directory of per-stage seconds files")
     c.add_argument("--recipe", required=True, help="JSON object describing the recipe")
     c.set_defaults(func=_card)

@@ -133,9 +133,10 @@ def _best_val_score(run: Path) -> float:
     return best_val_score(json.loads((run / "training.json").read_text()))
 
 
-def ship(run: Path, models: Path, scenario: str) -> Path:
-    """Copies run/model.onnx (and its training.json) to models/<scenario>/1/, atomically."""
-    dest = models / scenario / "1"
+def ship(run: Path, models: Path, scenario: str, version: int = 2) -> Path:
+    """Copies run/model.onnx (and its training.json) to models/<scenario>/<version>/, atomically
+    (2: the v2 models of issue 15; the server serves the highest version)."""
+    dest = models / scenario / str(version)
     dest.mkdir(parents=True, exist_ok=True)
     shutil.copyfile(run / "training.json", dest / "training.json")
     tmp = dest / ".model.onnx.partial"
@@ -145,11 +146,12 @@ def ship(run: Path, models: Path, scenario: str) -> Path:
 
 
 def card(runs_root: Path, scenarios: dict[str, Path], ship_arch: str, models: Path,
-         times: Path, recipe: dict, heldout: dict[str, Path] | None = None) -> dict:
+         times: Path, recipe: dict, heldout: dict[str, Path] | None = None,
+         version: int = 2) -> dict:
     """Evaluates every run under runs_root/<scenario>-<arch>/, ships one per scenario (`best`:
     the lower best validation KL — chosen on val, never on test), writes models/README.md and
     models/metrics.json, and returns the summary."""
-    summary = {"recipe": recipe, "scenarios": {}, "times_s": {}}
+    summary = {"recipe": recipe, "scenarios": {}, "times_s": {}, "version": version}
     for f in sorted(Path(times).glob("*")):
         summary["times_s"][f.name] = int(f.read_text().strip() or 0)
     for scenario, data_dir in scenarios.items():
@@ -168,7 +170,7 @@ def card(runs_root: Path, scenarios: dict[str, Path], ship_arch: str, models: Pa
             chosen = ship_arch
         else:
             raise SystemExit(f"--ship {ship_arch}: no such run for {scenario} ({', '.join(runs)})")
-        path = ship(runs[chosen], models, scenario)
+        path = ship(runs[chosen], models, scenario, version)
         records = {a: json.loads((r / "training.json").read_text()) for a, r in runs.items()}
         manifest = json.loads((Path(data_dir) / "manifest.json").read_text())
         summary["scenarios"][scenario] = {
@@ -210,18 +212,19 @@ def card(runs_root: Path, scenarios: dict[str, Path], ship_arch: str, models: Pa
 def render(summary: dict) -> str:
     r = summary["recipe"]
     t = summary["times_s"]
+    v = summary.get("version", 1)
     lines = [
         "# scancov default models",
         "",
         "Written by `make default-models` (`training/default_models.sh`); do not edit by hand —",
-        "rerun it. Machine-readable: `models/metrics.json`; per model: `<scenario>/1/training.json`.",
+        f"rerun it. Machine-readable: `models/metrics.json`; per model: `<scenario>/{v}/training.json`.",
         "",
         "| model | arch | file | size | sha256 |",
         "|---|---|---|---|---|",
     ]
     for scenario, s in summary["scenarios"].items():
-        lines.append(f"| `{scenario}` version 1 | {ARCH_LABEL.get(s['shipped'], s['shipped'])} | "
-                     f"`models/{scenario}/1/model.onnx` | {s['size_bytes'] / 1e6:.2f} MB | "
+        lines.append(f"| `{scenario}` version {v} | {ARCH_LABEL.get(s['shipped'], s['shipped'])} | "
+                     f"`models/{scenario}/{v}/model.onnx` | {s['size_bytes'] / 1e6:.2f} MB | "
                      f"`{s['sha256'][:16]}…` |")
     lines += [
         "",
