@@ -61,6 +61,7 @@ fn request(model: &str, cloud: &PointCloud) -> pb::PredictRequest {
         }),
         pose: None,
         request_id: String::new(),
+        skip_scan_diagnostics: false,
     }
 }
 
@@ -425,6 +426,12 @@ async fn diagnostics_flag_a_corridor_and_name_its_free_axis() {
     assert!(d.condition < 1e-2, "{d:?}");
     assert!(d.weakest_direction[0].abs() > 0.95, "{d:?}");
     assert!(d.planar_points > d.points / 2, "{d:?}");
+    // A client at sensor rate may skip them; the covariance is the same.
+    let mut skip = request("slam", &tunnel);
+    skip.skip_scan_diagnostics = true;
+    let s = c.predict(skip).await.unwrap().into_inner();
+    assert!(s.scan_diagnostics.is_none());
+    assert_eq!(s.covariance, r.covariance);
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -333,6 +333,7 @@ async fn an_admission_slot_is_held_until_its_cpu_work_ends() {
         scan: box_scan(1.0, 3000),
         pose: None,
         deadline,
+        scan_diagnostics: true,
     };
     let e = service
         .predict(input(Some(Instant::now() + Duration::from_millis(50))))

@@ -198,6 +198,7 @@ async fn simulate_label_export_train_serve() {
                 }),
                 pose: None,
                 request_id: String::new(),
+                skip_scan_diagnostics: false,
             })
             .await
             .unwrap()

@@ -234,6 +234,7 @@ pub fn run(args: LoadtestArgs) -> anyhow::Result<()> {
         }),
         pose: None,
         request_id: String::new(),
+        skip_scan_diagnostics: false,
     };
     let runtime = tokio::runtime::Builder::new_current_thread()
         .enable_all()

@@ -68,8 +68,20 @@ pub fn estimate_with_index(
     config: &NormalConfig,
     viewpoint: &Point3<f32>,
 ) -> Vec<Normal> {
+    estimate_at(points, index, points, config, viewpoint)
+}
+
+/// The normals at `queries` only, each fitted over its neighbours among all of `points` (which
+/// `index` indexes): a subset of a cloud at a fraction of the cost.
+pub fn estimate_at(
+    points: &[Point3<f32>],
+    index: &PointIndex,
+    queries: &[Point3<f32>],
+    config: &NormalConfig,
+    viewpoint: &Point3<f32>,
+) -> Vec<Normal> {
     let k = NonZeroUsize::new(config.neighbours.max(1)).expect("k ≥ 1");
-    points
+    queries
         .par_iter()
         .map_init(
             || Vec::with_capacity(k.get()),

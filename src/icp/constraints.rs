@@ -16,7 +16,7 @@ use nalgebra::{Matrix6, Point3, SymmetricEigen, Vector6};
 use rayon::prelude::*;
 
 use crate::cloud::knn::PointIndex;
-use crate::cloud::normals::{NormalConfig, estimate_with_index};
+use crate::cloud::normals::{NormalConfig, estimate_at};
 use crate::geometry::covariance::{Cov6, floored_inverse, symmetrize};
 use crate::geometry::se3::Tangent;
 
@@ -140,7 +140,7 @@ pub struct ScanConstraints {
     pub degenerate: bool,
     /// Unit eigenvector of the weakest direction, `[ρ; L·φ]`.
     pub weakest_direction: Vector6<f64>,
-    /// Points with a planar normal (the ones in H_self), and all points considered.
+    /// Points with a planar normal (the ones in H_self), and all points summed over.
     pub planar_points: usize,
     pub points: usize,
 }
@@ -155,12 +155,23 @@ pub fn self_hessian(
     normals: &NormalConfig,
     degeneracy_ratio: f64,
 ) -> Option<ScanConstraints> {
+    self_hessian_over(points, points, normals, degeneracy_ratio)
+}
+
+/// [`self_hessian`] summed over `queries` only (points of `points`, whose neighbours fit the
+/// normals): the same conditioning from a subset, H_self scaled by about |queries|/|points|.
+fn self_hessian_over(
+    points: &[Point3<f32>],
+    queries: &[Point3<f32>],
+    normals: &NormalConfig,
+    degeneracy_ratio: f64,
+) -> Option<ScanConstraints> {
     let index = PointIndex::build(points)?;
-    let fitted = estimate_with_index(points, &index, normals, &Point3::origin());
+    let fitted = estimate_at(points, &index, queries, normals, &Point3::origin());
     let mut hessian = Matrix6::zeros();
     let mut range_squared = 0.0;
     let mut planar = 0usize;
-    let jacobians: Vec<Option<Vector6<f64>>> = points
+    let jacobians: Vec<Option<Vector6<f64>>> = queries
         .par_iter()
         .zip(fitted.par_iter())
         .map(|(p, n)| {
@@ -172,7 +183,7 @@ pub fn self_hessian(
             })
         })
         .collect();
-    for (p, j) in points.iter().zip(&jacobians) {
+    for (p, j) in queries.iter().zip(&jacobians) {
         if let Some(j) = j {
             hessian += j * j.transpose();
             range_squared += p.coords.cast::<f64>().norm_squared();
@@ -192,13 +203,16 @@ pub fn self_hessian(
         degenerate: condition < degeneracy_ratio,
         weakest_direction: conditioning.weakest_direction(),
         planar_points: planar,
-        points: points.len(),
+        points: queries.len(),
     })
 }
 
 /// The scan-only diagnostics every Predict answer carries, as `scancov icp` reports its own
 /// conditioning: from the raw scan with DESIGN §4's defaults (0.1 m voxels, k = 20 PCA normals,
-/// `degeneracy_ratio` 1e-2), whatever the model.
+/// `degeneracy_ratio` 1e-2), whatever the model. To stay cheap at sensor rate the sum runs over
+/// every m-th voxel (at most [`DIAGNOSTICS_MAX_POINTS`]), each normal still fitted over all the
+/// voxels: the condition and weakest direction are ratios, which the subsample keeps (a 124k-point
+/// scan: 138 ms over every voxel, see `benches/model.rs`).
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
 pub struct ScanDiagnostics {
     /// λ_min/λ_max of the range-scaled self-Hessian.
@@ -208,20 +222,25 @@ pub struct ScanDiagnostics {
     /// Unit eigenvector of the weakest direction, `[ρ; φ·L]` (translation first).
     pub weakest_direction: [f64; 6],
     pub planar_points: usize,
-    /// Voxels (0.1 m) of the scan.
+    /// Voxels (0.1 m) summed over (every m-th of the scan's).
     pub points: usize,
 }
 
 /// Voxel, neighbours and degeneracy ratio of [`ScanDiagnostics`] (DESIGN §4).
 pub const DIAGNOSTICS_VOXEL: f32 = 0.1;
 pub const DIAGNOSTICS_DEGENERACY_RATIO: f64 = 1e-2;
+/// Most voxels the diagnostics sum over.
+pub const DIAGNOSTICS_MAX_POINTS: usize = 4096;
 
 impl ScanDiagnostics {
     /// `None` when the scan has fewer than six planar voxels (nothing to judge).
     pub fn of(cloud: &crate::cloud::PointCloud) -> Option<Self> {
         let points = super::prepare_source(cloud, Some(DIAGNOSTICS_VOXEL)).ok()?;
-        let c = self_hessian(
+        let stride = points.len().div_ceil(DIAGNOSTICS_MAX_POINTS).max(1);
+        let queries: Vec<Point3<f32>> = points.iter().step_by(stride).copied().collect();
+        let c = self_hessian_over(
             &points,
+            &queries,
             &NormalConfig::default(),
             DIAGNOSTICS_DEGENERACY_RATIO,
         )?;
@@ -289,6 +308,33 @@ mod tests {
         assert!(!r.degenerate, "condition {}", r.condition);
         assert!(r.planar_points > r.points / 2);
         assert!(self_hessian(&corridor()[..4], &normals, 1e-2).is_none());
+    }
+
+    #[test]
+    fn diagnostics_from_every_mth_voxel_agree_with_the_full_self_hessian() {
+        let normals = NormalConfig::default();
+        for (scene, degenerate) in [(corridor(), true), (room(), false)] {
+            let cloud = crate::cloud::PointCloud::new(scene);
+            let voxels = crate::icp::prepare_source(&cloud, Some(DIAGNOSTICS_VOXEL)).unwrap();
+            let full = self_hessian(&voxels, &normals, 1e-2).unwrap();
+            let d = ScanDiagnostics::of(&cloud).unwrap();
+            assert!(
+                d.points <= DIAGNOSTICS_MAX_POINTS && d.points < full.points,
+                "{d:?}"
+            );
+            assert_eq!((d.degenerate, full.degenerate), (degenerate, degenerate));
+            if degenerate {
+                assert!(d.weakest_direction[0].abs() > 0.99, "{d:?}");
+            } else {
+                let ratio = d.condition / full.condition;
+                assert!(
+                    (0.5..2.0).contains(&ratio),
+                    "{} vs {}",
+                    d.condition,
+                    full.condition
+                );
+            }
+        }
     }
 
     #[test]

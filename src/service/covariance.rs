@@ -32,6 +32,8 @@ pub struct PredictInput {
     /// `world_from_sensor`, for the world-axes covariance.
     pub pose: Option<Se3>,
     pub deadline: Option<Instant>,
+    /// Compute the scan-only diagnostics (the default; a client may skip them).
+    pub scan_diagnostics: bool,
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -140,12 +142,16 @@ impl CovarianceService {
         let preprocess = served.info.preprocess.clone();
         let scan = Arc::new(input.scan);
         let (diagnostics_tx, diagnostics_rx) = oneshot::channel();
-        let (held, for_diagnostics) = (slot.clone(), scan.clone());
-        self.pool.spawn(move || {
-            let diagnostics = ScanDiagnostics::of(&for_diagnostics);
-            drop(held);
-            let _ = diagnostics_tx.send(diagnostics);
-        });
+        if input.scan_diagnostics {
+            let (held, for_diagnostics) = (slot.clone(), scan.clone());
+            self.pool.spawn(move || {
+                let diagnostics = ScanDiagnostics::of(&for_diagnostics);
+                drop(held);
+                let _ = diagnostics_tx.send(diagnostics);
+            });
+        } else {
+            let _ = diagnostics_tx.send(None);
+        }
         let (tx, rx) = oneshot::channel();
         let held = slot.clone();
         self.pool.spawn(move || {

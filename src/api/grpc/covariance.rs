@@ -98,6 +98,7 @@ fn input(r: pb::PredictRequest, deadline: Option<Instant>) -> Result<PredictInpu
         scan: cloud,
         pose: r.pose.as_ref().map(pose).transpose()?,
         deadline,
+        scan_diagnostics: !r.skip_scan_diagnostics,
     })
 }
 
