@@ -99,17 +99,15 @@ fn linear_fixture_matches_its_formula_through_preprocessing_and_batching() {
     assert_eq!(c.bad_outputs, 0);
 }
 
+/// A batcher with the default configuration and no floor over a fixture's sessions (N = 256).
+fn default_batcher(sessions: Vec<ort::session::Session>) -> Batcher {
+    Batcher::start("t", sessions, 256, Floor::default(), BatchConfig::default()).unwrap()
+}
+
 #[test]
 fn expired_requests_are_answered_without_running() {
     let model = load("linear.onnx").unwrap();
-    let batcher = Batcher::start(
-        "t",
-        model.sessions,
-        256,
-        Floor::default(),
-        BatchConfig::default(),
-    )
-    .unwrap();
+    let batcher = default_batcher(model.sessions);
     let (tx, rx) = mpsc::channel();
     batcher.submit(
         vec![[1.0, 2.0, 3.0]; 256],
@@ -127,14 +125,7 @@ fn expired_requests_are_answered_without_running() {
 #[test]
 fn bad_factor_fails_only_that_request_and_is_counted() {
     let model = load("negative_diagonal.onnx").unwrap();
-    let batcher = Batcher::start(
-        "t",
-        model.sessions,
-        256,
-        Floor::default(),
-        BatchConfig::default(),
-    )
-    .unwrap();
+    let batcher = default_batcher(model.sessions);
     // Near scans (mean |p|² < 2000 m²) get a positive diagonal, far ones a negative one.
     let near = model.info.preprocess.apply(&box_scan(1.0, 3000)).unwrap();
     let far = model.info.preprocess.apply(&box_scan(8.0, 3000)).unwrap();

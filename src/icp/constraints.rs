@@ -145,16 +145,23 @@ pub struct ScanConstraints {
     pub points: usize,
 }
 
+/// Too few of a scan's points are planar for a self-Hessian.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Unconstrained {
+    pub planar: usize,
+    pub points: usize,
+}
+
 /// H_self of `points` (one scan in its sensor frame, already voxelised — DESIGN §4 uses the
-/// 0.1 m scan voxel), normals by PCA over `normals.neighbours` neighbours. `None` when fewer than
-/// six points are planar or H_self has no positive eigenvalue.
+/// 0.1 m scan voxel), normals by PCA over `normals.neighbours` neighbours. [`Unconstrained`] when
+/// fewer than six points are planar (or H_self has no positive eigenvalue).
 ///
 /// Deterministic for any thread count: normals are per point, and the sum runs in point order.
 pub fn self_hessian(
     points: &[Point3<f32>],
     normals: &NormalConfig,
     degeneracy_ratio: f64,
-) -> Option<ScanConstraints> {
+) -> Result<ScanConstraints, Unconstrained> {
     self_hessian_over(points, points, normals, degeneracy_ratio)
 }
 
@@ -165,8 +172,12 @@ fn self_hessian_over(
     queries: &[Point3<f32>],
     normals: &NormalConfig,
     degeneracy_ratio: f64,
-) -> Option<ScanConstraints> {
-    let index = PointIndex::build(points)?;
+) -> Result<ScanConstraints, Unconstrained> {
+    let unconstrained = |planar| Unconstrained {
+        planar,
+        points: queries.len(),
+    };
+    let index = PointIndex::build(points).ok_or(unconstrained(0))?;
     let fitted = estimate_at(points, &index, queries, normals, &Point3::origin());
     let mut hessian = Matrix6::zeros();
     let mut range_squared = 0.0;
@@ -191,12 +202,14 @@ fn self_hessian_over(
         }
     }
     if planar < 6 {
-        return None;
+        return Err(unconstrained(planar));
     }
-    let conditioning = Conditioning::new(&hessian, Conditioning::lever_of(range_squared, planar))?;
-    let inverse = floored_inverse(&hessian, SELF_HESSIAN_FLOOR_RATIO)?;
+    let conditioning = Conditioning::new(&hessian, Conditioning::lever_of(range_squared, planar))
+        .ok_or(unconstrained(planar))?;
+    let inverse =
+        floored_inverse(&hessian, SELF_HESSIAN_FLOOR_RATIO).ok_or(unconstrained(planar))?;
     let condition = conditioning.condition();
-    Some(ScanConstraints {
+    Ok(ScanConstraints {
         hessian,
         covariance: inverse.inverse,
         condition,
@@ -243,7 +256,8 @@ impl ScanDiagnostics {
             &queries,
             &NormalConfig::default(),
             DIAGNOSTICS_DEGENERACY_RATIO,
-        )?;
+        )
+        .ok()?;
         Some(ScanDiagnostics {
             condition: c.condition,
             degenerate: c.degenerate,
@@ -307,7 +321,12 @@ mod tests {
         let r = self_hessian(&room(), &normals, 1e-2).unwrap();
         assert!(!r.degenerate, "condition {}", r.condition);
         assert!(r.planar_points > r.points / 2);
-        assert!(self_hessian(&corridor()[..4], &normals, 1e-2).is_none());
+        assert_eq!(
+            self_hessian(&corridor()[..4], &normals, 1e-2)
+                .unwrap_err()
+                .points,
+            4
+        );
     }
 
     #[test]

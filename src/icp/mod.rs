@@ -17,7 +17,9 @@ pub mod registration;
 pub mod target;
 
 pub use config::IcpConfig;
-pub use constraints::{Conditioning, ScanConstraints, ScanDiagnostics, is_inlier, self_hessian};
+pub use constraints::{
+    Conditioning, ScanConstraints, ScanDiagnostics, Unconstrained, is_inlier, self_hessian,
+};
 pub use error::IcpError;
 pub use kernel::RobustKernel;
 pub use prepare::{PrepareConfig, prepare_source, prepare_target};

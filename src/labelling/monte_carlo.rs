@@ -32,7 +32,7 @@ use rayon::prelude::*;
 use super::map::{FrameMap, ScanCache, build_frame_map};
 use super::{Label, LabelError, LabelSpec, ReferenceStats, RunStats};
 use crate::cloud::io::sequence::Sequence;
-use crate::cloud::normals::{NormalConfig, estimate_with_index};
+use crate::cloud::normals::NormalConfig;
 use crate::geometry::{Cov6, Se3, Tangent};
 use crate::icp::linearize::linearize;
 use crate::icp::{
@@ -142,11 +142,11 @@ fn run(
         neighbours: spec.normal_neighbours,
         ..NormalConfig::default()
     };
-    let scan = self_hessian(&source, &normals, spec.icp.degeneracy_ratio).ok_or_else(|| {
+    let scan = self_hessian(&source, &normals, spec.icp.degeneracy_ratio).map_err(|u| {
         LabelError::ScanUnconstrained {
             frame,
-            planar: planar_count(&source, &normals),
-            points: source.len(),
+            planar: u.planar,
+            points: u.points,
         }
     })?;
     reference.self_condition = Some(scan.condition);
@@ -299,17 +299,6 @@ fn reference_statistics(
             self_condition: None,
         },
     ))
-}
-
-/// How many of `points` get a planar normal (for the error message of a scan without any).
-fn planar_count(points: &[nalgebra::Point3<f32>], normals: &NormalConfig) -> usize {
-    let Some(index) = crate::cloud::knn::PointIndex::build(points) else {
-        return 0;
-    };
-    estimate_with_index(points, &index, normals, &nalgebra::Point3::origin())
-        .iter()
-        .filter(|n| n.planar)
-        .count()
 }
 
 /// SplitMix64's finaliser (the same mixer as the simulator's frame seeds).
