@@ -190,3 +190,49 @@ fn bad_arguments_are_explained() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("/no/such/dir"));
     assert!(!db.exists(), "a failed submission created the database");
 }
+
+/// Labels stored before migration 0004 have no inlier flags or self-Hessian: export refuses them,
+/// naming the job, the frame and what to do, and writes nothing.
+#[tokio::test]
+async fn export_refuses_labels_made_before_the_inlier_flags() {
+    let dir = tempfile::tempdir().unwrap();
+    let seq = dir.path().join("room");
+    room_sequence(&seq, 10);
+    let db = dir.path().join("labels.db");
+    let labelled = label_json(&seq, &db, "2");
+    for f in labelled["frames"].as_array().unwrap() {
+        let o = f["outlier_fraction"].as_f64().unwrap();
+        assert!((0.0..=1.0).contains(&o), "{f}");
+    }
+    let pool = sqlx::SqlitePool::connect(&format!("sqlite://{}", db.display()))
+        .await
+        .unwrap();
+    let refused = |what: &'static str| {
+        let out_dir = dir.path().join("dataset");
+        let out = export(&db, &["1"], &out_dir);
+        let err = String::from_utf8_lossy(&out.stderr).to_string();
+        assert!(!out.status.success(), "exported labels without {what}");
+        assert!(
+            err.contains("job 1 frame 1") && err.contains(what) && err.contains("relabel"),
+            "{err}"
+        );
+        assert!(
+            !out_dir.exists(),
+            "a refused export left {}",
+            out_dir.display()
+        );
+    };
+    sqlx::query("UPDATE labels SET self_hessian_covariance = NULL")
+        .execute(&pool)
+        .await
+        .unwrap();
+    refused("self_hessian_covariance");
+    sqlx::query(
+        "UPDATE labels SET stats = replace(replace(stats, '\"inlier\":true', '\"inlier\":null'), \
+         '\"inlier\":false', '\"inlier\":null'), outlier_fraction = NULL",
+    )
+    .execute(&pool)
+    .await
+    .unwrap();
+    refused("per-sample inlier flags");
+}
