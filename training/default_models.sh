@@ -40,6 +40,9 @@ LOSS=${LOSS:-mixture}
 # KL 6.9 after 100 epochs, 1 gave 7.4-7.7 after 60; the model card states which was used.
 WEIGHT_POWER=${WEIGHT_POWER:-0}
 ARCHS=${ARCHS:-"pointnet2 pointnet"}
+# scan: the v2 models take the scan-only prior (scan_prior_cholesky.npy, which the server computes
+# from the scan) as a second input and learn a correction to it (`--prior scan`); none: points only.
+PRIOR=${PRIOR:-scan}
 SHIP_ARCH=${SHIP_ARCH:-best}   # best: the arch with the better val score (inlier NLL); or pointnet / pointnet2
 DEVICE=${DEVICE:-cpu}
 MODELS=${MODELS:-models}
@@ -56,6 +59,14 @@ mkdir -p "$WORK/data" "$WORK/jobs" "$WORK/times"
 stage() { echo "== $(date -u +%H:%M:%S) $*" >&2; }
 # The job id in a `scancov label --json` output file.
 job_id() { "$PYTHON" -c 'import json, sys; print(json.load(open(sys.argv[1]))["job_id"])' "$1"; }
+# The --prior a finished run was trained with (none for runs from before the option).
+run_prior() {
+    "$PYTHON" -c 'import json, sys
+try:
+    print(json.load(open(sys.argv[1] + "/training.json"))["config"].get("prior", "none"))
+except (OSError, ValueError, KeyError):
+    print("unknown")' "$1"
+}
 # Seconds a stage took, kept for the model card (summed over interrupted and resumed runs).
 timed() {
     local name=$1
@@ -98,7 +109,11 @@ label() {
 export_sets() {
     for scenario in $SCENARIOS; do
         local out="$WORK/dataset-$scenario"
-        [ -f "$out/manifest.json" ] && continue
+        if [ -f "$out/manifest.json" ]; then
+            # An export from before scan_prior_cholesky.npy cannot train --prior scan: redo it.
+            [ "$PRIOR" != scan ] || [ -f "$out/scan_prior_cholesky.npy" ] && continue
+            rm -rf "$out"
+        fi
         local jobs=()
         for world in $WORLDS; do
             for seed in $SEEDS; do
@@ -115,11 +130,15 @@ train() {
     for scenario in $SCENARIOS; do
         for arch in $ARCHS; do
             local out="$WORK/runs/$scenario-$arch"
-            [ -f "$out/model.onnx" ] && continue
+            # Done only if trained with this PRIOR (a run from before --prior counts as none).
+            if [ -f "$out/model.onnx" ] && [ "$(run_prior "$out")" = "$PRIOR" ]; then
+                continue
+            fi
+            rm -rf "$out"
             stage "train $arch on $scenario"
             "$PYTHON" -m scancov_train train --data "$WORK/dataset-$scenario" --arch "$arch" \
                 --out "$out" --epochs "$EPOCHS" --seed 0 --device "$DEVICE" \
-                --weight-power "$WEIGHT_POWER" --loss "$LOSS" \
+                --weight-power "$WEIGHT_POWER" --loss "$LOSS" --prior "$PRIOR" \
                 --sensor "scancov simulate, default sensor (64 beams, 2000 steps, 10 Hz)" \
                 --trained-on "default-models recipe: worlds $WORLDS, seeds $SEEDS, $FRAMES frames, every ${STRIDE}th frame, n = $SAMPLES"
         done
@@ -139,7 +158,10 @@ real_data() {
             mv "$job.partial" "$job"
         fi
         local out="$WORK/real-$scenario"
-        [ -f "$out/manifest.json" ] && continue
+        if [ -f "$out/manifest.json" ]; then
+            [ "$PRIOR" != scan ] || [ -f "$out/scan_prior_cholesky.npy" ] && continue
+            rm -rf "$out"
+        fi
         stage "export riverside02 $scenario"
         "$SCANCOV" export --db "$WORK/labels.db" \
             --job "$(job_id "$job")" \
@@ -163,7 +185,7 @@ recipe() {
     cat <<EOF
 {"worlds": "$WORLDS", "seeds": "$SEEDS", "frames": $FRAMES, "stride": $STRIDE, "samples": $SAMPLES,
  "num_points": $NUM_POINTS, "voxel": $VOXEL, "max_range": $MAX_RANGE, "sampling": "$SAMPLING",
- "epochs": $EPOCHS, "weight_power": $WEIGHT_POWER, "loss": "$LOSS", "archs": "$ARCHS", "device": "$DEVICE",
+ "epochs": $EPOCHS, "weight_power": $WEIGHT_POWER, "loss": "$LOSS", "prior": "$PRIOR", "archs": "$ARCHS", "device": "$DEVICE",
  "real_frames": "$([ -f "$WORK/real-localization/manifest.json" ] && echo "$REAL_FRAMES")", "real_stride": $REAL_STRIDE}
 EOF
 }

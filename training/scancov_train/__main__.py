@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 
 from .losses import LOSSES
-from .models import ARCHS
+from .models import ARCHS, PRIORS
 
 
 def _train(args):
@@ -22,7 +22,7 @@ def _train(args):
         sensor=args.sensor, trained_on=args.trained_on, threads=args.threads,
         loss=args.loss, calibrate=not args.no_calibrate,
         inlier_weighting=args.inlier_weighting, clip=args.clip,
-        feature_norm=not args.no_feature_norm,
+        feature_norm=not args.no_feature_norm, prior=args.prior,
     )
     train(cfg, resume=args.resume)
 
@@ -105,6 +105,12 @@ def main(argv=None):
                    help="no BatchNorm on the pooled global feature before the head (v2's net)")
     t.add_argument("--no-calibrate", action="store_true",
                    help="skip the post-training calibration on val (D = I, logit offset 0)")
+    t.add_argument("--prior", choices=PRIORS, default="none",
+                   help="scan: the model also takes the scan-only prior (the dataset's "
+                        "scan_prior_cholesky.npy, which the server computes from the scan) as a "
+                        "second input `scan_prior_cholesky` and learns a correction T to it, "
+                        "L = √s₀·S·L_p·T, starting at the baseline s₀·P (s₀ fitted on train); "
+                        "none: points only")
     t.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: torch's default)")
     t.add_argument("--sensor", default="unknown", help="scancov.sensor metadata")
     t.add_argument("--trained-on", default="", help="scancov.trained_on metadata (default: DATA)")

@@ -5,7 +5,9 @@ card `models/README.md`.
 The learned rows are computed from the exported `model.onnx` run in onnxruntime — the artefact the
 server serves: C = L Lᵀ in float64 from its `cholesky` output (calibration already folded in), p
 from its `outlier_probability` output where it has one; metrics.frame_metrics adds Λ, as the
-server does from `scancov.floor`.
+server does from `scancov.floor`. A model with the second input `scan_prior_cholesky` (trained with
+`--prior scan`) is fed the evaluated dataset's `scan_prior_cholesky.npy`, the array the server
+computes from the scan at predict time.
 """
 
 from __future__ import annotations
@@ -21,10 +23,12 @@ import onnxruntime as ort
 from . import dataset as ds
 from . import metrics
 from .covariance import OUTLIER_FACTOR, outlier_covariance
+from .models import PRIOR_INPUT
 
 ARCH_LABEL = {"pointnet2": "PointNet++", "pointnet": "PointNet"}
 BASELINE_LABEL = {"constant mean": "constant mean", "scaled hessian": "s·σ̂²H⁻¹ (post-ICP)",
-                  "scaled self-hessian": "s·H_self⁻¹ (scan-only)"}
+                  "scaled self-hessian": "s·H_self⁻¹ (scan-only)",
+                  "scaled scan prior": "scan-only s·P (serving estimate)"}
 COLUMNS = [
     ("inlier_nll", "inlier NLL", "{:.3g}"),
     ("coverage68", "in 68%", "{:.2f}"),
@@ -39,16 +43,28 @@ COLUMNS = [
 ]
 
 
-def onnx_outputs(model_path, points: np.ndarray, batch_size=64):
+def onnx_outputs(model_path, points: np.ndarray, batch_size=64, prior_cholesky=None):
     """(C, p) of an exported model on preprocessed points: C = L Lᵀ (SI, float64 [M, 6, 6], Λ not
-    yet added) and p [M] from `outlier_probability` (None when the model has no such output)."""
+    yet added) and p [M] from `outlier_probability` (None when the model has no such output). A
+    model with the input `scan_prior_cholesky` is fed `prior_cholesky` [M, 6, 6] (the dataset's
+    scan_prior_cholesky.npy); without it that is a DatasetError naming the file."""
     session = ort.InferenceSession(str(model_path), providers=["CPUExecutionProvider"])
     names = [o.name for o in session.get_outputs()]
+    inputs = [i.name for i in session.get_inputs()]
+    with_prior = PRIOR_INPUT in inputs
+    if with_prior and prior_cholesky is None:
+        raise ds.DatasetError(f"{model_path} takes the scan prior ({PRIOR_INPUT}) but the "
+                              f"evaluated dataset has no {ds.SCAN_PRIOR_FILE}; re-export it with a "
+                              "current `scancov export`")
     two_part = "outlier_probability" in names
     wanted = ["cholesky", "outlier_probability"] if two_part else ["cholesky"]
     covs, probs = [], []
     for start in range(0, len(points), batch_size):
-        got = session.run(wanted, {"points": points[start : start + batch_size]})
+        feed = {"points": np.asarray(points[start : start + batch_size], dtype=np.float32)}
+        if with_prior:
+            feed[PRIOR_INPUT] = np.asarray(prior_cholesky[start : start + batch_size],
+                                           dtype=np.float32)
+        got = session.run(wanted, feed)
         l = got[0].astype(np.float64)
         covs.append(l @ np.swapaxes(l, -1, -2))
         if two_part:
@@ -57,9 +73,10 @@ def onnx_outputs(model_path, points: np.ndarray, batch_size=64):
     return c, ((np.concatenate(probs) if probs else np.zeros(0)) if two_part else None)
 
 
-def onnx_covariances(model_path, points: np.ndarray, batch_size=64) -> np.ndarray:
+def onnx_covariances(model_path, points: np.ndarray, batch_size=64,
+                     prior_cholesky=None) -> np.ndarray:
     """C = L Lᵀ of an exported model (see onnx_outputs)."""
-    return onnx_outputs(model_path, points, batch_size)[0]
+    return onnx_outputs(model_path, points, batch_size, prior_cholesky)[0]
 
 
 def scenario_table(data_dir, runs: dict[str, Path], heldout_dir=None) -> dict:
@@ -74,7 +91,8 @@ def scenario_table(data_dir, runs: dict[str, Path], heldout_dir=None) -> dict:
             raise SystemExit(f"{heldout_dir}: preprocessed differently from {data_dir}")
     rate = train.outlier_rate()
     sigma_out = outlier_covariance(train.label_spec)
-    preds = {ARCH_LABEL.get(a, a): onnx_outputs(Path(r) / "model.onnx", test.points)
+    preds = {ARCH_LABEL.get(a, a): onnx_outputs(Path(r) / "model.onnx", test.points,
+                                                prior_cholesky=test.scan_prior_cholesky)
              for a, r in runs.items()}
     base = metrics.baselines(train, test)
     preds.update({BASELINE_LABEL[k]: (v["covariance"], None) for k, v in base.items()})
@@ -187,6 +205,8 @@ def card(runs_root: Path, scenarios: dict[str, Path], ship_arch: str, models: Pa
                     "selected_by": _score_key(r),
                     "best_val_score": best_val_score(r),
                     "calibration": r.get("calibration"),
+                    "prior": r["config"].get("prior", "none"),
+                    "s0": (r.get("prior") or {}).get("s0"),
                     "train_seconds": r["train_seconds"],
                     "parameters": r.get("parameters"),
                     "config": r["config"],
@@ -255,17 +275,21 @@ def render(summary: dict) -> str:
         f"- Sampling: P(row) ∝ (max |Ȳ_ij|)^**{r['weight_power']}** (the paper's: 1; the "
         "trainer's default: 1 for the paper loss, 0 = uniform for the likelihood losses).",
         "",
-        "| scenario | arch | loss | rows train/test/val | epochs (best) | best val score | s_t | s_r "
-        "| p logit offset | train time |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| scenario | arch | loss | prior (s₀) | rows train/test/val | epochs (best) | best val score "
+        "| s_t | s_r | p logit offset | train time |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for scenario, s in summary["scenarios"].items():
         sp = s["dataset"]["splits"]
         for arch, tr in s["training"].items():
             c = tr.get("calibration") or {}
             off = c.get("p_logit_offset")
+            prior = tr.get("prior", "none")
+            s0 = tr.get("s0")
+            prior_cell = prior if s0 is None else f"{prior} ({s0:.3g})"
             lines.append(f"| {scenario} | {ARCH_LABEL.get(arch, arch)} | "
-                         f"{tr['config'].get('loss', 'paper')} | {sp['train']}/{sp['test']}/"
+                         f"{tr['config'].get('loss', 'paper')} | {prior_cell} | "
+                         f"{sp['train']}/{sp['test']}/"
                          f"{sp['val']} | {tr['epochs']} ({tr['best_epoch']}) | "
                          f"{tr['best_val_score']:.3g} ({tr['selected_by']}) | "
                          f"{c.get('s_t', float('nan')):.3g} | {c.get('s_r', float('nan')):.3g} | "
@@ -287,7 +311,9 @@ def render(summary: dict) -> str:
         "KL(N(0,Σ) ‖ N(0,Ȳ + Λ)) and the MAEs as in the paper's Table II. Learned rows are the",
         "exported ONNX files run in onnxruntime (calibration folded in). Baselines, each with one",
         "scale s fitted on the train split by inlier NLL: the train split's mean label; the",
-        "post-ICP Censi s·σ̂²H⁻¹; the scan-only s·H_self⁻¹ a pre-ICP method must beat",
+        "post-ICP Censi s·σ̂²H⁻¹; the scan-only s·H_self⁻¹ a pre-ICP method must beat; where the",
+        "datasets have `scan_prior_cholesky.npy`, the scan-only s·P, P the prior the server",
+        "computes from the scan (the serving estimate; a `--prior scan` model starts at it)",
         "(definitions in `training/scancov_train/metrics.py`).",
         "",
     ]
@@ -351,6 +377,21 @@ def training_lines(summary: dict) -> list[str]:
                  "Huber δ = 1.0",
     }
     out = [f"- Loss {text.get(u, u)}; scaled units (m, deg)." for u in used]
+    priors = sorted({tr["config"].get("prior", "none") for s in summary["scenarios"].values()
+                     for tr in s["training"].values()})
+    if "scan" in priors:
+        out.append("- Input: these models take two inputs — the preprocessed scan `points` and the "
+                   "**scan-only prior** `scan_prior_cholesky` (L_p, P = L_p L_pᵀ: the floored "
+                   "pseudo-inverse of the scan's self-Hessian Σ JᵢᵀJᵢ from point-to-plane "
+                   "normals, SI, unscaled), which the server computes from the same scan with the "
+                   "same Rust code as `scancov export` (`scancov.prior` = "
+                   "`scan_self_hessian_v1`). The network learns a correction T to it: L = "
+                   "√s₀·S·L_p·T (S: m and deg), T lower-triangular from the pooled point feature "
+                   "and the standardised log diag(S·L_p), started at T = I, i.e. at the baseline "
+                   "s₀·P + Λ (s₀ fitted on train by inlier NLL; in the table below).")
+    if "none" in priors:
+        out.append("- Input" + (" (runs without the prior)" if "scan" in priors else "")
+                   + ": the preprocessed scan `points` only.")
     out.append("- Kept epoch: the best val inlier NLL (val KL for the paper loss); then D = "
                "blockdiag(√s_t I₃, √s_r I₃) and the p logit offset fitted on val and folded into "
                "the graph (`scancov.calibration`).")

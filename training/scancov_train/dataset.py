@@ -8,6 +8,13 @@ unscaled), `samples.npy` <f8 [M, S, 6] (NaN after each row's sample_count), `inl
 [M, S] (1 where sample i is an inlier by DESIGN §4's model-free rule, 0 otherwise and in the
 padding), `index.json` (per row: sequence, frame, split, scenario, sample_count, outlier_fraction)
 and `manifest.json` (with `label_definitions`: the inlier rule the flags were made with).
+
+Optional in format 3 (newer `scancov export`): `scan_prior_cholesky.npy` <f4 [M, 6, 6], the lower
+Cholesky factor L_p (positive diagonal) of the scan-only prior P = L_p L_pᵀ (SI: m, rad; ρ then φ;
+sensor frame; unscaled — no fitted scale), computed by the same Rust function the server runs at
+predict time; described by `manifest["files"]["scan_prior_cholesky"]` and
+`manifest["label_definitions"]["scan_prior_rule"]`. Models trained with `--prior scan` take it as
+their second input; `require_scan_prior` refuses an export without it.
 """
 
 from __future__ import annotations
@@ -33,6 +40,12 @@ V3_MANIFEST_FIELDS = {"label_definitions": "manifest.json field label_definition
 LABEL_DEFINITION_KEYS = ("version", "inlier_rule", "degeneracy_ratio", "converged_translation",
                          "converged_rotation", "self_hessian_rule")
 REEXPORT = "re-export it with this scancov (`scancov export`, dataset format 3)"
+#: The optional scan-prior file (see the module docstring) and how an error names it.
+SCAN_PRIOR = "scan_prior_cholesky"
+SCAN_PRIOR_FILE = "scan_prior_cholesky.npy"
+SCAN_PRIOR_REEXPORT = (f"it has no {SCAN_PRIOR_FILE} (the scan-only prior's Cholesky factor, needed "
+                       "by --prior scan and by models that take the prior); re-export it with a "
+                       "current `scancov export`")
 SPLITS = ("train", "test", "val")
 
 
@@ -53,6 +66,9 @@ class Dataset:
     index: list  # index.json entries
     manifest: dict
     root: Path
+    #: float32 [M, 6, 6], SI, lower Cholesky factor L_p of the scan-only prior P (unscaled), or
+    #: None for an export without scan_prior_cholesky.npy.
+    scan_prior_cholesky: np.ndarray | None = None
 
     def __len__(self):
         return len(self.index)
@@ -81,7 +97,20 @@ class Dataset:
             index=[self.index[i] for i in rows],
             manifest=self.manifest,
             root=self.root,
+            scan_prior_cholesky=(None if self.scan_prior_cholesky is None
+                                 else self.scan_prior_cholesky[rows]),
         )
+
+    @property
+    def has_scan_prior(self) -> bool:
+        return self.scan_prior_cholesky is not None
+
+    @property
+    def scan_prior_covariance(self) -> np.ndarray:
+        """P = L_p L_pᵀ (SI, float64 [M, 6, 6], unscaled) of scan_prior_cholesky.npy."""
+        require_scan_prior(self)
+        lp = self.scan_prior_cholesky.astype(np.float64)
+        return lp @ np.swapaxes(lp, -1, -2)
 
     @property
     def sample_counts(self) -> np.ndarray:
@@ -197,7 +226,85 @@ def load(root) -> Dataset:
         if counts[i] and abs(f - (1.0 - inliers[i].sum() / counts[i])) > 1e-6:
             raise DatasetError(f"{root}: row {i} outlier_fraction {f} disagrees with inliers.npy "
                                f"({int(inliers[i].sum())} of {counts[i]} inliers)")
-    return Dataset(index=index, manifest=manifest, root=root, inliers=inliers, **arrays)
+    prior = _load_scan_prior(root, manifest_path, files, m) if SCAN_PRIOR in files else None
+    return Dataset(index=index, manifest=manifest, root=root, inliers=inliers,
+                   scan_prior_cholesky=prior, **arrays)
+
+
+def _load_scan_prior(root: Path, manifest_path: Path, files: dict, rows: int) -> np.ndarray:
+    """scan_prior_cholesky.npy, checked: [M, 6, 6], finite, lower-triangular, positive diagonal
+    (as float32, what the model's second input takes)."""
+    entry = files[SCAN_PRIOR]
+    path = root / entry["file"]
+    if not path.is_file():
+        raise DatasetError(f"{path}: missing ({SCAN_PRIOR_FILE}, listed in {manifest_path}); "
+                           "re-export it with a current `scancov export`")
+    a = np.load(path)
+    if list(a.shape) != entry["shape"] or a.shape != (rows, 6, 6):
+        raise DatasetError(f"{path}: shape {list(a.shape)}, manifest says {entry['shape']}, want "
+                           f"[{rows}, 6, 6]")
+    if not np.issubdtype(a.dtype, np.floating):
+        raise DatasetError(f"{path}: dtype {a.dtype}, want float32 (<f4)")
+    a = a.astype(np.float32)
+    if not np.isfinite(a).all():
+        raise DatasetError(f"{path}: non-finite entries")
+    upper = np.triu_indices(6, 1)
+    bad = np.flatnonzero(np.any(a[:, upper[0], upper[1]] != 0, axis=1))
+    if bad.size:
+        raise DatasetError(f"{path}: row {bad[0]} is not lower-triangular (want the Cholesky "
+                           "factor L_p, not P)")
+    bad = np.flatnonzero(np.any(np.diagonal(a, axis1=1, axis2=2) <= 0, axis=1))
+    if bad.size:
+        raise DatasetError(f"{path}: row {bad[0]} has a diagonal entry ≤ 0 (want a Cholesky "
+                           "factor with a positive diagonal)")
+    return a
+
+
+def require_scan_prior(data: "Dataset", why: str = "") -> None:
+    """DatasetError (naming scan_prior_cholesky.npy and saying to re-export) when `data` lacks
+    the scan prior."""
+    if data.scan_prior_cholesky is None:
+        raise DatasetError(f"{data.root}: {SCAN_PRIOR_REEXPORT}" + (f" ({why})" if why else ""))
+
+
+def scan_prior_rule(data: "Dataset") -> str | None:
+    """manifest label_definitions.scan_prior_rule (None when the export does not state it)."""
+    defs = data.manifest.get("label_definitions") or {}
+    rule = defs.get("scan_prior_rule")
+    return None if rule is None else str(rule)
+
+
+#: Added (× the largest diagonal entry, then × 10 per retry) to a rotated prior whose float64
+#: Cholesky fails (a numerically singular P).
+PRIOR_JITTER = 1e-12
+
+
+def rotate_prior_cholesky(prior_cholesky: np.ndarray, yaw: np.ndarray) -> np.ndarray:
+    """The lower Cholesky factor of A P Aᵀ, A = blockdiag(R_z, R_z) (yaw [B], rad), for P = L_p L_pᵀ
+    given as L_p [B, 6, 6] (SI): the scan prior of the rotated scan (rotating L_p itself would not
+    stay lower-triangular). In float64 (torch.linalg.cholesky_ex), a row that fails retried with a
+    tiny jitter (PRIOR_JITTER × its largest diagonal entry, ×10 per retry); float32 out."""
+    lp = torch.as_tensor(np.asarray(prior_cholesky), dtype=torch.float64)
+    ad = torch.as_tensor(yaw_adjoint(yaw), dtype=torch.float64)
+    a = ad @ lp
+    p = a @ a.transpose(-1, -2)
+    p = 0.5 * (p + p.transpose(-1, -2))
+    chol, info = torch.linalg.cholesky_ex(p)
+    jitter = PRIOR_JITTER
+    eye = torch.eye(6, dtype=torch.float64)
+    for _ in range(12):
+        bad = info != 0
+        if not bool(bad.any()):
+            break
+        top = torch.diagonal(p[bad], dim1=-2, dim2=-1).amax(-1).clamp(min=1e-300)
+        fixed, info_bad = torch.linalg.cholesky_ex(p[bad] + (jitter * top)[:, None, None] * eye)
+        chol[bad] = fixed
+        info[bad] = info_bad
+        jitter *= 10.0
+    if bool((info != 0).any()):
+        raise ValueError("rotate_prior_cholesky: Cholesky of a rotated scan prior failed even "
+                         "with jitter")
+    return chol.to(torch.float32).numpy()
 
 
 def sampling_weights(covariance_si: np.ndarray, power: float = 1.0) -> np.ndarray:

@@ -69,6 +69,17 @@ offdiag_scale, p_weights, p_bias, floor, num_points and a worked example.
 graph with ``outlier_probability = Sigmoid(...) + 1.0``, i.e. in (1, 2) for every input —
 outside [0, 1]; ``cholesky`` is valid (linear's).
 
+``prior_scaled.onnx`` (arch ``fixture-prior-scaled``, metadata as linear plus ``scancov.floor``,
+``scancov.loss`` = ``gaussian``, ``scancov.calibration`` (one-part: null p_logit_offset and
+outlier_covariance) and ``scancov.prior`` = ``scan_self_hessian_v1``): a scan-prior model with two
+inputs, ``points`` float32 ``[batch, 256, 3]`` and ``scan_prior_cholesky`` float32
+``[batch, 6, 6]`` (in that order), and one output::
+
+    cholesky = 2 * scan_prior_cholesky + 0 * ReduceMean(points * points, axes=[1, 2], keepdims=1)
+
+(the zero term keeps ``points`` a used input), so the server's Σ = 4·L_p L_pᵀ + diag(floor) = 4·P +
+Λ.  ``prior_scaled.json`` holds the factor, floor, num_points, input names and a worked example.
+
 Command ``pointnet``: a PointNet-size model with seeded random He-initialised
 weights (arch ``fixture-pointnet-random``), for load tests; not committed.
 
@@ -119,6 +130,19 @@ DEFAULT_SIGMA = [1.0, 1.0, 0.2, math.radians(5.0), math.radians(5.0), math.radia
 OUTLIER_FACTOR = 4.0
 #: The worked example of two_part.json: a model input of N copies of this point.
 EXAMPLE_POINT = [3.0, 4.0, 12.0]
+#: prior_scaled: cholesky = PRIOR_FACTOR · scan_prior_cholesky (so Σ = PRIOR_FACTOR² · P + Λ).
+PRIOR_FACTOR = 2.0
+PRIOR_INPUT = "scan_prior_cholesky"
+PRIOR_METADATA = "scan_self_hessian_v1"
+#: The worked example's L_p (lower-triangular, positive diagonal; SI: m, rad).
+PRIOR_EXAMPLE = [
+    [0.05, 0, 0, 0, 0, 0],
+    [0.01, 0.04, 0, 0, 0, 0],
+    [0.0, -0.005, 0.02, 0, 0, 0],
+    [0.0, 0.0, 0.001, 0.002, 0, 0],
+    [0.0, 0.0, 0.0, 0.0005, 0.003, 0],
+    [0.002, 0.0, 0.0, 0.0, 0.0, 0.001],
+]
 
 
 # --------------------------------------------------------------------------- helpers
@@ -220,12 +244,16 @@ def finish_model(
     metadata: dict[str, str] | None,
     doc: str,
     two_part: bool = False,
+    prior: bool = False,
 ) -> onnx.ModelProto:
     inp, out = make_io(num_points)
+    inputs = [inp]
+    if prior:
+        inputs.append(helper.make_tensor_value_info(PRIOR_INPUT, TensorProto.FLOAT, ["batch", 6, 6]))
     outs = [out]
     if two_part:
         outs.append(helper.make_tensor_value_info("outlier_probability", TensorProto.FLOAT, ["batch"]))
-    graph = helper.make_graph(g.nodes, graph_name, [inp], outs, initializer=g.initializers, doc_string=doc)
+    graph = helper.make_graph(g.nodes, graph_name, inputs, outs, initializer=g.initializers, doc_string=doc)
     model = helper.make_model(
         graph,
         opset_imports=[helper.make_opsetid("", OPSET)],
@@ -366,6 +394,62 @@ def build_two_part(bad: bool = False) -> onnx.ModelProto:
     return finish_model(g, name, LINEAR_NUM_POINTS, two_part_metadata(arch), doc, two_part=True)
 
 
+def prior_metadata(arch: str) -> dict[str, str]:
+    """linear's metadata plus the v2 keys of a one-part model (floor, loss = gaussian,
+    calibration with null p_logit_offset / outlier_covariance) and scancov.prior."""
+    meta = metadata(LINEAR_NUM_POINTS, arch)
+    calibration = {
+        "s_t": 1.0,
+        "s_r": 1.0,
+        "p_logit_offset": None,
+        "floor": FLOOR,
+        "outlier_covariance": None,
+        "inlier_rule": "fixture: none (untrained)",
+        "fitted_on": TRAINED_ON,
+    }
+    meta["scancov.floor"] = json.dumps(FLOOR)
+    meta["scancov.loss"] = "gaussian"
+    meta["scancov.calibration"] = json.dumps(calibration, sort_keys=True)
+    meta["scancov.prior"] = PRIOR_METADATA
+    return meta
+
+
+def build_prior_scaled() -> onnx.ModelProto:
+    """cholesky = 2·scan_prior_cholesky + 0·mean(points²) (points stays a used input)."""
+    g = GraphBuilder()
+    g.const("prior_factor", np.array(PRIOR_FACTOR, dtype=np.float32))
+    g.const("zero", np.array(0.0, dtype=np.float32))
+    sq = g.op("Mul", ["points", "points"], "points_sq")
+    h = g.op("ReduceMean", [sq], "mean_sq", axes=[1, 2], keepdims=1)  # [B,1,1]
+    nothing = g.op("Mul", [h, "zero"], "zero_from_points")
+    scaled = g.op("Mul", [PRIOR_INPUT, "prior_factor"], "prior_scaled")
+    g.op("Add", [scaled, nothing], "cholesky")
+    doc = ("fixture-prior-scaled: inputs points [B,256,3], scan_prior_cholesky [B,6,6]; cholesky = "
+           "2 scan_prior_cholesky + 0 mean(points^2), so Sigma = 4 P + floor. Untrained test fixture.")
+    return finish_model(g, "scancov_fixture_prior_scaled", LINEAR_NUM_POINTS,
+                        prior_metadata("fixture-prior-scaled"), doc, prior=True)
+
+
+def prior_scaled_json() -> dict:
+    lp = np.array(PRIOR_EXAMPLE, dtype=np.float32).astype(np.float64)
+    l = PRIOR_FACTOR * lp
+    sigma = l @ l.T + np.diag(FLOOR)
+    return {
+        "formula": "cholesky = factor * scan_prior_cholesky (+ 0 * mean(points^2)); Sigma = "
+        "cholesky cholesky^T + diag(floor) = factor^2 * P + diag(floor), P = L_p L_p^T",
+        "inputs": ["points", PRIOR_INPUT],
+        "factor": PRIOR_FACTOR,
+        "floor": FLOOR,
+        "num_points": LINEAR_NUM_POINTS,
+        "prior": PRIOR_METADATA,
+        "example": {
+            "scan_prior_cholesky": [float(x) for x in lp.reshape(36)],
+            "cholesky": [float(x) for x in l.reshape(36)],
+            "sigma": [float(x) for x in sigma.reshape(36)],
+        },
+    }
+
+
 def two_part_reference(h: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(L [B,6,6], Σ = L Lᵀ + diag(floor) [B,6,6], p [B]) of two_part.onnx in float64 for
     h = mean over points of (x², y², z²) [B,3], from the float32 constants."""
@@ -461,6 +545,8 @@ def fixture_files() -> dict[str, bytes]:
         "two_part.onnx": serialize(build_two_part()),
         "two_part.json": dump_json(two_part_json()),
         "bad_probability.onnx": serialize(build_two_part(bad=True)),
+        "prior_scaled.onnx": serialize(build_prior_scaled()),
+        "prior_scaled.json": dump_json(prior_scaled_json()),
     }
 
 

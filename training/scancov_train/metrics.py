@@ -26,7 +26,9 @@ Rust metrics are checked against.
 Baselines (`baselines`), each with one scale s fitted on the **train** split by inlier NLL
 (calibrate.fit_scale): the train split's mean label for every frame, s·σ̂²H⁻¹ (post-ICP Censi,
 `hessian_covariance`) and the scan-only s·H_self⁻¹ (`self_hessian_covariance`) that a pre-ICP
-method must beat.
+method must beat; where both splits have `scan_prior_cholesky.npy`, also the scan-only s·P with
+P = L_p L_pᵀ, the serving estimate the server computes (and a `--prior scan` model starts from:
+its s₀ is this s).
 """
 
 from __future__ import annotations
@@ -195,19 +197,30 @@ def covariance_metrics(pred_si: np.ndarray, data) -> dict:
 
 
 BASELINES = ("constant mean", "scaled hessian", "scaled self-hessian")
+#: The optional baseline, present where both splits have scan_prior_cholesky.npy.
+PRIOR_BASELINE = "scaled scan prior"
+
+
+def fit_prior_scale(train) -> float:
+    """s₀: the one s of s·P + Λ (P = L_p L_pᵀ from scan_prior_cholesky.npy) minimising the mean
+    per-frame inlier NLL on `train` (calibrate.fit_scale, as every baseline)."""
+    return calibrate.fit_scale(train.scan_prior_covariance, train)
 
 
 def baselines(train, test) -> dict[str, dict]:
-    """{name: {"covariance": raw C [M_test, 6, 6] (scale applied), "scale": s}} of the three
-    baselines, each s fitted on `train` by inlier NLL."""
+    """{name: {"covariance": raw C [M_test, 6, 6] (scale applied), "scale": s}} of the baselines,
+    each s fitted on `train` by inlier NLL (the scan prior's only where both have the file)."""
     mean = train.covariance.mean(axis=0)
     out = {}
-    for name, tr, te in (
+    cases = [
         ("constant mean", np.broadcast_to(mean, train.covariance.shape),
          np.broadcast_to(mean, test.covariance.shape)),
         ("scaled hessian", train.hessian_covariance, test.hessian_covariance),
         ("scaled self-hessian", train.self_hessian_covariance, test.self_hessian_covariance),
-    ):
+    ]
+    if train.has_scan_prior and test.has_scan_prior:
+        cases.append((PRIOR_BASELINE, train.scan_prior_covariance, test.scan_prior_covariance))
+    for name, tr, te in cases:
         s = calibrate.fit_scale(tr, train)
         out[name] = {"covariance": s * np.array(te, dtype=np.float64), "scale": s}
     return out

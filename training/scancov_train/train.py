@@ -14,6 +14,13 @@ Head start (DESIGN §4): `mixture`/`gaussian` begin at Σ₀ = O = diag(LabelSpe
 tight start would give a tunnel's spread samples no inlier responsibility and let p → 1); `paper`
 at the train labels' geometric mean, as before.
 
+`--prior scan` (models.ScanPrior): the net also takes the scan-only prior L_p
+(`scan_prior_cholesky.npy`; an export without it is refused). Before training, s₀ is fitted on the
+train split (metrics.fit_prior_scale: the scale of s·P + Λ by inlier NLL, like the baselines) and
+the log-diagonal features' mean and std are taken over the train rows; the head starts at T = I,
+i.e. at Σ = s₀·P + Λ. Augmentation rotates the prior with the scan: the Cholesky factor of A P Aᵀ
+is recomputed in float64 (dataset.rotate_prior_cholesky).
+
 After training the best weights are calibrated on val (calibrate.py: D = blockdiag(√s_t I₃,
 √s_r I₃) by inlier NLL and, two-part, the logit offset by Bernoulli NLL; `--no-calibrate` skips
 it), folded into the graph, exported to `model.onnx` (validated against PyTorch) and recorded,
@@ -46,7 +53,7 @@ from .covariance import (
     to_scaled,
     to_si,
 )
-from .models import SiCholesky, build
+from .models import PRIORS, SiCholesky, build
 
 CHECKPOINT = "checkpoint.pt"
 BEST = "best.pt"
@@ -93,6 +100,8 @@ class TrainConfig:
     feature_norm: bool = True
     #: Fit D (and the logit offset) on val after training and fold them into the graph.
     calibrate: bool = True
+    #: `none`, or `scan`: the scan-only prior L_p as a second input (models.ScanPrior).
+    prior: str = "none"
 
     def resolved(self) -> "TrainConfig":
         """This config with batch size, lr and clip filled in by loss where None: the paper loss
@@ -146,15 +155,39 @@ def _epoch_batches(train: ds.Dataset, cfg: TrainConfig, epoch: int):
         yield rows[start : start + cfg.batch_size], yaws[start : start + cfg.batch_size]
 
 
-def predict(net, points: np.ndarray, device, batch_size=64):
+def batch_arrays(train_set: ds.Dataset, rows, yaws, augment: bool, prior: bool):
+    """(points, Ȳ, samples, L_p or None) of one batch: the rows, each rotated by its yaw when
+    `augment` — points and samples by R_z / Ad, the label by Ad Ȳ Adᵀ and the scan prior by
+    re-factoring A P Aᵀ (dataset.rotate_prior_cholesky), one A = Ad per row for all four."""
+    pts, cov, xi = train_set.points[rows], train_set.covariance[rows], train_set.samples[rows]
+    lp = train_set.scan_prior_cholesky[rows] if prior else None
+    if augment:
+        pts, cov, xi = ds.augment_yaw(pts, cov, yaws, samples=xi)
+        if lp is not None:
+            lp = ds.rotate_prior_cholesky(lp, yaws)
+    return pts, cov, xi, lp
+
+
+def _has_prior(net) -> bool:
+    return getattr(net, "prior", None) is not None
+
+
+def predict(net, points: np.ndarray, device, batch_size=64, prior_cholesky=None):
     """(C, logits): the network's raw C = L Lᵀ (SI, float64 [M, 6, 6], no floor, no calibration)
-    and its outlier logits [M] (None for a one-part net), no augmentation."""
+    and its outlier logits [M] (None for a one-part net), no augmentation; a prior net also takes
+    `prior_cholesky` [M, 6, 6] (the rows' L_p, SI)."""
     net.eval()
     covs, logits = [], []
+    if _has_prior(net) and prior_cholesky is None:
+        raise ValueError("predict: this net takes the scan prior; pass prior_cholesky")
     with torch.no_grad():
         for start in range(0, len(points), batch_size):
             x = torch.as_tensor(points[start : start + batch_size], device=device)
-            chol, logit = net.outputs(x)
+            lp = None
+            if _has_prior(net):
+                lp = torch.as_tensor(prior_cholesky[start : start + batch_size],
+                                     dtype=torch.float32, device=device)
+            chol, logit = net.outputs(x, lp)
             chol = chol.double()
             covs.append(to_si(chol @ chol.transpose(-1, -2)).cpu().numpy())
             if logit is not None:
@@ -172,7 +205,7 @@ def _sigmoid(z):
 def evaluate_net(net, data: ds.Dataset, device, constant_p, outlier_cov, s_t=1.0, s_r=1.0,
                  logit_offset=0.0) -> dict:
     """metrics.frame_metrics of the net on `data`, with a calibration applied."""
-    c, logits = predict(net, data.points, device)
+    c, logits = predict(net, data.points, device, prior_cholesky=data.scan_prior_cholesky)
     d = np.sqrt(np.array([s_t] * 3 + [s_r] * 3))
     p = None if logits is None else _sigmoid(logits + logit_offset)
     return metrics.frame_metrics(c * d[:, None] * d[None, :], data, p=p,
@@ -185,6 +218,44 @@ def _score(loss: str, val: dict) -> float:
     return v if math.isfinite(v) else math.inf
 
 
+def make_net(cfg: TrainConfig, data: ds.Dataset, train_set: ds.Dataset):
+    """(net, prior record): the network at its start (DESIGN §4), seeded by cfg.seed. Without a
+    prior: `mixture`/`gaussian` at Σ₀ = O (+ Λ) and p₀, `paper` at the train labels' geometric
+    mean; the record is None. With `--prior scan`: T = I exactly (the Cholesky layer's weights
+    zero), p₀ for two-part nets, s₀ fitted on train and the feature statistics set, so the net
+    starts at Σ = s₀·P + Λ; the record is {kind, s0, feature_mean, feature_std, rule, input}."""
+    if cfg.prior not in PRIORS:
+        raise ValueError(f"unknown prior {cfg.prior!r}; one of {', '.join(PRIORS)}")
+    preprocess = data.manifest["preprocess"]
+    two_part = cfg.loss in losses.TWO_PART
+    with_prior = cfg.prior == "scan"
+    if with_prior:
+        ds.require_scan_prior(data, "--prior scan")
+    torch.manual_seed(cfg.seed)
+    net = build(cfg.arch, float(preprocess["max_range"]), data.num_points, two_part=two_part,
+                feature_norm=cfg.feature_norm, prior=with_prior)
+    p0 = P0 if two_part else None
+    if with_prior:
+        # Σ = s₀·P + Λ at the start: T = I (scaled units are unit-free for T), p₀ as usual.
+        net.head.init_from(np.eye(6), p0=p0, weight_scale=0.0)
+        s0 = metrics.fit_prior_scale(train_set)
+        net.prior.set_statistics(s0, train_set.scan_prior_cholesky)
+        record = {"kind": cfg.prior, "s0": s0, "input": "scan_prior_cholesky",
+                  "feature_mean": net.prior.feature_mean.tolist(),
+                  "feature_std": net.prior.feature_std.tolist(),
+                  "rule": ds.scan_prior_rule(data),
+                  "fitted_on": f"train split of {cfg.data}: {len(train_set)} frames (inlier NLL of "
+                               "s·P + Λ)"}
+        return net, record
+    if cfg.loss == "paper":
+        # Start at the geometric mean of the (regularised, scaled) train labels.
+        net.head.init_from(log_euclidean_mean(to_scaled(regularize(train_set.covariance))))
+    else:
+        # Σ₀ = O (+ Λ, so that a σ of 0 in the spec still gives an SPD start), p₀ = 0.05.
+        net.head.init_from(to_scaled(regularize(start_covariance(data.label_spec))), p0=p0)
+    return net, None
+
+
 def train(cfg: TrainConfig, resume: bool = False, log=_log) -> dict:
     cfg = cfg.resolved()
     if cfg.loss not in losses.LOSSES:
@@ -192,15 +263,19 @@ def train(cfg: TrainConfig, resume: bool = False, log=_log) -> dict:
     if cfg.inlier_weighting not in losses.INLIER_WEIGHTINGS:
         raise ValueError(f"unknown inlier weighting {cfg.inlier_weighting!r}; one of "
                          f"{', '.join(losses.INLIER_WEIGHTINGS)}")
+    if cfg.prior not in PRIORS:
+        raise ValueError(f"unknown prior {cfg.prior!r}; one of {', '.join(PRIORS)}")
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
     torch.use_deterministic_algorithms(True, warn_only=True)
     device = torch.device(cfg.device)
     if device.type == "cuda" and not torch.cuda.is_available():
         raise SystemExit("--device cuda: no CUDA device is available here (use --device cpu)")
+    data = ds.load(cfg.data)
+    if cfg.prior == "scan":
+        ds.require_scan_prior(data, "--prior scan")  # before anything is written
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
-    data = ds.load(cfg.data)
     train_set, val_set = data.subset("train"), data.subset("val")
     if len(train_set) == 0:
         raise SystemExit(f"{cfg.data}: the train split is empty")
@@ -212,20 +287,13 @@ def train(cfg: TrainConfig, resume: bool = False, log=_log) -> dict:
     scenario = data.index[0]["scenario"]
     spec = data.label_spec
     two_part = cfg.loss in losses.TWO_PART
-    start_o = start_covariance(spec)
     sigma_out = outlier_covariance(spec)
     sigma_out_scaled = torch.as_tensor(outlier_covariance(spec, scaled=True), device=device)
     train_rate = train_set.outlier_rate()
 
-    torch.manual_seed(cfg.seed)
-    net = build(cfg.arch, float(preprocess["max_range"]), data.num_points, two_part=two_part,
-                feature_norm=cfg.feature_norm)
-    if cfg.loss == "paper":
-        # Start at the geometric mean of the (regularised, scaled) train labels.
-        net.head.init_from(log_euclidean_mean(to_scaled(regularize(train_set.covariance))))
-    else:
-        # Σ₀ = O (+ Λ, so that a σ of 0 in the spec still gives an SPD start), p₀ = 0.05.
-        net.head.init_from(to_scaled(regularize(start_o)), p0=P0 if two_part else None)
+    net, prior_record = make_net(cfg, data, train_set)
+    if prior_record is not None:
+        log(f"scan prior: s0 = {prior_record['s0']:.4g} (s·P + Λ fitted on train by inlier NLL)")
     net.to(device)
     optimiser = torch.optim.Adam(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     schedule = torch.optim.lr_scheduler.CosineAnnealingLR(optimiser, T_max=max(cfg.epochs, 1))
@@ -234,8 +302,9 @@ def train(cfg: TrainConfig, resume: bool = False, log=_log) -> dict:
     ckpt_path = out / CHECKPOINT
     if resume and ckpt_path.exists():
         ckpt = torch.load(ckpt_path, map_location=device, weights_only=False)
-        for key in ("data", "arch", "loss"):
-            if ckpt["config"].get(key, "paper" if key == "loss" else None) != getattr(cfg, key):
+        old = {"loss": "paper", "prior": "none"}
+        for key in ("data", "arch", "loss", "prior"):
+            if ckpt["config"].get(key, old.get(key)) != getattr(cfg, key):
                 raise SystemExit(f"{ckpt_path}: trained with {key} {ckpt['config'].get(key)!r}, "
                                  f"not this run's {getattr(cfg, key)!r}")
         net.load_state_dict(ckpt["model"])
@@ -247,7 +316,7 @@ def train(cfg: TrainConfig, resume: bool = False, log=_log) -> dict:
         log(f"resuming from {ckpt_path} after epoch {ckpt['epoch'] + 1}")
 
     scale = torch.as_tensor(SCALE, device=device)
-    log(f"{cfg.arch} ({cfg.loss} loss) on {cfg.data}: {len(train_set)} train / {len(val_set)} "
+    log(f"{cfg.arch} ({cfg.loss} loss, prior {cfg.prior}) on {cfg.data}: {len(train_set)} train / {len(val_set)} "
         f"{val_name} rows, N = {data.num_points}, {sum(p.numel() for p in net.parameters())} "
         f"parameters, device {device}")
     for epoch in range(start_epoch, cfg.epochs):
@@ -262,12 +331,13 @@ def train(cfg: TrainConfig, resume: bool = False, log=_log) -> dict:
                 break
             if cfg.feature_norm and len(rows) < 2:
                 continue  # BatchNorm needs two rows for batch statistics
-            pts, cov, xi = train_set.points[rows], train_set.covariance[rows], train_set.samples[rows]
+            pts, cov, xi, lp = batch_arrays(train_set, rows, yaws, cfg.augment,
+                                            prior_record is not None)
             mask = torch.as_tensor(train_set.sample_mask[rows], device=device)
-            if cfg.augment:
-                pts, cov, xi = ds.augment_yaw(pts, cov, yaws, samples=xi)
             x, y, y_reg = ds.batch_tensors(pts, cov, device)
-            chol, logit = net.outputs(x)
+            if lp is not None:
+                lp = torch.as_tensor(lp, dtype=torch.float32, device=device)
+            chol, logit = net.outputs(x, lp)
             if cfg.loss == "paper":
                 per_frame, kl, hub = loss_terms(chol, y, y_reg)
                 loss = per_frame.mean()
@@ -349,7 +419,8 @@ def train(cfg: TrainConfig, resume: bool = False, log=_log) -> dict:
     offset = 0.0 if two_part else None
     fitted_on = "not calibrated (--no-calibrate): D = I, logit offset 0"
     if cfg.calibrate:
-        c_val, logits_val = predict(net, val_set.points, device)
+        c_val, logits_val = predict(net, val_set.points, device,
+                                    prior_cholesky=val_set.scan_prior_cholesky)
         fit = cal.fit_scales(c_val, val_set)
         s_t, s_r = fit["s_t"], fit["s_r"]
         if two_part:
@@ -369,10 +440,14 @@ def train(cfg: TrainConfig, resume: bool = False, log=_log) -> dict:
 
     net = net.cpu().eval()
     meta = onnx_export.metadata(preprocess, scenario, cfg.arch, cfg.trained_on or str(cfg.data),
-                                cfg.sensor, spec, loss=cfg.loss, calibration=calibration)
+                                cfg.sensor, spec, loss=cfg.loss, calibration=calibration,
+                                prior=cfg.prior)
     check = data.points[: min(8, len(data))]
+    check_prior = (data.scan_prior_cholesky[: min(8, len(data))] if prior_record is not None
+                   else None)
     served = SiCholesky(net, s_t, s_r, offset or 0.0)
-    exported = onnx_export.export_model(served, data.num_points, meta, check, out / "model.onnx")
+    exported = onnx_export.export_model(served, data.num_points, meta, check, out / "model.onnx",
+                                        check_prior)
     record = {
         "config": asdict(cfg),
         "rows": {"train": len(train_set), "val": len(val_set)},
@@ -382,6 +457,7 @@ def train(cfg: TrainConfig, resume: bool = False, log=_log) -> dict:
         "history": history,
         "train_seconds": seconds,
         "train_outlier_rate": train_rate,
+        "prior": prior_record or {"kind": "none", "s0": None},
         "calibration": calibration,
         "val_calibrated": val_calibrated,
         "export": exported,

@@ -17,6 +17,7 @@ LABEL_DEFINITIONS = {
     "converged_translation": 0.5,
     "converged_rotation": float(np.deg2rad(2.0)),
     "self_hessian_rule": "test rule",
+    "scan_prior_rule": "test rule: cholesky of a scaled self_hessian_covariance",
 }
 
 
@@ -41,8 +42,11 @@ def write_dataset(root, rows=12, n=8, samples=4, pad=2, splits=None, format_vers
                   label_spec=None, drop=()):
     """Writes a valid format-3 export (or format_version 2's layout, without what 3 added) and
     returns its manifest. Samples are NaN-padded with `pad` extra columns; `drop` names parts to
-    leave out: file keys (`inliers`, `self_hessian_covariance`), `outlier_fraction`,
-    `label_definitions`."""
+    leave out: file keys (`inliers`, `self_hessian_covariance`, `scan_prior_cholesky`),
+    `outlier_fraction`, `label_definitions`.
+
+    Format 3 also gets the optional `scan_prior_cholesky.npy` <f4 [M, 6, 6]: the lower Cholesky
+    factor of 3·self_hessian_covariance (positive diagonal, upper triangle exactly 0)."""
     root = Path(root)
     root.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(seed)
@@ -62,6 +66,8 @@ def write_dataset(root, rows=12, n=8, samples=4, pad=2, splits=None, format_vers
     if format_version >= 3:
         arrays["inliers"] = inliers
         arrays["self_hessian_covariance"] = cov * 2.0 + np.eye(6) * 1e-6
+        arrays["scan_prior_cholesky"] = np.linalg.cholesky(
+            3.0 * arrays["self_hessian_covariance"]).astype(np.float32)
     files = {}
     for name, a in arrays.items():
         if name in drop:

@@ -354,3 +354,53 @@ def test_bad_probability_is_outside_unit_interval(fixture_dir: Path) -> None:
     assert np.all(p > 1.0)
     np.testing.assert_allclose(p, good + 1.0, rtol=1e-6)
     assert meta(fixture_dir / "bad_probability.onnx")["scancov.arch"] == "fixture-bad-probability"
+
+
+# --------------------------------------------------------------------------- scan-prior fixture
+
+
+def test_prior_scaled_inputs_metadata_output_and_json(fixture_dir: Path) -> None:
+    """prior_scaled.onnx: inputs [points [batch,256,3], scan_prior_cholesky [batch,6,6]] in that
+    order, output cholesky [batch,6,6] = exactly 2·scan_prior_cholesky whatever the points (so
+    the server's Σ = 4·P + floor); metadata = linear's keys + floor, loss, calibration and
+    scancov.prior = scan_self_hessian_v1; the JSON's worked example matches the model."""
+    path = fixture_dir / "prior_scaled.onnx"
+    model = onnx.load(str(path))
+    onnx.checker.check_model(model, full_check=True)
+    assert model.ir_version == 8
+    dims = lambda vs: [(v.name, [d.dim_param or d.dim_value for d in v.type.tensor_type.shape.dim])  # noqa: E731
+                       for v in vs]
+    assert dims(model.graph.input) == [("points", ["batch", N, 3]),
+                                       ("scan_prior_cholesky", ["batch", 6, 6])]
+    assert dims(model.graph.output) == [("cholesky", ["batch", 6, 6])]
+    m = meta(path)
+    assert set(m) == META_KEYS | {"scancov.floor", "scancov.loss", "scancov.calibration",
+                                  "scancov.prior"}
+    assert m["scancov.prior"] == "scan_self_hessian_v1" and m["scancov.arch"] == "fixture-prior-scaled"
+    assert m["scancov.floor"] == "[1e-06, 1e-06, 1e-06, 1e-08, 1e-08, 1e-08]"
+    c = json.loads(m["scancov.calibration"])
+    assert c["p_logit_offset"] is None and c["outlier_covariance"] is None
+    assert "scancov.prior" not in meta(fixture_dir / "two_part.onnx")
+
+    rng = np.random.default_rng(9)
+    lp = np.tril(rng.standard_normal((BATCH, 6, 6))).astype(np.float32)
+    lp[:, np.arange(6), np.arange(6)] = np.abs(lp[:, np.arange(6), np.arange(6)]) + 0.01
+    s = session(path)
+    a = s.run(["cholesky"], {"points": random_points(rng, BATCH, N), "scan_prior_cholesky": lp})[0]
+    b = s.run(["cholesky"], {"points": random_points(rng, BATCH, N, radius=50.0),
+                             "scan_prior_cholesky": lp})[0]
+    assert_contract_shape(a, BATCH)
+    np.testing.assert_array_equal(a, 2.0 * lp)
+    np.testing.assert_array_equal(b, a)
+    assert_lower_triangular(a)
+
+    spec = json.loads((fixture_dir / "prior_scaled.json").read_text())
+    assert spec["factor"] == 2.0 and spec["inputs"] == ["points", "scan_prior_cholesky"]
+    assert spec["prior"] == "scan_self_hessian_v1" and spec["num_points"] == N
+    ex = spec["example"]
+    l_in = np.array(ex["scan_prior_cholesky"], dtype=np.float32).reshape(1, 6, 6)
+    out = s.run(["cholesky"], {"points": np.zeros((1, N, 3), np.float32), "scan_prior_cholesky": l_in})[0]
+    np.testing.assert_allclose(out[0].reshape(36), ex["cholesky"], rtol=1e-6)
+    p = l_in[0].astype(np.float64) @ l_in[0].astype(np.float64).T
+    np.testing.assert_allclose(np.reshape(ex["sigma"], (6, 6)), 4.0 * p + np.diag(spec["floor"]),
+                               rtol=1e-6, atol=1e-15)
