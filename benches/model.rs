@@ -74,7 +74,7 @@ fn benches(c: &mut Criterion) {
             .take(one.len() * batch)
             .collect();
         c.bench_function(&format!("infer/linear_fixture/batch_{batch}"), |b| {
-            b.iter(|| onnx::infer(&mut model.sessions[0], black_box(&flat), n).unwrap())
+            b.iter(|| onnx::infer(&mut model.sessions[0], black_box(&flat), &[], n).unwrap())
         });
     }
 }

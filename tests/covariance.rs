@@ -330,6 +330,45 @@ async fn predictions_and_every_bad_input() {
     drop(server);
 }
 
+/// A model with the scan-prior input through the server: its Σ = 4·P + Λ with P the scan prior
+/// of the request's own scan (ScanAnalysis, recomputed here), also when the client skips the
+/// diagnostics (the prior is computed for the model all the same); the status names the prior.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_scan_prior_model_gets_the_prior_of_each_scan() {
+    use scancov::icp::ScanAnalysis;
+    let dir = tempfile::tempdir().unwrap();
+    let models = dir.path().join("models");
+    put_model(&models, "localization", 1, "prior_scaled.onnx");
+    let server = start(dir.path(), &models, &[]);
+    let mut c = client(&server).await;
+    let floor = Matrix6::from_diagonal(&nalgebra::Vector6::new(1e-6, 1e-6, 1e-6, 1e-8, 1e-8, 1e-8));
+    let mut answers = Vec::new();
+    for (size, skip) in [(1.5, false), (3.0, true)] {
+        let scan = box_scan(size, 4000);
+        let mut req = request("localization", &scan);
+        req.skip_scan_diagnostics = skip;
+        let r = c.predict(req).await.unwrap().into_inner();
+        assert_eq!(r.scan_diagnostics.is_some(), !skip);
+        // The prior as the server sends it: chol P in float32.
+        let l = ScanAnalysis::of(&scan).prior_cholesky();
+        let l = Matrix6::from_row_slice(&l.map(f64::from));
+        let want = l * l.transpose() * 4.0 + floor;
+        assert_close(&matrix(&r.covariance), &want, 1e-5);
+        answers.push(matrix(&r.covariance));
+    }
+    // A bigger box, a different prior: the answer is each scan's own.
+    assert!((answers[0] - answers[1]).abs().max() > 1e-3 * answers[0].abs().max());
+    let status = c
+        .get_model(pb::GetModelRequest {
+            name: "localization".into(),
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    assert_eq!(status.serving.unwrap().scan_prior, "scan_self_hessian_v1");
+    drop(server);
+}
+
 /// A two-part model (DESIGN §5 v2): Σ = L Lᵀ + Λ with Λ from `scancov.floor`, p beside it, both
 /// in the model status; a model whose p is outside [0, 1] (for every scan) fails its probe and is
 /// never served. (Per request, a bad p goes through the same check as a bad factor, whose

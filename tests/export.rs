@@ -14,6 +14,7 @@ use scancov::dataset::export::IndexEntry;
 use scancov::dataset::npy::{read_f32, read_f64, read_npy};
 use scancov::dataset::{ExportError, ExportRow, Manifest, Split, export};
 use scancov::geometry::{Cov6, Se3, Tangent};
+use scancov::icp::ScanAnalysis;
 use scancov::labelling::{LabelSpec, Scenario};
 use scancov::model::{Preprocess, Sampling};
 
@@ -161,6 +162,7 @@ fn export_writes_arrays_index_and_manifest_in_the_documented_order() {
             "manifest.json",
             "points.npy",
             "samples.npy",
+            "scan_prior_cholesky.npy",
             "self_hessian_covariance.npy"
         ]
     );
@@ -274,6 +276,24 @@ fn export_writes_arrays_index_and_manifest_in_the_documented_order() {
         assert_eq!(got, expect, "row {m}");
     }
 
+    // Scan priors: exactly what the server computes for that frame's raw scan.
+    let (shape, priors) = read_f32(&out.join("scan_prior_cholesky.npy")).unwrap();
+    assert_eq!(shape, vec![18, 6, 6]);
+    for (m, &(_, name, _, frame, _)) in want.iter().enumerate() {
+        let seq = if name == "seq-a" { &seq_a } else { &seq_b };
+        let expect = ScanAnalysis::of(&seq.load_scan(frame).unwrap()).prior_cholesky();
+        let got = &priors[m * 36..(m + 1) * 36];
+        assert_eq!(
+            got.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+            expect.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+            "row {m}"
+        );
+        assert!(
+            got[0] > 0.0 && got[1] == 0.0,
+            "row {m}: lower-triangular, positive diagonal"
+        );
+    }
+
     // Manifest.
     let manifest: Manifest =
         serde_json::from_slice(&fs::read(out.join("manifest.json")).unwrap()).unwrap();
@@ -319,6 +339,11 @@ fn export_writes_arrays_index_and_manifest_in_the_documented_order() {
     assert_eq!(raw["label_specs"][1]["spec"]["samples"], 40);
     assert_eq!(manifest.files.inliers.dtype, "|u1");
     assert_eq!(manifest.files.self_hessian_covariance.shape, vec![18, 6, 6]);
+    let prior = manifest.files.scan_prior_cholesky.as_ref().unwrap();
+    assert_eq!(
+        (prior.dtype.as_str(), &prior.shape),
+        ("<f4", &vec![18, 6, 6])
+    );
     let defs = &manifest.label_definitions;
     assert_eq!(
         defs.version,
@@ -349,6 +374,7 @@ fn the_same_rows_give_byte_identical_datasets() {
         "covariance.npy",
         "hessian_covariance.npy",
         "self_hessian_covariance.npy",
+        "scan_prior_cholesky.npy",
         "inliers.npy",
         "index.json",
     ] {

@@ -7,6 +7,8 @@ use std::path::Path;
 use std::sync::{Arc, mpsc};
 use std::time::{Duration, Instant};
 
+use nalgebra::Matrix6;
+
 use scancov::model::batcher::{BatchConfig, Batcher, InferError, Inference};
 use scancov::model::onnx::{self, Floor, ModelError, SessionOptions};
 use scancov::model::repository::{
@@ -33,6 +35,7 @@ fn run_one(batcher: &Batcher, points: Vec<[f32; 3]>) -> Result<Inference, InferE
     let (tx, rx) = mpsc::channel();
     batcher.submit(
         points,
+        None,
         None,
         Box::new(move |r| {
             tx.send(r).unwrap();
@@ -71,7 +74,12 @@ fn linear_fixture_matches_its_formula_through_preprocessing_and_batching() {
     let (tx, rx) = mpsc::channel();
     for (i, s) in scans.iter().enumerate() {
         let tx = tx.clone();
-        batcher.submit(s.clone(), None, Box::new(move |r| tx.send((i, r)).unwrap()));
+        batcher.submit(
+            s.clone(),
+            None,
+            None,
+            Box::new(move |r| tx.send((i, r)).unwrap()),
+        );
     }
     let mut got: Vec<(usize, Inference)> = (0..3)
         .map(|_| {
@@ -111,6 +119,7 @@ fn expired_requests_are_answered_without_running() {
     let (tx, rx) = mpsc::channel();
     batcher.submit(
         vec![[1.0, 2.0, 3.0]; 256],
+        None,
         Some(Instant::now() - Duration::from_millis(1)),
         Box::new(move |r| tx.send(r).unwrap()),
     );
@@ -136,6 +145,57 @@ fn bad_factor_fails_only_that_request_and_is_counted() {
     }
     assert!(run_one(&batcher, near).is_ok());
     assert_eq!(batcher.counters().snapshot().bad_outputs, 1);
+}
+
+/// A model with the second input `scan_prior_cholesky` (the fixture: L = 2·L_p, so
+/// Σ = 4·P + Λ): the input is found and declared, infer feeds it per batch item, and running it
+/// without a prior (or a model without that input with one) is an error naming the input.
+#[test]
+fn a_scan_prior_model_takes_chol_p_per_item() {
+    let mut model = load("prior_scaled.onnx").unwrap();
+    assert_eq!(
+        model.info.scan_prior.as_deref(),
+        Some("scan_self_hessian_v1")
+    );
+    let n = model.info.preprocess.num_points;
+    let reference: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(fixture("prior_scaled.json")).unwrap()).unwrap();
+    let floor = Floor(
+        serde_json::from_value::<Vec<f64>>(reference["floor"].clone())
+            .unwrap()
+            .try_into()
+            .unwrap(),
+    );
+    let numbers = |key: &str| -> Vec<f32> {
+        serde_json::from_value(reference["example"][key].clone()).unwrap()
+    };
+    let example = numbers("scan_prior_cholesky");
+    // Two items with different priors: each answer is its own.
+    let twice: Vec<f32> = example
+        .iter()
+        .copied()
+        .chain(example.iter().map(|v| 0.5 * v))
+        .collect();
+    let points = vec![0.5f32; 2 * n * 3];
+    let out = onnx::infer(&mut model.sessions[0], &points, &twice, n).unwrap();
+    let l = Matrix6::from_row_slice(&example.iter().map(|&v| v as f64).collect::<Vec<_>>());
+    let p = l * l.transpose();
+    for (raw, k) in out.iter().zip([4.0, 1.0]) {
+        let got = onnx::answer(raw, &floor).unwrap().covariance;
+        let want = p * k + Matrix6::from_diagonal(&nalgebra::Vector6::from(floor.0));
+        assert_close(&got, &want, 1e-5);
+    }
+    let e = onnx::infer(&mut model.sessions[0], &points, &[], n).unwrap_err();
+    assert!(
+        e.contains("scan_prior_cholesky") && e.contains("takes"),
+        "{e}"
+    );
+    let e = onnx::infer(&mut model.sessions[0], &points, &example, n).unwrap_err();
+    assert!(e.contains("72") || e.contains("36"), "{e}");
+    let mut linear = load("linear.onnx").unwrap();
+    assert_eq!(linear.info.scan_prior, None);
+    let e = onnx::infer(&mut linear.sessions[0], &points[..n * 3], &example, n).unwrap_err();
+    assert!(e.contains("does not take"), "{e}");
 }
 
 #[test]

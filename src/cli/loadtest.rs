@@ -14,6 +14,7 @@ use clap::Args;
 use serde::Serialize;
 
 use scancov::cloud::io::read_cloud;
+use scancov::icp::ScanAnalysis;
 use scancov::model::onnx::{self, SessionOptions};
 use scancov::model::runtime;
 use scancov::proto as pb;
@@ -127,6 +128,11 @@ fn direct(args: &LoadtestArgs, file: &PathBuf) -> anyhow::Result<Vec<Direct>> {
     let mut model = onnx::load(env, "direct", 0, file, &bytes, SessionOptions::default())?;
     let scan = read_cloud(&args.scan)?;
     let n = model.info.preprocess.num_points;
+    let prior = model
+        .info
+        .scan_prior
+        .is_some()
+        .then(|| ScanAnalysis::of(&scan).prior_cholesky());
     let one: Vec<f32> = model
         .info
         .preprocess
@@ -138,14 +144,21 @@ fn direct(args: &LoadtestArgs, file: &PathBuf) -> anyhow::Result<Vec<Direct>> {
     let mut out = Vec::new();
     for &b in &args.direct_batch {
         let flat: Vec<f32> = one.iter().copied().cycle().take(one.len() * b).collect();
+        let priors: Vec<f32> = prior
+            .iter()
+            .flatten()
+            .copied()
+            .cycle()
+            .take(36 * b)
+            .collect();
         let warm = Instant::now();
         while warm.elapsed().as_secs_f64() < args.warmup_seconds.min(2.0) {
-            onnx::infer(&mut model.sessions[0], &flat, n).map_err(anyhow::Error::msg)?;
+            onnx::infer(&mut model.sessions[0], &flat, &priors, n).map_err(anyhow::Error::msg)?;
         }
         let start = Instant::now();
         let mut batches = 0usize;
         while start.elapsed().as_secs_f64() < args.seconds {
-            onnx::infer(&mut model.sessions[0], &flat, n).map_err(anyhow::Error::msg)?;
+            onnx::infer(&mut model.sessions[0], &flat, &priors, n).map_err(anyhow::Error::msg)?;
             batches += 1;
         }
         let secs = start.elapsed().as_secs_f64();

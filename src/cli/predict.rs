@@ -10,7 +10,7 @@ use serde_json::json;
 
 use scancov::cloud::io::read_cloud;
 use scancov::cloud::preprocess::MIN_SCAN_POINTS;
-use scancov::icp::ScanDiagnostics;
+use scancov::icp::ScanAnalysis;
 use scancov::model::onnx::{self, SessionOptions};
 use scancov::model::repository::MODEL_FILE;
 use scancov::model::runtime;
@@ -92,17 +92,28 @@ pub fn run(args: PredictArgs) -> anyhow::Result<()> {
         .preprocess
         .apply_counted(&scan, MIN_SCAN_POINTS)
         .with_context(|| format!("preprocessing {}", args.scan.display()))?;
+    // The scan diagnostics (and a v2 model's scan prior) are part of preprocessing.
+    let analysis = ScanAnalysis::of(&scan);
+    let priors: Vec<f32> = match info.scan_prior {
+        Some(_) => analysis.prior_cholesky().to_vec(),
+        None => Vec::new(),
+    };
     let preprocessed = start.elapsed();
     let flat: Vec<f32> = prepared.points.iter().flatten().copied().collect();
     let t = Instant::now();
-    let factors = onnx::infer(&mut model.sessions[0], &flat, info.preprocess.num_points)
-        .map_err(anyhow::Error::msg)?;
+    let factors = onnx::infer(
+        &mut model.sessions[0],
+        &flat,
+        &priors,
+        info.preprocess.num_points,
+    )
+    .map_err(anyhow::Error::msg)?;
     let inference = t.elapsed();
     let answer = onnx::answer(&factors[0], &info.floor)
         .map_err(|e| anyhow::anyhow!("model {}: {e}", file.display()))?;
     let sigma = answer.covariance;
     let total = start.elapsed();
-    let scan_constraints = ScanDiagnostics::of(&scan);
+    let scan_constraints = analysis.diagnostics;
     let rows: Vec<Vec<f64>> = (0..6)
         .map(|i| (0..6).map(|j| sigma[(i, j)]).collect())
         .collect();

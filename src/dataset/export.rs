@@ -8,6 +8,7 @@
 //! | `samples.npy` | `<f8` [M, S, 6]: the Monte Carlo samples ξ_i of each label in sample order; S is the largest sample count, a row with fewer has NaN after its `sample_count` samples |
 //! | `inliers.npy` | `\|u1` [M, S]: 1 where sample i is an inlier by the model-free rule of DESIGN §4 ([`crate::icp::is_inlier`]), 0 otherwise and in the padding |
 //! | `self_hessian_covariance.npy` | `<f8` [M, 6, 6]: the scan-only H_self⁻¹ baseline (unscaled) |
+//! | `scan_prior_cholesky.npy` | `<f4` [M, 6, 6]: chol P of each row's raw scan, the scan prior a v2 model takes as its second input ([`crate::icp::ScanAnalysis`], the function the server runs) |
 //! | `index.json` | array, row m: `{job_id, sequence, frame, split, scenario, sample_count, outlier_fraction}` |
 //! | `manifest.json` | [`Manifest`]: preprocessing, label specs with their jobs, counts, conventions |
 //!
@@ -33,10 +34,11 @@ use std::path::{Path, PathBuf};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use super::npy::{Dtype, NpyError, NpyWriter, write_f64, write_u8};
+use super::npy::{Dtype, NpyError, NpyWriter, write_f32, write_f64, write_u8};
 use crate::cloud::io::FormatError;
 use crate::cloud::io::sequence::Sequence;
 use crate::geometry::{Cov6, Tangent};
+use crate::icp::ScanAnalysis;
 use crate::labelling::{LabelSpec, Scenario};
 use crate::model::{Preprocess, PreprocessError};
 
@@ -148,6 +150,8 @@ pub struct LabelDefinitions {
     pub converged_rotation: f64,
     pub outlier_fraction: String,
     pub self_hessian_rule: String,
+    #[serde(default)]
+    pub scan_prior_rule: Option<String>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -185,6 +189,9 @@ pub struct Files {
     pub samples: ArrayFile,
     pub inliers: ArrayFile,
     pub self_hessian_covariance: ArrayFile,
+    /// Absent in datasets exported before the scan prior (still format 3: the file is additive).
+    #[serde(default)]
+    pub scan_prior_cholesky: Option<ArrayFile>,
     pub index: String,
 }
 
@@ -367,7 +374,12 @@ pub fn export(
     };
 
     let m = rows.len();
-    write_points(rows, &order, &sequences, preprocess, &partial, progress)?;
+    let priors = write_points(rows, &order, &sequences, preprocess, &partial, progress)?;
+    write_f32(
+        &partial.join("scan_prior_cholesky.npy"),
+        &[m, 6, 6],
+        priors.as_flattened(),
+    )?;
     let covs = |f: fn(&ExportRow) -> &Cov6| -> Vec<f64> {
         let mut v = Vec::with_capacity(m * 36);
         for &i in &order {
@@ -579,15 +591,16 @@ fn write_points(
     preprocess: &Preprocess,
     dir: &Path,
     progress: &dyn Fn(usize, usize),
-) -> Result<(), ExportError> {
+) -> Result<Vec<[f32; 36]>, ExportError> {
     let m = rows.len();
+    let mut priors = Vec::with_capacity(m);
     let n = preprocess.num_points;
     let mut w = NpyWriter::create(&dir.join("points.npy"), Dtype::F32, &[m, n, 3])?;
     let chunk = 4 * rayon::current_num_threads().max(1);
     let mut done = 0;
     let mut flat: Vec<f32> = Vec::with_capacity(n * 3);
     for part in order.chunks(chunk) {
-        let results: Vec<Result<Vec<[f32; 3]>, ExportError>> = part
+        let results: Vec<Result<(Vec<[f32; 3]>, [f32; 36]), ExportError>> = part
             .par_iter()
             .map(|&i| {
                 let r = &rows[i];
@@ -600,7 +613,7 @@ fn write_points(
                         frame: r.frame,
                         source,
                     })?;
-                preprocess
+                let points = preprocess
                     .apply(&scan)
                     .map_err(|source| ExportError::Preprocess {
                         job_id: r.job_id,
@@ -608,11 +621,13 @@ fn write_points(
                         frame: r.frame,
                         path: seq.scans[r.frame].clone(),
                         source,
-                    })
+                    })?;
+                Ok((points, ScanAnalysis::of(&scan).prior_cholesky()))
             })
             .collect();
-        for points in results {
-            let points = points?;
+        for result in results {
+            let (points, prior) = result?;
+            priors.push(prior);
             flat.clear();
             flat.extend(points.iter().flatten());
             w.push_f32(&flat)?;
@@ -621,7 +636,7 @@ fn write_points(
         }
     }
     w.finish()?;
-    Ok(())
+    Ok(priors)
 }
 
 fn manifest(
@@ -697,6 +712,7 @@ fn manifest(
                 Dtype::F64,
                 vec![m, 6, 6],
             ),
+            scan_prior_cholesky: Some(array("scan_prior_cholesky.npy", Dtype::F32, vec![m, 6, 6])),
             index: "index.json".into(),
         },
         conventions: Conventions::current(),
@@ -735,6 +751,14 @@ impl LabelDefinitions {
                                 neighbours, planar points only; unscaled (a baseline fits one \
                                 scale s)"
                 .into(),
+            scan_prior_rule: Some(
+                "lower Cholesky factor (row-major, SI) of P = m * the floored pseudo-inverse \
+                 (eigenvalues >= 1e-12 lambda_max) of H_self summed over every m-th 0.1 m voxel \
+                 of the raw scan (at most 4096 summed; PCA normals over 20 neighbours among all \
+                 voxels), diag(100, 100, 100, 1, 1, 1) when fewer than 6 voxels are planar; \
+                 what the server computes for a model with the scan_prior_cholesky input"
+                    .into(),
+            ),
         }
     }
 }

@@ -248,23 +248,86 @@ pub const DIAGNOSTICS_MAX_POINTS: usize = 4096;
 impl ScanDiagnostics {
     /// `None` when the scan has fewer than six planar voxels (nothing to judge).
     pub fn of(cloud: &crate::cloud::PointCloud) -> Option<Self> {
-        let points = super::prepare_source(cloud, Some(DIAGNOSTICS_VOXEL)).ok()?;
+        ScanAnalysis::of(cloud).diagnostics
+    }
+}
+
+/// Variance of the scan prior of a scan with nothing to judge (fewer than six planar voxels):
+/// σ = 10 m, 1 rad on every axis.
+pub const UNCONSTRAINED_PRIOR: [f64; 6] = [100.0, 100.0, 100.0, 1.0, 1.0, 1.0];
+
+/// One pass over a scan for what the server knows without a model: the [`ScanDiagnostics`] and
+/// the **scan prior** P, the floored inverse of the self-Hessian summed over the same every m-th
+/// voxel and scaled by m (an estimate of the full sum's inverse, the label's
+/// `self_hessian_covariance`). A model with the `scan_prior_cholesky` input (DESIGN §5, a
+/// departure recorded there) gets chol(P); `scancov export` writes the same chol(P) for training,
+/// from this function, so training and serving see one definition.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ScanAnalysis {
+    pub diagnostics: Option<ScanDiagnostics>,
+    /// m², m·rad, rad²; [`UNCONSTRAINED_PRIOR`] without diagnostics.
+    pub prior: Cov6,
+}
+
+impl ScanAnalysis {
+    pub fn of(cloud: &crate::cloud::PointCloud) -> Self {
+        let unconstrained = ScanAnalysis {
+            diagnostics: None,
+            prior: Cov6::from_diagonal(&Vector6::from(UNCONSTRAINED_PRIOR)),
+        };
+        let Ok(points) = super::prepare_source(cloud, Some(DIAGNOSTICS_VOXEL)) else {
+            return unconstrained;
+        };
         let stride = points.len().div_ceil(DIAGNOSTICS_MAX_POINTS).max(1);
         let queries: Vec<Point3<f32>> = points.iter().step_by(stride).copied().collect();
-        let c = self_hessian_over(
+        let Ok(c) = self_hessian_over(
             &points,
             &queries,
             &NormalConfig::default(),
             DIAGNOSTICS_DEGENERACY_RATIO,
-        )
-        .ok()?;
-        Some(ScanDiagnostics {
-            condition: c.condition,
-            degenerate: c.degenerate,
-            weakest_direction: c.weakest_direction.into(),
-            planar_points: c.planar_points,
-            points: c.points,
-        })
+        ) else {
+            return unconstrained;
+        };
+        let share = queries.len() as f64 / points.len() as f64;
+        ScanAnalysis {
+            diagnostics: Some(ScanDiagnostics {
+                condition: c.condition,
+                degenerate: c.degenerate,
+                weakest_direction: c.weakest_direction.into(),
+                planar_points: c.planar_points,
+                points: c.points,
+            }),
+            prior: c.covariance * share,
+        }
+    }
+
+    /// The lower Cholesky factor of P, row-major, as the model input `scan_prior_cholesky` takes
+    /// it (float32; factored in f64, where P's condition of up to 1e12 is harmless).
+    pub fn prior_cholesky(&self) -> [f32; 36] {
+        let p = symmetrize(&self.prior);
+        // P is SPD by construction (a floored inverse); the jitter only guards rounding.
+        let mut jitter = 0.0;
+        let l = loop {
+            let mut q = p;
+            for i in 0..6 {
+                q[(i, i)] += jitter;
+            }
+            if let Some(c) = nalgebra::Cholesky::new(q) {
+                break c.l();
+            }
+            jitter = if jitter == 0.0 {
+                1e-15 * p.trace()
+            } else {
+                jitter * 10.0
+            };
+        };
+        let mut out = [0.0f32; 36];
+        for i in 0..6 {
+            for j in 0..=i {
+                out[6 * i + j] = l[(i, j)] as f32;
+            }
+        }
+        out
     }
 }
 
@@ -354,6 +417,42 @@ mod tests {
                 );
             }
         }
+    }
+
+    #[test]
+    fn the_scan_prior_estimates_the_full_self_hessian_inverse_and_factors_it() {
+        let normals = NormalConfig::default();
+        for scene in [corridor(), room()] {
+            let cloud = crate::cloud::PointCloud::new(scene);
+            let voxels = crate::icp::prepare_source(&cloud, Some(DIAGNOSTICS_VOXEL)).unwrap();
+            let full = self_hessian(&voxels, &normals, 1e-2).unwrap();
+            let a = ScanAnalysis::of(&cloud);
+            assert!(a.diagnostics.unwrap().points < full.points);
+            // Along the constrained axes the subsample, scaled by m, estimates the full sum.
+            for i in 1..6 {
+                let ratio = a.prior[(i, i)] / full.covariance[(i, i)];
+                assert!((0.5..2.0).contains(&ratio), "axis {i}: ratio {ratio}");
+            }
+            let l = a.prior_cholesky();
+            let l = Matrix6::from_row_slice(&l.map(f64::from));
+            assert!(
+                (0..6).all(|i| l[(i, i)] > 0.0)
+                    && l.upper_triangle() == Matrix6::from_diagonal(&l.diagonal())
+            );
+            let back = l * l.transpose();
+            for i in 0..6 {
+                let rel = (back[(i, i)] - a.prior[(i, i)]).abs() / a.prior[(i, i)];
+                assert!(
+                    rel < 1e-4,
+                    "axis {i}: {} vs {}",
+                    back[(i, i)],
+                    a.prior[(i, i)]
+                );
+            }
+        }
+        let few = ScanAnalysis::of(&crate::cloud::PointCloud::new(corridor()[..4].to_vec()));
+        assert!(few.diagnostics.is_none());
+        assert_eq!(few.prior.diagonal(), Vector6::from(UNCONSTRAINED_PRIOR));
     }
 
     #[test]

@@ -18,7 +18,7 @@ pub mod target;
 
 pub use config::IcpConfig;
 pub use constraints::{
-    Conditioning, ScanConstraints, ScanDiagnostics, Unconstrained, is_inlier, self_hessian,
+    Conditioning, ScanAnalysis, ScanConstraints, ScanDiagnostics, Unconstrained, is_inlier, self_hessian,
 };
 pub use error::IcpError;
 pub use kernel::RobustKernel;

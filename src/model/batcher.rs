@@ -69,6 +69,8 @@ pub type Reply = Box<dyn FnOnce(Result<Inference, InferError>) + Send>;
 
 struct Request {
     points: Vec<[f32; 3]>,
+    /// chol P, for a model with the `scan_prior_cholesky` input.
+    prior: Option<[f32; 36]>,
     deadline: Option<Instant>,
     submitted: Instant,
     reply: Reply,
@@ -139,10 +141,18 @@ impl Batcher {
         })
     }
 
-    /// Queues one input of exactly `num_points` points; `reply` is called once with the answer.
-    pub fn submit(&self, points: Vec<[f32; 3]>, deadline: Option<Instant>, reply: Reply) {
+    /// Queues one input of exactly `num_points` points (with chol P of its scan prior when the
+    /// model takes one); `reply` is called once with the answer.
+    pub fn submit(
+        &self,
+        points: Vec<[f32; 3]>,
+        prior: Option<[f32; 36]>,
+        deadline: Option<Instant>,
+        reply: Reply,
+    ) {
         let request = Request {
             points,
+            prior,
             deadline,
             submitted: Instant::now(),
             reply,
@@ -178,6 +188,7 @@ fn run_thread(
 ) {
     let max_batch = config.max_batch.max(1);
     let mut flat: Vec<f32> = Vec::new();
+    let mut priors: Vec<f32> = Vec::new();
     while let Ok(first) = rx.recv() {
         let mut batch = vec![first];
         // What is already waiting, then a short wait for more.
@@ -212,11 +223,13 @@ fn run_thread(
             continue;
         }
         flat.clear();
+        priors.clear();
         for r in &live {
             flat.extend(r.points.iter().flatten());
+            priors.extend(r.prior.iter().flatten());
         }
         counters.batches.fetch_add(1, Ordering::Relaxed);
-        let result = infer(&mut session, &flat, num_points);
+        let result = infer(&mut session, &flat, &priors, num_points);
         let inference = started.elapsed();
         let batch_size = live.len();
         match result {

@@ -4,7 +4,11 @@
 //! Contract: input `points` float32 [B, N, 3] (N fixed, equal to `scancov.num_points`), output
 //! `cholesky` float32 [B, 6, 6], lower-triangular with a positive diagonal, SI units, sensor frame,
 //! tangent order (ρ; φ), and optionally `outlier_probability` float32 [B] in [0, 1] (a two-part
-//! model, DESIGN §4). Σ = L Lᵀ + Λ is formed here in f64 from the lower triangle only, so float32
+//! model, DESIGN §4). A v2 model may take a second input `scan_prior_cholesky` float32 [B, 6, 6]:
+//! the lower Cholesky factor of the scan prior P that [`crate::icp::ScanAnalysis`] computes from
+//! the raw scan (SI units), so the network learns a correction to the scan-only information
+//! instead of re-deriving normals from N sampled points (a departure from DESIGN §5's one input,
+//! recorded there). Σ = L Lᵀ + Λ is formed here in f64 from the lower triangle only, so float32
 //! rounding can never make a returned Σ indefinite: Λ = diag(`scancov.floor`) for a model that
 //! declares it (v2), εI (ε = [`EPSILON`]) for one that does not.
 
@@ -25,6 +29,8 @@ use crate::geometry::Cov6;
 pub const EPSILON: f64 = 1e-12;
 
 pub const INPUT: &str = "points";
+/// The optional second input (chol P of the scan prior).
+pub const INPUT_PRIOR: &str = "scan_prior_cholesky";
 pub const OUTPUT: &str = "cholesky";
 /// The optional second output of a two-part model.
 pub const OUTPUT_OUTLIER: &str = "outlier_probability";
@@ -39,6 +45,8 @@ pub const KEY_FLOOR: &str = "scancov.floor";
 pub const KEY_LOSS: &str = "scancov.loss";
 /// JSON object, informational (already folded into the graph, never re-applied).
 pub const KEY_CALIBRATION: &str = "scancov.calibration";
+/// The scan prior's definition (informational; the input's presence is what counts).
+pub const KEY_PRIOR: &str = "scancov.prior";
 
 /// Λ = diag(floor), added to every L Lᵀ. Models without `scancov.floor` get εI.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
@@ -86,6 +94,8 @@ pub struct ModelInfo {
     pub floor: Floor,
     /// The model has the `outlier_probability` output.
     pub outlier_probability: bool,
+    /// The model takes the `scan_prior_cholesky` input (`scancov.prior` names its definition).
+    pub scan_prior: Option<String>,
     /// `scancov.loss`, when declared.
     pub loss: Option<String>,
     /// `scancov.calibration` (JSON object), when declared.
@@ -170,7 +180,7 @@ pub fn load(
     let session = &sessions[0];
     let props = metadata(session).map_err(|e| load_err(format!("reading metadata: {e}")))?;
     let preprocess = Preprocess::from_metadata(&props).map_err(contract)?;
-    let outlier_probability = check_io(session, preprocess.num_points).map_err(contract)?;
+    let io = check_io(session, preprocess.num_points).map_err(contract)?;
     let text = |key: &str| -> Result<String, ModelError> {
         props
             .get(key)
@@ -212,7 +222,10 @@ pub fn load(
         sensor: text(KEY_SENSOR)?,
         label_spec,
         floor,
-        outlier_probability,
+        outlier_probability: io.outlier_probability,
+        scan_prior: io
+            .scan_prior
+            .then(|| optional(KEY_PRIOR).unwrap_or("undeclared").to_string()),
         loss: optional(KEY_LOSS).map(str::to_string),
         calibration,
     };
@@ -228,9 +241,15 @@ fn metadata(session: &Session) -> Result<HashMap<String, String>, String> {
         .collect())
 }
 
-/// One float32 input `points` [B, N, 3], the float32 output `cholesky` [B, 6, 6] and optionally
-/// the float32 output `outlier_probability` [B]. Returns whether that second output is there.
-fn check_io(session: &Session, n: usize) -> Result<bool, String> {
+/// What [`check_io`] found beyond the required input and output.
+struct Io {
+    scan_prior: bool,
+    outlier_probability: bool,
+}
+
+/// The float32 input `points` [B, N, 3] (and optionally `scan_prior_cholesky` [B, 6, 6]), the
+/// float32 output `cholesky` [B, 6, 6] and optionally the float32 output `outlier_probability` [B].
+fn check_io(session: &Session, n: usize) -> Result<Io, String> {
     let describe = |dims: &[i64]| {
         let d: Vec<String> = dims
             .iter()
@@ -265,13 +284,23 @@ fn check_io(session: &Session, n: usize) -> Result<bool, String> {
         }
         Ok(())
     };
-    let [input] = session.inputs() else {
-        return Err(format!(
-            "expected one input `{INPUT}`, found {}",
-            session.inputs().len()
-        ));
+    let scan_prior = match session.inputs() {
+        [input] => {
+            check(input, "input", INPUT, [n as i64, 3])?;
+            false
+        }
+        [input, prior] => {
+            check(input, "input", INPUT, [n as i64, 3])?;
+            check(prior, "second input", INPUT_PRIOR, [6, 6])?;
+            true
+        }
+        other => {
+            return Err(format!(
+                "expected the input `{INPUT}` and optionally `{INPUT_PRIOR}`, found {} inputs",
+                other.len()
+            ));
+        }
     };
-    check(input, "input", INPUT, [n as i64, 3])?;
     let outputs = session.outputs();
     let names: Vec<&str> = outputs.iter().map(|o| o.name()).collect();
     let Some(cholesky) = outputs.iter().find(|o| o.name() == OUTPUT) else {
@@ -279,8 +308,8 @@ fn check_io(session: &Session, n: usize) -> Result<bool, String> {
     };
     check(cholesky, "output", OUTPUT, [6, 6])?;
     let rest: Vec<&ort::value::Outlet> = outputs.iter().filter(|o| o.name() != OUTPUT).collect();
-    match rest.as_slice() {
-        [] => Ok(false),
+    let outlier_probability = match rest.as_slice() {
+        [] => false,
         [p] if p.name() == OUTPUT_OUTLIER => {
             let dtype = p.dtype();
             if dtype.tensor_type() != Some(TensorElementType::Float32) {
@@ -293,16 +322,20 @@ fn check_io(session: &Session, n: usize) -> Result<bool, String> {
                     describe(&shape)
                 ));
             }
-            Ok(true)
+            true
         }
         other => {
             let names: Vec<&str> = other.iter().map(|o| o.name()).collect();
-            Err(format!(
+            return Err(format!(
                 "unexpected outputs {names:?}: a model has `{OUTPUT}` and optionally \
                  `{OUTPUT_OUTLIER}`"
-            ))
+            ));
         }
-    }
+    };
+    Ok(Io {
+        scan_prior,
+        outlier_probability,
+    })
 }
 
 /// One batch item's raw outputs.
@@ -343,8 +376,15 @@ pub fn answer(raw: &RawOutput, floor: &Floor) -> Result<ModelAnswer, String> {
 }
 
 /// Runs `points` (B·N·3 floats, batch-major) through `session`; one L (36 floats, row-major) per
-/// batch item, with p when the model has `outlier_probability`.
-pub fn infer(session: &mut Session, points: &[f32], n: usize) -> Result<Vec<RawOutput>, String> {
+/// batch item, with p when the model has `outlier_probability`. `priors` holds B·36 floats (chol P
+/// of each item, [`crate::icp::ScanAnalysis::prior_cholesky`]) for a model with the
+/// `scan_prior_cholesky` input and is empty otherwise.
+pub fn infer(
+    session: &mut Session,
+    points: &[f32],
+    priors: &[f32],
+    n: usize,
+) -> Result<Vec<RawOutput>, String> {
     let per = n * 3;
     if per == 0 || !points.len().is_multiple_of(per) {
         return Err(format!(
@@ -353,10 +393,27 @@ pub fn infer(session: &mut Session, points: &[f32], n: usize) -> Result<Vec<RawO
         ));
     }
     let batch = points.len() / per;
+    let wants_prior = session.inputs().len() == 2;
+    if wants_prior != !priors.is_empty() || (wants_prior && priors.len() != 36 * batch) {
+        return Err(format!(
+            "the model {} `{INPUT_PRIOR}`, given {} floats for a batch of {batch}",
+            if wants_prior {
+                "takes"
+            } else {
+                "does not take"
+            },
+            priors.len()
+        ));
+    }
     let input = TensorRef::from_array_view(([batch, n, 3], points)).map_err(|e| e.to_string())?;
-    let outputs = session
-        .run(ort::inputs![INPUT => input])
-        .map_err(|e| e.to_string())?;
+    let outputs = if wants_prior {
+        let prior =
+            TensorRef::from_array_view(([batch, 6, 6], priors)).map_err(|e| e.to_string())?;
+        session.run(ort::inputs![INPUT => input, INPUT_PRIOR => prior])
+    } else {
+        session.run(ort::inputs![INPUT => input])
+    }
+    .map_err(|e| e.to_string())?;
     let (shape, data) = outputs[OUTPUT]
         .try_extract_tensor::<f32>()
         .map_err(|e| format!("output `{OUTPUT}`: {e}"))?;

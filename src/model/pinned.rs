@@ -14,6 +14,7 @@ use super::repository::MODEL_FILE;
 use crate::cloud::PointCloud;
 use crate::cloud::preprocess::{MIN_SCAN_POINTS, PreprocessError};
 use crate::geometry::Cov6;
+use crate::icp::ScanAnalysis;
 
 /// Scans per ONNX Runtime run.
 const BATCH: usize = 16;
@@ -116,19 +117,32 @@ impl PinnedModel {
         let mut out = Vec::with_capacity(count);
         for start in (0..count).step_by(BATCH) {
             let end = (start + BATCH).min(count);
-            let inputs: Vec<Vec<[f32; 3]>> = (start..end)
+            let with_prior = self.model.info.scan_prior.is_some();
+            let inputs: Vec<(Vec<[f32; 3]>, Option<[f32; 36]>)> = (start..end)
                 .into_par_iter()
                 .map(|i| {
                     let cloud = scan(i)?;
-                    preprocess
+                    let points = preprocess
                         .apply_counted(&cloud, MIN_SCAN_POINTS)
                         .map(|p| p.points)
-                        .map_err(|source| PinnedError::Scan { index: i, source }.into())
+                        .map_err(|source| PinnedError::Scan { index: i, source })?;
+                    let prior = with_prior.then(|| ScanAnalysis::of(&cloud).prior_cholesky());
+                    Ok((points, prior))
                 })
                 .collect::<Result<_, E>>()?;
-            let flat: Vec<f32> = inputs.iter().flatten().flatten().copied().collect();
-            let factors =
-                onnx::infer(&mut self.model.sessions[0], &flat, n).map_err(PinnedError::Infer)?;
+            let flat: Vec<f32> = inputs
+                .iter()
+                .flat_map(|i| &i.0)
+                .flatten()
+                .copied()
+                .collect();
+            let priors: Vec<f32> = inputs
+                .iter()
+                .flat_map(|i| i.1.iter().flatten())
+                .copied()
+                .collect();
+            let factors = onnx::infer(&mut self.model.sessions[0], &flat, &priors, n)
+                .map_err(PinnedError::Infer)?;
             let floor = self.model.info.floor;
             for (offset, raw) in factors.iter().enumerate() {
                 let answer = onnx::answer(raw, &floor).map_err(|message| PinnedError::Output {

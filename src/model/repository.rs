@@ -38,6 +38,7 @@ use serde::Serialize;
 use super::batcher::{BatchConfig, Batcher, CounterSnapshot};
 use super::onnx::{self, ModelError, ModelInfo, SessionOptions};
 use crate::cloud::PointCloud;
+use crate::icp::ScanAnalysis;
 
 /// A file whose modification time is older than this is taken as completely written.
 pub const SETTLE: Duration = Duration::from_secs(2);
@@ -621,7 +622,12 @@ fn probe(session: &mut ort::session::Session, info: &ModelInfo) -> Result<(), St
         .map_err(|e| format!("preprocessing the synthetic scan: {e}"))?;
     let mut flat: Vec<f32> = points.iter().flatten().copied().collect();
     flat.extend_from_within(..);
-    let out = onnx::infer(session, &flat, n).map_err(|e| format!("inference: {e}"))?;
+    let mut priors = Vec::new();
+    if info.scan_prior.is_some() {
+        let prior = ScanAnalysis::of(&scan).prior_cholesky();
+        priors.extend(prior.iter().chain(&prior));
+    }
+    let out = onnx::infer(session, &flat, &priors, n).map_err(|e| format!("inference: {e}"))?;
     let a = onnx::answer(&out[0], &info.floor)?;
     let b = onnx::answer(&out[1], &info.floor)?;
     let (a, b) = (a.covariance, b.covariance);

@@ -4,7 +4,8 @@
 //! → the serving version of the model, pinned for the whole request → preprocessing as its
 //! metadata declares, on the rayon pool → the model's batcher → Σ = L Lᵀ + Λ, p for a two-part
 //! model (and B Σ Bᵀ at the pose, if any). Beside it, on the same pool and concurrently, the
-//! model-free scan diagnostics ([`ScanDiagnostics`]). The deadline is honoured at every step.
+//! model-free scan analysis ([`ScanAnalysis`]: the diagnostics, and the scan prior that a model with
+//! that input waits for before inference). The deadline is honoured at every step.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -17,7 +18,7 @@ use crate::cloud::PointCloud;
 use crate::cloud::preprocess::{PointCounts, PreprocessError};
 use crate::geometry::covariance::body_to_world_axes;
 use crate::geometry::{Cov6, Se3};
-use crate::icp::ScanDiagnostics;
+use crate::icp::{ScanAnalysis, ScanDiagnostics};
 use crate::model::batcher::InferError;
 use crate::model::repository::{ModelStatus, Repository};
 
@@ -141,17 +142,22 @@ impl CovarianceService {
         let served = self.repository.serving(&input.model)?;
         let preprocess = served.info.preprocess.clone();
         let scan = Arc::new(input.scan);
-        let (diagnostics_tx, diagnostics_rx) = oneshot::channel();
-        if input.scan_diagnostics {
-            let (held, for_diagnostics) = (slot.clone(), scan.clone());
+        // The scan analysis (diagnostics, and the scan prior a v2 model takes as input) runs
+        // beside preprocessing; a model with the prior input waits for it before inference.
+        let needs_prior = served.info.scan_prior.is_some();
+        let (analysis_tx, analysis_rx) = oneshot::channel();
+        if input.scan_diagnostics || needs_prior {
+            let (held, for_analysis) = (slot.clone(), scan.clone());
             self.pool.spawn(move || {
-                let diagnostics = ScanDiagnostics::of(&for_diagnostics);
+                let analysis = ScanAnalysis::of(&for_analysis);
                 drop(held);
-                let _ = diagnostics_tx.send(diagnostics);
+                let _ = analysis_tx.send(Some(analysis));
             });
         } else {
-            let _ = diagnostics_tx.send(None);
+            let _ = analysis_tx.send(None);
         }
+        let mut analysis_rx = Some(analysis_rx);
+        let mut analysis = None;
         let (tx, rx) = oneshot::channel();
         let held = slot.clone();
         self.pool.spawn(move || {
@@ -174,11 +180,21 @@ impl CovarianceService {
                 | PreprocessError::TooFew { .. }
                 | PreprocessError::Voxel(_) => ServiceError::InvalidArgument(e.to_string()),
             })?;
+        let mut prior = None;
+        if needs_prior {
+            let got = until(deadline, analysis_rx.take().expect("not awaited yet"))
+                .await
+                .ok_or_else(|| expired(deadline, start, "during the scan analysis"))?
+                .map_err(|_| ServiceError::Internal("the scan analysis stopped".into()))?;
+            prior = got.as_ref().map(ScanAnalysis::prior_cholesky);
+            analysis = got;
+        }
         let preprocessed = start.elapsed();
         let (tx, rx) = oneshot::channel();
         let held = slot.clone();
         served.batcher.submit(
             prepared.points,
+            prior,
             deadline,
             Box::new(move |r| {
                 drop(held);
@@ -202,10 +218,17 @@ impl CovarianceService {
                     served.info.name, served.info.version
                 )),
             })?;
-        let scan_diagnostics = until(deadline, diagnostics_rx)
-            .await
-            .ok_or_else(|| expired(deadline, start, "during the scan diagnostics"))?
-            .map_err(|_| ServiceError::Internal("the scan diagnostics stopped".into()))?;
+        if let Some(rx) = analysis_rx {
+            analysis = until(deadline, rx)
+                .await
+                .ok_or_else(|| expired(deadline, start, "during the scan diagnostics"))?
+                .map_err(|_| ServiceError::Internal("the scan diagnostics stopped".into()))?;
+        }
+        let scan_diagnostics = if input.scan_diagnostics {
+            analysis.and_then(|a| a.diagnostics)
+        } else {
+            None
+        };
         let covariance_world_axes = input
             .pose
             .map(|pose| body_to_world_axes(&pose, &inference.covariance));

@@ -371,6 +371,7 @@ pub fn serving_model(i: &ModelInfo) -> pb::ServingModel {
             .as_ref()
             .map(|c| c.to_string())
             .unwrap_or_default(),
+        scan_prior: i.scan_prior.clone().unwrap_or_default(),
     }
 }
 
