@@ -8,6 +8,11 @@ from its `outlier_probability` output where it has one; metrics.frame_metrics ad
 server does from `scancov.floor`. A model with the second input `scan_prior_cholesky` (trained with
 `--prior scan`) is fed the evaluated dataset's `scan_prior_cholesky.npy`, the array the server
 computes from the scan at predict time.
+
+The card's "Sim-to-real: Hessian scale" section (`hessian_scale_table`, metrics.json key
+`hessian_scale` per scenario) fits, on each evaluated dataset's own frames (simulated train and
+test splits, each held-out real dataset), the scale of s·σ̂²H⁻¹, s·P and s·H_self⁻¹ and prints the
+real/sim ratio of s_H as computed.
 """
 
 from __future__ import annotations
@@ -20,6 +25,7 @@ from pathlib import Path
 import numpy as np
 import onnxruntime as ort
 
+from . import calibrate
 from . import dataset as ds
 from . import metrics
 from .covariance import OUTLIER_FACTOR, outlier_covariance
@@ -135,6 +141,84 @@ def sequence_table(table: dict) -> str:
     return "\n".join(lines)
 
 
+SIM_TEST = "simulated test split"
+
+
+def dataset_name(data, fallback: str) -> str:
+    """A held-out dataset's name in the card: its sequences' names (e.g. riverside02), else the
+    directory's."""
+    names = list(dict.fromkeys(Path(e["sequence"]).name for e in data.index))
+    return "+".join(names) if names else fallback
+
+
+def hessian_scale_table(data_dir, heldout_dirs=()) -> dict:
+    """Sim-to-real: metrics.hessian_scale on the simulated train split, the simulated test split
+    and every held-out (real) dataset, each fitted on its own frames; `sentences` says the ratio
+    real/sim (test split) of s_H for each held-out dataset."""
+    data = ds.load(data_dir)
+    sets = [("simulated train split", "train", data.subset("train")),
+            (SIM_TEST, "test", data.subset("test"))]
+    for d in heldout_dirs:
+        real = ds.load(d)
+        sets.append((dataset_name(real, Path(d).name), "heldout", real))
+    rows = [{"dataset": name, "split": split, **metrics.hessian_scale(sub)}
+            for name, split, sub in sets]
+    for row in rows:
+        row["estimates"] = {BASELINE_LABEL[k]: v for k, v in row["estimates"].items()}
+    return {"rows": rows, "sentences": scale_sentences(rows)}
+
+
+def _ratio(r: float) -> str:
+    return f"{r:.3g}" if 1e-3 <= r < 1e4 else f"{r:.2e}"
+
+
+def scale_sentences(rows: list[dict]) -> list[str]:
+    """For each held-out row, the ratio of its s_H to the simulated test split's (as computed;
+    'undefined' where either is missing or the test split's is 0)."""
+    key = BASELINE_LABEL["scaled hessian"]
+    sim = next((r for r in rows if r["split"] == "test"), None)
+    out = []
+    for r in rows:
+        if r["split"] != "heldout":
+            continue
+        real_s = r["estimates"][key]["s"]
+        sim_s = sim["estimates"][key]["s"] if sim else float("nan")
+        if not (math.isfinite(real_s) and math.isfinite(sim_s) and sim_s > 0):
+            out.append(f"{r['dataset']}'s Hessian scale relative to the {SIM_TEST}'s is undefined "
+                       f"(s_H {real_s:.3g} vs {sim_s:.3g}).")
+            continue
+        text = (f"{r['dataset']}'s Hessian scale is {_ratio(real_s / sim_s)}× the {SIM_TEST}'s "
+                f"(s_H {real_s:.3g} vs {sim_s:.3g}")
+        real_m, sim_m = r["estimates"][key]["median"], sim["estimates"][key]["median"]
+        if math.isfinite(real_m) and math.isfinite(sim_m) and sim_m > 0:
+            text += f"; per-frame medians {real_m:.3g} vs {sim_m:.3g}, {_ratio(real_m / sim_m)}×"
+        out.append(text + ").")
+    return out
+
+
+def scale_markdown(section: dict) -> str:
+    """The Hessian-scale table: per dataset, each shape's one-s fit and per-frame distribution."""
+    shapes = [BASELINE_LABEL[k] for k in metrics.SCALE_SHAPES]
+    shapes = [k for k in shapes if any(k in r["estimates"] for r in section["rows"])]
+    head = ("| dataset | frames | per-frame fits (skipped: < "
+            f"{metrics.MIN_FRAME_INLIERS} inliers) | "
+            + " | ".join(f"s of {k} | per frame: median [p10, p90]" for k in shapes) + " |")
+    lines = [head, "|---|---|---|" + "---|---|" * len(shapes)]
+    for r in section["rows"]:
+        est = r["estimates"]
+        fitted = next(iter(est.values()))["frames_fitted"] if est else 0
+        cells = [r["dataset"], str(r["frames"]), f"{fitted} ({r['skipped_frames']})"]
+        for k in shapes:
+            e = est.get(k)
+            if e is None:
+                cells += ["—", "—"]
+                continue
+            bound = f", {e['at_bound']} at the bound" if e["at_bound"] else ""
+            cells += [f"{e['s']:.3g}", f"{e['median']:.3g} [{e['p10']:.3g}, {e['p90']:.3g}]{bound}"]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def _score_key(record: dict) -> str:
     return "val_kl" if record["config"].get("loss", "paper") == "paper" else "val_inlier_nll"
 
@@ -182,6 +266,7 @@ def card(runs_root: Path, scenarios: dict[str, Path], ship_arch: str, models: Pa
         if heldout and scenario in heldout:
             real = scenario_table(data_dir, runs, heldout[scenario])
             real["dataset"] = str(heldout[scenario])
+        scale = hessian_scale_table(data_dir, [heldout[scenario]] if real else [])
         if ship_arch == "best":
             chosen = min(runs, key=lambda a: _best_val_score(runs[a]))
         elif ship_arch in runs:
@@ -198,6 +283,7 @@ def card(runs_root: Path, scenarios: dict[str, Path], ship_arch: str, models: Pa
             "size_bytes": records[chosen]["export"]["size_bytes"],
             "table": table,
             "heldout": real,
+            "hessian_scale": scale,
             "training": {
                 a: {
                     "epochs": len(r["history"]),
@@ -336,7 +422,35 @@ def render(summary: dict) -> str:
                       "Every labelled riverside02 scan (MulRan, Ouster OS1-64 on a car along a river; FAST-LIO2 keyframes, already downsampled; labelled like the "
                       "training data, see Data; its reference poses are the keyframe poses), the same preprocessing; baselines fitted on the "
                       "simulated train split.", "", markdown_table(real), "", verdict(real), ""]
+    lines += scale_lines(summary)
     return "\n".join(lines) + "\n"
+
+
+def scale_lines(summary: dict) -> list[str]:
+    """The "Sim-to-real: Hessian scale" section (nothing for a summary without it)."""
+    scen = {k: s["hessian_scale"] for k, s in summary["scenarios"].items() if s.get("hessian_scale")}
+    if not scen:
+        return []
+    lo, hi = (10.0 ** b for b in calibrate.LOG_RANGE)
+    lines = [
+        "## Sim-to-real: Hessian scale",
+        "",
+        "A measurement, not a claim (issue 15): how much the post-ICP Censi covariance σ̂²H⁻¹",
+        "(`hessian_covariance.npy`, at the reference pose) must be scaled to explain the ICP errors",
+        "of each dataset, fitted on **that dataset's own frames**. s: the one s of s·C + Λ",
+        "minimising the mean per-frame inlier NLL (the baselines' fit and Λ, inlier samples only);",
+        "per frame: the same fit on one frame's inlier samples (frames with fewer than",
+        f"{metrics.MIN_FRAME_INLIERS} skipped), median and 10th/90th percentiles over frames",
+        f"(\"at the bound\": fits that reached the search limit {lo:g} or {hi:g}). The same for the",
+        "scan-only s·P (where the dataset has `scan_prior_cholesky.npy`) and s·H_self⁻¹.",
+        "",
+    ]
+    for scenario, sec in scen.items():
+        lines += [f"### {scenario}", "", scale_markdown(sec), ""]
+        lines += [" ".join(sec["sentences"]) if sec["sentences"] else
+                  "No real (held-out) dataset was evaluated for this scenario, so there is no "
+                  "real/sim ratio.", ""]
+    return lines
 
 
 def _inlier_frames(table: dict) -> int:

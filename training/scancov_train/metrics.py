@@ -29,6 +29,10 @@ Baselines (`baselines`), each with one scale s fitted on the **train** split by 
 method must beat; where both splits have `scan_prior_cholesky.npy`, also the scan-only s·P with
 P = L_p L_pᵀ, the serving estimate the server computes (and a `--prior scan` model starts from:
 its s₀ is this s).
+
+Sim-to-real (`hessian_scale`, issue 15): per dataset, the same one-s fit of s·σ̂²H⁻¹, s·P and
+s·H_self⁻¹ on that dataset's own frames, and the per-frame best scale's median and 10th/90th
+percentiles (`frame_best_scales`, the same NLL restricted to one frame's inlier samples).
 """
 
 from __future__ import annotations
@@ -39,7 +43,7 @@ import numpy as np
 import torch
 
 from . import calibrate
-from .covariance import kl_gaussian, outlier_covariance, regularize
+from .covariance import FLOOR_SI, kl_gaussian, outlier_covariance, regularize
 from .likelihood import clean, frame_mean, mahalanobis, mixture_nll
 
 LOG_2PI = float(np.log(2.0 * np.pi))
@@ -224,3 +228,95 @@ def baselines(train, test) -> dict[str, dict]:
         s = calibrate.fit_scale(tr, train)
         out[name] = {"covariance": s * np.array(te, dtype=np.float64), "scale": s}
     return out
+
+
+# ------------------------------------------------------------------ sim-to-real: Hessian scale
+
+#: Frames with fewer inlier samples than this get no per-frame best scale (counted as skipped).
+MIN_FRAME_INLIERS = 2
+#: The covariance shapes whose scale `hessian_scale` measures (metrics.baselines' names): the
+#: post-ICP Censi σ̂²H⁻¹, the scan prior P (where the dataset has the file) and H_self⁻¹.
+SCALE_SHAPES = ("scaled hessian", PRIOR_BASELINE, "scaled self-hessian")
+
+
+def frame_best_scales(cov_si, data, min_inliers: int = MIN_FRAME_INLIERS) -> np.ndarray:
+    """Per frame, the s minimising that frame's inlier NLL under Σ = s·C + Λ (the baselines' NLL
+    and floor, restricted to the frame's inlier samples) → [M], NaN for a frame with fewer than
+    `min_inliers` inlier samples.
+
+    Vectorised over frames: with W = Λ^{-1/2} and W C W = U diag(a) Uᵀ, Σ = W⁻¹U diag(s·a + 1)UᵀW⁻¹,
+    so the frame's mean −log N(ξ; 0, Σ) is ½ Σ_k [q_k / (s·a_k + 1) + ln(s·a_k + 1)] + const,
+    q_k the mean over the inlier samples of (Uᵀ W ξ)_k². That is minimised in log10 s by the
+    same deterministic search as calibrate.fit_scale (grid of step COARSE_STEP over LOG_RANGE,
+    then LEVELS refinements), run for every frame at once."""
+    m = len(data)
+    out = np.full(m, np.nan)
+    if m == 0:
+        return out
+    inl = data.inlier_mask
+    counts = inl.sum(axis=1)
+    keep = np.flatnonzero(counts >= min_inliers)
+    if keep.size == 0:
+        return out
+    w = 1.0 / np.sqrt(FLOOR_SI)
+    c = _symmetric(np.asarray(cov_si, dtype=np.float64)[keep]) * w[:, None] * w[None, :]
+    a, u = np.linalg.eigh(c)
+    a = np.clip(a, 0.0, None)  # C is PSD; rounding must not make s·a + 1 vanish
+    xi = np.where(inl[keep, :, None], np.nan_to_num(data.samples[keep]), 0.0) * w
+    z = np.einsum("mki,msk->msi", u, xi)
+    q = (z * z).sum(axis=1) / counts[keep, None]
+
+    def objective(log_s):  # log_s [K, G] → [K, G]
+        t = (10.0 ** log_s)[..., None] * a[:, None, :] + 1.0
+        return (q[:, None, :] / t + np.log(t)).sum(-1)
+
+    lo, hi = calibrate.LOG_RANGE
+    axis = np.arange(lo, hi + calibrate.COARSE_STEP / 2, calibrate.COARSE_STEP)
+    grid = np.broadcast_to(axis, (keep.size, axis.size))
+    vals = objective(grid)
+    pick = np.argmin(vals, axis=1)
+    rows = np.arange(keep.size)
+    best, best_val = grid[rows, pick], vals[rows, pick]
+    step = calibrate.COARSE_STEP
+    for _ in range(calibrate.LEVELS):
+        step /= 4.0
+        local = np.clip(best[:, None] + step * np.arange(-4, 5)[None, :], lo, hi)
+        v = objective(local)
+        pick = np.argmin(v, axis=1)
+        better = v[rows, pick] < best_val
+        best = np.where(better, local[rows, pick], best)
+        best_val = np.where(better, v[rows, pick], best_val)
+    out[keep] = 10.0 ** best
+    return out
+
+
+def scale_summary(cov_si, data) -> dict:
+    """The one s of s·C + Λ minimising `data`'s mean per-frame inlier NLL (calibrate.fit_scale, as
+    every baseline; NaN without inlier samples) and the distribution over frames of the per-frame
+    best scale (frame_best_scales): median, 10th and 90th percentiles, how many frames were fitted
+    and how many of those ended at the search bound (10^LOG_RANGE)."""
+    fit = calibrate.fit_scales(cov_si, data, tied=True)
+    per = frame_best_scales(cov_si, data)
+    per = per[np.isfinite(per)]
+    nan = float("nan")
+    p10, median, p90 = (np.percentile(per, [10, 50, 90]) if per.size else (nan, nan, nan))
+    lo, hi = (10.0 ** b for b in calibrate.LOG_RANGE)
+    return {"s": float(fit["s_t"]) if fit["fitted"] else nan, "median": float(median),
+            "p10": float(p10), "p90": float(p90), "frames_fitted": int(per.size),
+            "at_bound": int(np.sum((per <= lo * (1 + 1e-9)) | (per >= hi * (1 - 1e-9))))}
+
+
+def hessian_scale(data) -> dict:
+    """The sim-to-real measurement of one dataset (issue 15): the fitted scale of each covariance
+    shape of SCALE_SHAPES (the scan prior's only where `data` has scan_prior_cholesky.npy), as
+    scale_summary, with the frame counts: `frames` (rows), `inlier_frames` (with ≥ 1 inlier
+    sample: what the one-s fit averages over) and `skipped_frames` (< MIN_FRAME_INLIERS inlier
+    samples: no per-frame scale)."""
+    counts = data.inlier_mask.sum(axis=1) if len(data) else np.zeros(0, dtype=int)
+    shapes = {"scaled hessian": lambda: data.hessian_covariance,
+              PRIOR_BASELINE: lambda: data.scan_prior_covariance,
+              "scaled self-hessian": lambda: data.self_hessian_covariance}
+    estimates = {name: scale_summary(shapes[name](), data) for name in SCALE_SHAPES
+                 if name != PRIOR_BASELINE or data.has_scan_prior}
+    return {"frames": int(len(data)), "inlier_frames": int((counts > 0).sum()),
+            "skipped_frames": int((counts < MIN_FRAME_INLIERS).sum()), "estimates": estimates}
