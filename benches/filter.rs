@@ -38,6 +38,7 @@ fn trajectory(n: usize) -> Vec<Measurement> {
             time: t,
             pose: pose * Se3::exp(&noise),
             covariance: (sigma + sigma.transpose()) * 0.5,
+            outlier_probability: None,
         });
     }
     out

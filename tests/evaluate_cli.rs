@@ -102,6 +102,67 @@ fn filter_and_evaluate_run_on_a_room_sequence_with_the_fixture_model() {
     }
 }
 
+/// A two-part model's evaluation adds the p-gated per-frame row (same settings, outlier gate at
+/// p ≥ `--outlier-gate`, 0.5 by default) with its own improvement over fixed; the frames it gated
+/// for p are exactly those whose p (the fixture's formula, recomputed here) is at or above the gate.
+#[test]
+fn a_two_part_model_is_also_evaluated_p_gated() {
+    let dir = tempfile::tempdir().unwrap();
+    let seq = dir.path().join("room");
+    support::room_sequence(&seq, 24);
+    let models = dir.path().join("models");
+    support::models::put_model(&models, "slam", 1, "two_part.onnx");
+    // The fixture's p of every frame; the gate at their median gates about half of them.
+    let sequence = scancov::cloud::io::sequence::Sequence::open(&seq).unwrap();
+    let preprocess = support::models::linear_preprocess();
+    let p: Vec<f64> = (0..sequence.len())
+        .map(|k| {
+            let points = preprocess.apply(&sequence.load_scan(k).unwrap()).unwrap();
+            support::models::two_part_reference(&points).1
+        })
+        .collect();
+    let mut sorted = p.clone();
+    sorted.sort_by(f64::total_cmp);
+    // Midway between two neighbours (the server's p is float32, this one f64).
+    let (below, above) = (sorted[sorted.len() / 2 - 1], sorted[sorted.len() / 2]);
+    assert!(above - below > 1e-5, "p {sorted:?}");
+    let gate = 0.5 * (below + above);
+    // Frame 0 initialises the filter and is never gated.
+    let want = p[1..].iter().filter(|&&v| v >= gate).count();
+    assert!(want > 0 && want < p.len() - 1, "p {p:?}");
+    let result = dir.path().join("result.json");
+    let run = scancov(&[
+        "evaluate",
+        "--sequence",
+        seq.to_str().unwrap(),
+        "--models",
+        models.to_str().unwrap(),
+        "--window",
+        "8",
+        "--no-tune",
+        "--outlier-gate",
+        &gate.to_string(),
+        "--out",
+        result.to_str().unwrap(),
+    ]);
+    assert!(run.status.success(), "{}", stderr(&run));
+    let table = String::from_utf8_lossy(&run.stdout);
+    assert!(
+        table.contains("improvement of per-frame p-gated over fixed"),
+        "{table}"
+    );
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&result).unwrap()).unwrap();
+    let runs = json["runs"].as_array().unwrap();
+    let names: Vec<&str> = runs.iter().map(|r| r["name"].as_str().unwrap()).collect();
+    assert_eq!(names, ["odometry", "per_frame", "per_frame_p_gated", "fixed"]);
+    assert!(json["improvement_p_gated"]["ape_percent"].is_number());
+    let gated = &runs[2];
+    assert_eq!(gated["outlier_gated_frames"], want as u64);
+    assert!(gated["gated_frames"].as_u64().unwrap() >= want as u64);
+    assert!(runs[1]["outlier_gated_frames"].is_null());
+}
+
 #[test]
 fn filter_refuses_bad_covariance_files_and_counts() {
     let dir = tempfile::tempdir().unwrap();

@@ -222,6 +222,7 @@ fn simulate(s: &Scenario, run: usize) -> Run {
             time,
             pose,
             covariance: (s.covariance_map)(&pose, &sigma),
+            outlier_probability: None,
         });
     }
     let output = filter(&measurements, &NoiseModel::PerFrame, &s.config).expect("filter");
@@ -483,6 +484,7 @@ fn a_sliding_icp_with_honest_covariance_does_not_pull_the_track() {
                     time: t,
                     pose: truth(t) * Se3::exp(&n) * slid,
                     covariance: if during { *sigma_during_slide } else { normal },
+                    outlier_probability: None,
                 }
             })
             .collect();
@@ -627,6 +629,7 @@ fn per_frame_beats_fixed_when_the_noise_varies() {
                 time: k as f64 * 0.1,
                 pose,
                 covariance: sigma,
+                outlier_probability: None,
             });
         }
         let config = FilterConfig {
@@ -692,6 +695,41 @@ fn nis_gate_rejects_an_outlier_only_when_enabled() {
     assert_eq!(gated[k].nis, open[k].nis);
     let pulled = |o: &FilteredPose| (o.pose.inverse() * r.truth[k].pose()).translation.norm();
     assert!(pulled(&open[k]) > 0.5 && pulled(&gated[k]) < 0.3);
+}
+
+/// p-gating: a 3 m jump that the model calls an outlier (p = 0.9) is not applied with the
+/// outlier gate at 0.5, whatever its NIS (the NIS gate off here), while p = 0.2 elsewhere changes
+/// nothing; without the outlier gate p is ignored.
+#[test]
+fn outlier_gate_skips_frames_the_model_calls_outliers() {
+    let mut r = simulate(&Scenario::new(16), 0);
+    let k = 40;
+    r.measurements[k].pose =
+        r.measurements[k].pose * Se3::from_translation(Vector3::new(3.0, 0.0, 0.0));
+    for (i, m) in r.measurements.iter_mut().enumerate() {
+        m.outlier_probability = Some(if i == k { 0.9 } else { 0.2 });
+    }
+    let mut config = FilterConfig {
+        average_window: 1,
+        ..FilterConfig::default()
+    };
+    let open = filter(&r.measurements, &NoiseModel::PerFrame, &config).unwrap();
+    assert!(open.iter().all(|o| !o.gated && !o.outlier_gated));
+    config.outlier_gate = Some(0.5);
+    let gated = filter(&r.measurements, &NoiseModel::PerFrame, &config).unwrap();
+    let flagged: Vec<usize> = (0..gated.len()).filter(|&i| gated[i].gated).collect();
+    assert_eq!(flagged, vec![k]);
+    assert!(gated[k].outlier_gated);
+    assert_eq!(gated[k].nis, open[k].nis, "the NIS is still reported");
+    let pulled = |o: &FilteredPose| (o.pose.inverse() * r.truth[k].pose()).translation.norm();
+    assert!(pulled(&open[k]) > 0.5 && pulled(&gated[k]) < 0.3);
+    // Before the outlier both runs are the same filter.
+    assert_eq!(open[..k], gated[..k]);
+    for bad in [0.0, 1.5, f64::NAN] {
+        config.outlier_gate = Some(bad);
+        let e = filter(&r.measurements, &NoiseModel::PerFrame, &config).unwrap_err();
+        assert!(e.to_string().contains("outlier_gate"), "{e}");
+    }
 }
 
 // ---------------------------------------------------------------------------------------------

@@ -34,6 +34,9 @@ pub struct EvaluateArgs {
     /// Use the filter's default process noise instead of tuning it on the fixed baseline
     #[arg(long)]
     no_tune: bool,
+    /// A two-part model's p-gated row skips frames whose outlier probability is at least this
+    #[arg(long, value_name = "P", default_value_t = scancov::evaluation::OUTLIER_GATE)]
+    outlier_gate: f64,
     /// Write the full result (JSON) here
     #[arg(long, value_name = "FILE")]
     out: Option<PathBuf>,
@@ -69,6 +72,7 @@ pub fn run(args: EvaluateArgs) -> anyhow::Result<()> {
         modes: RunMode::BOTH.to_vec(),
         map_frames: args.map_frames,
         tune: !args.no_tune,
+        outlier_gate: args.outlier_gate,
     };
     let bar = ProgressBar::new_spinner();
     bar.set_style(ProgressStyle::with_template(
@@ -117,12 +121,12 @@ pub fn run(args: EvaluateArgs) -> anyhow::Result<()> {
         if p.tuned { " (tuned on fixed)" } else { "" }
     );
     println!(
-        "{:<10} {:>14} {:>14} {:>10} {:>7} {:>24}",
+        "{:<18} {:>14} {:>14} {:>10} {:>7} {:>24}",
         "run", "mean APE (m)", "mean RPE (m)", "mean NIS", "gated", "meas. NEES [95% bounds]"
     );
     for run in &result.runs {
         println!(
-            "{:<10} {:>14.4} {:>14.4} {:>10} {:>7} {:>24}",
+            "{:<18} {:>14.4} {:>14.4} {:>10} {:>7} {:>24}",
             run.name,
             run.windows.mean_ape_translation_rmse,
             run.windows.mean_rpe_translation_rmse,
@@ -134,9 +138,14 @@ pub fn run(args: EvaluateArgs) -> anyhow::Result<()> {
             ))
         );
     }
-    if let Some(imp) = &result.improvement {
+    let improvements = [
+        ("per-frame", &result.improvement),
+        ("per-frame p-gated", &result.improvement_p_gated),
+    ];
+    for (name, imp) in improvements {
+        let Some(imp) = imp else { continue };
         println!(
-            "improvement of per-frame over fixed: APE {:+.2} %, RPE {:+.2} % (better in {}/{} \
+            "improvement of {name} over fixed: APE {:+.2} %, RPE {:+.2} % (better in {}/{} \
              and {}/{} windows)",
             imp.ape_percent,
             imp.rpe_percent,

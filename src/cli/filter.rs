@@ -127,11 +127,12 @@ pub fn run(args: FilterArgs) -> anyhow::Result<()> {
                 "model {} v{} sha256 {}",
                 info.name, info.version, info.sha256
             ));
-            Some(model.predict(
+            let answers = model.predict(
                 seq.len(),
                 |i| seq.load_scan(i).map_err(anyhow::Error::from),
                 |_| {},
-            )?)
+            )?;
+            Some(answers.iter().map(|a| a.covariance).collect())
         }
         _ => anyhow::bail!("give --covariances FILE, or --model NAME with --sequence DIR"),
     };

@@ -584,6 +584,9 @@ fn assign_splits(rows: &[ExportRow]) -> Vec<Split> {
 }
 
 /// Streams `points.npy`, preprocessing rows in parallel chunks and writing them in order.
+/// One row's model inputs: its preprocessed points and chol P of its scan prior.
+type RowInputs = (Vec<[f32; 3]>, [f32; 36]);
+
 fn write_points(
     rows: &[ExportRow],
     order: &[usize],
@@ -600,7 +603,7 @@ fn write_points(
     let mut done = 0;
     let mut flat: Vec<f32> = Vec::with_capacity(n * 3);
     for part in order.chunks(chunk) {
-        let results: Vec<Result<(Vec<[f32; 3]>, [f32; 36]), ExportError>> = part
+        let results: Vec<Result<RowInputs, ExportError>> = part
             .par_iter()
             .map(|&i| {
                 let r = &rows[i];

@@ -47,10 +47,18 @@ pub struct EvaluationJob {
     /// Tune the process noise on the fixed baseline (default true).
     #[serde(default = "tune_default")]
     pub tune: bool,
+    /// A two-part model's p-gated per-frame row skips frames with p ≥ this, in (0, 1]
+    /// (default [`super::run::OUTLIER_GATE`]).
+    #[serde(default = "outlier_gate_default")]
+    pub outlier_gate: f64,
 }
 
 fn tune_default() -> bool {
     true
+}
+
+fn outlier_gate_default() -> f64 {
+    super::run::OUTLIER_GATE
 }
 
 impl EvaluationJob {
@@ -70,6 +78,12 @@ impl EvaluationJob {
         }
         if self.map_frames == 0 {
             return Err("map_frames must be at least 1".into());
+        }
+        if !(self.outlier_gate > 0.0 && self.outlier_gate <= 1.0) {
+            return Err(format!(
+                "outlier_gate must be in (0, 1], got {}",
+                self.outlier_gate
+            ));
         }
         Ok(())
     }

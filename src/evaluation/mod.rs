@@ -27,5 +27,5 @@ pub use result::{
     EvaluationOutput, EvaluationResult, EvaluationSeries, Improvement, ProcessNoiseUsed, RunResult,
     StageSeconds, WholeTrajectory, WindowImprovement,
 };
-pub use run::run;
+pub use run::{OUTLIER_GATE, P_GATED, run};
 pub use tune::TUNING_GRID;

@@ -22,7 +22,7 @@ pub struct WholeTrajectory {
 /// One filter run (or the raw odometry) and its metrics.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RunResult {
-    /// `odometry`, `fixed` or `per_frame`.
+    /// `odometry`, `fixed`, `per_frame` or (a two-part model) `per_frame_p_gated`.
     pub name: String,
     pub windows: WindowEvaluation,
     pub whole: WholeTrajectory,
@@ -35,6 +35,9 @@ pub struct RunResult {
     /// older results).
     #[serde(default)]
     pub measurement_nees: Option<MeasurementNees>,
+    /// Of `gated_frames`, those the outlier gate (p ≥ 0.5) skipped; the p-gated run only.
+    #[serde(default)]
+    pub outlier_gated_frames: Option<usize>,
 }
 
 /// Per-frame over fixed, in % (positive: per-frame is better).
@@ -81,6 +84,9 @@ pub struct EvaluationResult {
     pub runs: Vec<RunResult>,
     /// Present when both modes ran.
     pub improvement: Option<Improvement>,
+    /// `per_frame_p_gated` over fixed: present for a two-part model when both modes ran.
+    #[serde(default)]
+    pub improvement_p_gated: Option<Improvement>,
     pub seconds: StageSeconds,
 }
 

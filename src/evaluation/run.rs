@@ -6,7 +6,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
 use crate::cloud::io::sequence::Sequence;
-use crate::filter::{self, FilteredPose, Measurement, NoiseModel, RunMode};
+use crate::filter::{self, FilterConfig, FilteredPose, Measurement, NoiseModel, RunMode};
 use crate::geometry::Se3;
 use crate::geometry::covariance::rows;
 use crate::metrics::{self, Delta, EvalError, PairsFrom, improvement_percent};
@@ -19,6 +19,12 @@ use super::result::{
     StageSeconds, WholeTrajectory, WindowImprovement,
 };
 use super::tune;
+
+/// The row of a two-part model's per-frame run with p-gating.
+pub const P_GATED: &str = "per_frame_p_gated";
+/// Its default outlier gate: a frame with p ≥ 0.5 (more likely a wrong minimum than not) is
+/// predicted only.
+pub const OUTLIER_GATE: f64 = 0.5;
 
 /// Cells of the map outline drawn under the trajectory plot, at most.
 const OUTLINE_CELLS: usize = 20_000;
@@ -59,7 +65,7 @@ pub fn run(
     let pin = &job.model;
     let mut model = PinnedModel::open(&pin.root, &pin.name, pin.version, &pin.sha256)?;
     progress(format!("prediction 0/{n}"));
-    let covariances = model.predict(
+    let answers = model.predict(
         n,
         |i| -> Result<_, EvaluationError> {
             if cancel.load(Ordering::Relaxed) {
@@ -75,7 +81,12 @@ pub fn run(
     progress("filter".into());
     let times = sequence.frame_times();
     let poses: Vec<Se3> = frames.iter().map(|f| f.pose).collect();
-    let measurements = Measurement::zip(&times, &poses, &covariances)?;
+    let covariances: Vec<_> = answers.iter().map(|a| a.covariance).collect();
+    let mut measurements = Measurement::zip(&times, &poses, &covariances)?;
+    for (m, a) in measurements.iter_mut().zip(&answers) {
+        m.outlier_probability = a.outlier_probability;
+    }
+    let two_part = answers.iter().any(|a| a.outlier_probability.is_some());
     let fixed = NoiseModel::fixed_mean(&measurements);
     let NoiseModel::Fixed(fixed_covariance) = fixed else {
         unreachable!("fixed_mean is Fixed")
@@ -93,13 +104,27 @@ pub fn run(
         };
         (d, used)
     };
-    let mut filtered: Vec<(RunMode, Vec<FilteredPose>)> = Vec::new();
+    let mut filtered: Vec<(&str, Vec<FilteredPose>)> = Vec::new();
     for &mode in &job.modes {
         let noise = match mode {
             RunMode::PerFrame => NoiseModel::PerFrame,
             RunMode::Fixed => fixed,
         };
-        filtered.push((mode, filter::filter(&measurements, &noise, &settings)?));
+        filtered.push((
+            mode.as_str(),
+            filter::filter(&measurements, &noise, &settings)?,
+        ));
+        // A two-part model's per-frame row also runs p-gated (DESIGN §4), same settings.
+        if mode == RunMode::PerFrame && two_part {
+            let gated = FilterConfig {
+                outlier_gate: Some(job.outlier_gate),
+                ..settings
+            };
+            filtered.push((
+                P_GATED,
+                filter::filter(&measurements, &NoiseModel::PerFrame, &gated)?,
+            ));
+        }
     }
     seconds.filter = started.elapsed().as_secs_f64();
 
@@ -109,26 +134,30 @@ pub fn run(
         "odometry", reference, &poses, job.window, None,
     )?];
     let mut runs_xy = vec![("odometry".to_string(), xy(&poses))];
-    for (mode, out) in &filtered {
+    for (name, out) in &filtered {
         let estimate: Vec<Se3> = out.iter().map(|f| f.pose).collect();
         let mut run = evaluate_run(
-            mode.as_str(),
+            name,
             reference,
             &estimate,
             job.window,
             Some(filter::mean_nis(out)),
         )?;
         run.gated_frames = Some(out.iter().filter(|f| f.gated).count());
+        if *name == P_GATED {
+            run.outlier_gated_frames = Some(out.iter().filter(|f| f.outlier_gated).count());
+        }
         let noise: Vec<_> = out.iter().map(|f| f.measurement_noise).collect();
         run.measurement_nees = Some(metrics::measurement_nees(reference, &poses, &noise)?);
         runs.push(run);
-        runs_xy.push((mode.as_str().to_string(), xy(&estimate)));
+        runs_xy.push((name.to_string(), xy(&estimate)));
     }
     let find = |name: &str| runs.iter().find(|r| r.name == name);
-    let improvement = match (find("fixed"), find("per_frame")) {
+    let over_fixed = |name: &str| match (find("fixed"), find(name)) {
         (Some(fixed), Some(ours)) => Some(improvement(fixed, ours)),
         _ => None,
     };
+    let (improvement, improvement_p_gated) = (over_fixed("per_frame"), over_fixed(P_GATED));
     let series = EvaluationSeries {
         reference_xy: xy(reference),
         runs_xy,
@@ -159,6 +188,7 @@ pub fn run(
             process_noise,
             runs,
             improvement,
+            improvement_p_gated,
             seconds,
         },
         series,
@@ -198,6 +228,7 @@ fn evaluate_run(
         mean_nis,
         gated_frames: None,
         measurement_nees: None,
+        outlier_gated_frames: None,
     })
 }
 

@@ -52,6 +52,10 @@ pub struct FilterConfig {
     /// NIS gate: a frame with rᵀS⁻¹r above this (e.g. [`CHI2_6_P999`]) is predicted only and
     /// flagged `gated`. `None` (default) applies every frame.
     pub gate_chi2: Option<f64>,
+    /// Outlier gate (DESIGN §4, p-gating): a frame whose measurement has an
+    /// `outlier_probability` ≥ this (in (0, 1]) is predicted only and flagged `gated` and
+    /// `outlier_gated`. `None` (default) ignores p.
+    pub outlier_gate: Option<f64>,
 }
 
 impl Default for FilterConfig {
@@ -61,6 +65,7 @@ impl Default for FilterConfig {
             initial: InitialUncertainty::default(),
             average_window: 5,
             gate_chi2: None,
+            outlier_gate: None,
         }
     }
 }
@@ -75,6 +80,9 @@ pub struct Measurement {
     /// The (predicted) covariance of this ICP pose, sensor frame, translation first. Only
     /// [`NoiseModel::PerFrame`] reads (and checks) it.
     pub covariance: Cov6,
+    /// The model's probability that this registration is an outlier (a two-part model), read
+    /// by [`FilterConfig::outlier_gate`].
+    pub outlier_probability: Option<f64>,
 }
 
 impl Measurement {
@@ -99,6 +107,7 @@ impl Measurement {
                 time,
                 pose,
                 covariance,
+                outlier_probability: None,
             })
             .collect())
     }
@@ -152,8 +161,10 @@ pub struct FilteredPose {
     pub covariance: Cov6,
     /// rᵀS⁻¹r of this frame's innovation; 0 for the first frame, which initialises the filter.
     pub nis: f64,
-    /// The NIS gate rejected this frame's measurement.
+    /// The measurement was not applied: the NIS gate or the outlier gate rejected it.
     pub gated: bool,
+    /// The outlier gate rejected it (p ≥ `outlier_gate`; its NIS is still reported).
+    pub outlier_gated: bool,
     /// R̃: the measurement covariance the filter used for this frame (its sensor frame).
     pub measurement_noise: Cov6,
 }

@@ -46,19 +46,32 @@ pub fn filter(
         covariance: ekf.pose_covariance(),
         nis: 0.0,
         gated: false,
+        outlier_gated: false,
         measurement_noise: first_noise,
     });
     for pair in measurements.windows(2) {
         let (previous, m) = (&pair[0], &pair[1]);
         ekf.predict(m.time - previous.time)?;
         let measurement_noise = noise_at(m);
-        let update = ekf.update(&m.pose, &measurement_noise, config.gate_chi2)?;
+        let outlier_gated = config
+            .outlier_gate
+            .zip(m.outlier_probability)
+            .is_some_and(|(gate, p)| p >= gate);
+        // An outlier is not applied whatever its NIS: a gate below every NIS (which is ≥ 0)
+        // rejects it, and the NIS is still computed and reported.
+        let gate = if outlier_gated {
+            Some(-1.0)
+        } else {
+            config.gate_chi2
+        };
+        let update = ekf.update(&m.pose, &measurement_noise, gate)?;
         out.push(FilteredPose {
             time: m.time,
             pose: ekf.pose(),
             covariance: ekf.pose_covariance(),
             nis: update.nis,
             gated: update.gated,
+            outlier_gated,
             measurement_noise,
         });
     }
@@ -112,6 +125,11 @@ fn validate_config(config: &FilterConfig) -> Result<(), FilterError> {
         && !(g.is_finite() && g > 0.0)
     {
         return bad("gate_chi2", g, positive);
+    }
+    if let Some(g) = config.outlier_gate
+        && !(g.is_finite() && g > 0.0 && g <= 1.0)
+    {
+        return bad("outlier_gate", g, "must be in (0, 1]");
     }
     Ok(())
 }

@@ -394,7 +394,7 @@ pub fn infer(
     }
     let batch = points.len() / per;
     let wants_prior = session.inputs().len() == 2;
-    if wants_prior != !priors.is_empty() || (wants_prior && priors.len() != 36 * batch) {
+    if wants_prior == priors.is_empty() || (wants_prior && priors.len() != 36 * batch) {
         return Err(format!(
             "the model {} `{INPUT_PRIOR}`, given {} floats for a batch of {batch}",
             if wants_prior {

@@ -9,11 +9,10 @@ use std::path::Path;
 
 use rayon::prelude::*;
 
-use super::onnx::{self, LoadedModel, ModelError, ModelInfo, SessionOptions};
+use super::onnx::{self, LoadedModel, ModelAnswer, ModelError, ModelInfo, SessionOptions};
 use super::repository::MODEL_FILE;
 use crate::cloud::PointCloud;
 use crate::cloud::preprocess::{MIN_SCAN_POINTS, PreprocessError};
-use crate::geometry::Cov6;
 use crate::icp::ScanAnalysis;
 
 /// Scans per ONNX Runtime run.
@@ -51,6 +50,9 @@ pub enum PinnedError {
 pub struct PinnedModel {
     model: LoadedModel,
 }
+
+/// One scan's model inputs: its preprocessed points, and chol P for a model with the prior input.
+type ItemInputs = (Vec<[f32; 3]>, Option<[f32; 36]>);
 
 impl PinnedModel {
     /// Loads `root/name/version/model.onnx`, refusing it unless its sha256 is `sha256`.
@@ -101,14 +103,14 @@ impl PinnedModel {
         &self.model.info
     }
 
-    /// Σ (sensor frame, SI) of each scan, in order. `scan(i)` yields scan i; `progress(done)`
+    /// Σ (sensor frame, SI) and, for a two-part model, p of each scan, in order. `scan(i)` yields scan i; `progress(done)`
     /// follows each batch.
     pub fn predict<E>(
         &mut self,
         count: usize,
         scan: impl Fn(usize) -> Result<PointCloud, E> + Sync,
         mut progress: impl FnMut(usize),
-    ) -> Result<Vec<Cov6>, E>
+    ) -> Result<Vec<ModelAnswer>, E>
     where
         E: From<PinnedError> + Send,
     {
@@ -118,7 +120,7 @@ impl PinnedModel {
         for start in (0..count).step_by(BATCH) {
             let end = (start + BATCH).min(count);
             let with_prior = self.model.info.scan_prior.is_some();
-            let inputs: Vec<(Vec<[f32; 3]>, Option<[f32; 36]>)> = (start..end)
+            let inputs: Vec<ItemInputs> = (start..end)
                 .into_par_iter()
                 .map(|i| {
                     let cloud = scan(i)?;
@@ -149,7 +151,7 @@ impl PinnedModel {
                     index: start + offset,
                     message,
                 })?;
-                out.push(answer.covariance);
+                out.push(answer);
             }
             progress(end);
         }

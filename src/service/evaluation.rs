@@ -106,6 +106,7 @@ impl EvaluationService {
                 .unwrap_or(OdometryConfig::default().map_frames as u64)
                 as usize,
             tune: request.tune.unwrap_or(true),
+            outlier_gate: crate::evaluation::OUTLIER_GATE,
         };
         job.validate().map_err(invalid)?;
         Ok(job)

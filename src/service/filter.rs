@@ -192,7 +192,7 @@ fn predict(
         )));
     }
     let mut model = PinnedModel::open(root, &pin.name, pin.version, &pin.sha256)?;
-    model.predict(
+    let answers = model.predict(
         sequence.len(),
         |i| -> Result<_, ServiceError> {
             sequence
@@ -200,7 +200,8 @@ fn predict(
                 .map_err(|e| ServiceError::InvalidArgument(e.to_string()))
         },
         |_| {},
-    )
+    )?;
+    Ok(answers.iter().map(|a| a.covariance).collect())
 }
 
 /// The request's counts: at most [`MAX_POSES`], at least 2, one timestamp and one covariance

@@ -285,6 +285,7 @@ fn run_result(r: &RunResult) -> pb::RunResult {
         whole: Some(whole(&r.whole)),
         mean_nis: r.mean_nis,
         gated_frames: r.gated_frames.map(|n| n as u64),
+        outlier_gated_frames: r.outlier_gated_frames.map(|n| n as u64),
         measurement_nees: r.measurement_nees.map(|n| pb::MeasurementNees {
             mean: n.mean,
             frames: n.frames as u64,
@@ -330,6 +331,7 @@ pub fn evaluation_result(r: &EvaluationResult) -> pb::EvaluationResult {
         }),
         runs: r.runs.iter().map(run_result).collect(),
         improvement: r.improvement.as_ref().map(improvement),
+        improvement_p_gated: r.improvement_p_gated.as_ref().map(improvement),
         seconds: Some(pb::StageSeconds {
             odometry: r.seconds.odometry,
             prediction: r.seconds.prediction,
