@@ -155,7 +155,10 @@ fn a_two_part_model_is_also_evaluated_p_gated() {
         serde_json::from_str(&std::fs::read_to_string(&result).unwrap()).unwrap();
     let runs = json["runs"].as_array().unwrap();
     let names: Vec<&str> = runs.iter().map(|r| r["name"].as_str().unwrap()).collect();
-    assert_eq!(names, ["odometry", "per_frame", "per_frame_p_gated", "fixed"]);
+    assert_eq!(
+        names,
+        ["odometry", "per_frame", "per_frame_p_gated", "fixed"]
+    );
     assert!(json["improvement_p_gated"]["ape_percent"].is_number());
     let gated = &runs[2];
     assert_eq!(gated["outlier_gated_frames"], want as u64);

@@ -18,7 +18,8 @@ pub mod target;
 
 pub use config::IcpConfig;
 pub use constraints::{
-    Conditioning, ScanAnalysis, ScanConstraints, ScanDiagnostics, Unconstrained, is_inlier, self_hessian,
+    Conditioning, ScanAnalysis, ScanConstraints, ScanDiagnostics, Unconstrained, is_inlier,
+    self_hessian,
 };
 pub use error::IcpError;
 pub use kernel::RobustKernel;
