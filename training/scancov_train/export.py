@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import os
 import warnings
 from pathlib import Path
@@ -34,13 +35,23 @@ class ExportError(Exception):
     pass
 
 
+#: The `fitted_on` of `scancov.calibration`'s `baseline_scales` (what its scales minimised).
+BASELINE_SCALES_FITTED_ON = "train inlier NLL"
+
+
 def calibration_record(s_t: float, s_r: float, p_logit_offset, outlier_cov, inlier_rule: str,
-                       fitted_on: str) -> dict:
+                       fitted_on: str, baseline_scales: dict | None = None) -> dict:
     """`scancov.calibration` (DESIGN §4; informational, already folded into the graph): s_t, s_r
     (D = blockdiag(√s_t I₃, √s_r I₃)), p_logit_offset (None for a one-part model), floor (Λ's 6
     diagonal entries, SI), outlier_covariance (Σ_out, 36 numbers row-major, SI; None for a
-    one-part model), inlier_rule (the dataset's), fitted_on (what it was fitted on)."""
-    return {
+    one-part model), inlier_rule (the dataset's), fitted_on (what it was fitted on).
+
+    With `baseline_scales` ({key: s}, keys of metrics.BASELINE_SCALE_KEYS: `hessian`,
+    `self_hessian`, `scan_prior`; a key whose fit failed left out) also `baseline_scales` = those
+    scales plus `fitted_on` = "train inlier NLL": the one s of each baseline s·C + Λ fitted on the
+    train split (metrics.train_baseline_scales), for a consumer fusing e.g. s_H·σ̂²H⁻¹. Every
+    scale must be finite and positive (the record is strict JSON)."""
+    record = {
         "s_t": float(s_t),
         "s_r": float(s_r),
         "p_logit_offset": None if p_logit_offset is None else float(p_logit_offset),
@@ -50,6 +61,15 @@ def calibration_record(s_t: float, s_r: float, p_logit_offset, outlier_cov, inli
         "inlier_rule": str(inlier_rule),
         "fitted_on": str(fitted_on),
     }
+    if baseline_scales is not None:
+        scales = {}
+        for key, s in baseline_scales.items():
+            s = float(s)
+            if not (math.isfinite(s) and s > 0):
+                raise ValueError(f"baseline scale {key} = {s!r}: must be finite and positive")
+            scales[str(key)] = s
+        record["baseline_scales"] = {**scales, "fitted_on": BASELINE_SCALES_FITTED_ON}
+    return record
 
 
 def metadata(preprocess: dict, scenario: str, arch: str, trained_on: str, sensor: str,

@@ -28,7 +28,8 @@ Baselines (`baselines`), each with one scale s fitted on the **train** split by 
 `hessian_covariance`) and the scan-only s·H_self⁻¹ (`self_hessian_covariance`) that a pre-ICP
 method must beat; where both splits have `scan_prior_cholesky.npy`, also the scan-only s·P with
 P = L_p L_pᵀ, the serving estimate the server computes (and a `--prior scan` model starts from:
-its s₀ is this s).
+its s₀ is this s). `train_baseline_scales` gives the same fits by key (`hessian`,
+`self_hessian`, `scan_prior`) for the exported model's `scancov.calibration` `baseline_scales`.
 
 Sim-to-real (`hessian_scale`, issue 15): per dataset, the same one-s fit of s·σ̂²H⁻¹, s·P and
 s·H_self⁻¹ on that dataset's own frames, and the per-frame best scale's median and 10th/90th
@@ -228,6 +229,38 @@ def baselines(train, test) -> dict[str, dict]:
         s = calibrate.fit_scale(tr, train)
         out[name] = {"covariance": s * np.array(te, dtype=np.float64), "scale": s}
     return out
+
+
+#: The keys of `scancov.calibration`'s `baseline_scales` (export.calibration_record) → the
+#: baselines' names here: s_H of s·σ̂²H⁻¹, s of s·H_self⁻¹ and s₀ of s·P (`--prior scan` only).
+BASELINE_SCALE_KEYS = {"hessian": "scaled hessian", "self_hessian": "scaled self-hessian",
+                       "scan_prior": PRIOR_BASELINE}
+
+
+def train_baseline_scales(train, prior: bool = False) -> tuple[dict, dict]:
+    """({key: s}, {key: why omitted}) for the keys of BASELINE_SCALE_KEYS (`scan_prior` only with
+    `prior`): each s exactly the scale `baselines` gives that baseline when `train` is the train
+    split — calibrate.fit_scales(C, train, tied=True), i.e. calibrate.fit_scale, the one s of
+    s·C + Λ (Λ = FLOOR_SI) minimising the mean per-frame inlier NLL. A fit that fails (no inlier
+    sample, no finite NLL at any scale, or a scale that is not finite and positive) is left out of
+    the scales and named, with the reason, in the second dict."""
+    shapes = {"hessian": lambda: train.hessian_covariance,
+              "self_hessian": lambda: train.self_hessian_covariance}
+    if prior:
+        shapes["scan_prior"] = lambda: train.scan_prior_covariance
+    scales, omitted = {}, {}
+    for key, cov in shapes.items():
+        fit = calibrate.fit_scales(cov(), train, tied=True)
+        s = float(fit["s_t"])
+        if not fit["fitted"]:
+            omitted[key] = "no inlier sample in the train split"
+        elif not math.isfinite(fit["inlier_nll"]):
+            omitted[key] = "the train inlier NLL is not finite at any scale"
+        elif not (math.isfinite(s) and s > 0):
+            omitted[key] = f"the fitted scale {s!r} is not finite and positive"
+        else:
+            scales[key] = s
+    return scales, omitted
 
 
 # ------------------------------------------------------------------ sim-to-real: Hessian scale

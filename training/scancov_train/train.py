@@ -25,6 +25,10 @@ After training the best weights are calibrated on val (calibrate.py: D = blockdi
 √s_r I₃) by inlier NLL and, two-part, the logit offset by Bernoulli NLL; `--no-calibrate` skips
 it), folded into the graph, exported to `model.onnx` (validated against PyTorch) and recorded,
 with everything else, in `training.json`.
+
+Every export also carries the baselines' train-split scales (`baseline_scales`: s_H of s·σ̂²H⁻¹,
+s of s·H_self⁻¹, s₀ of s·P with `--prior scan`; metrics.train_baseline_scales, the card's
+baseline fits) in `scancov.calibration`, and training.json records them with any fit left out.
 """
 
 from __future__ import annotations
@@ -256,6 +260,22 @@ def make_net(cfg: TrainConfig, data: ds.Dataset, train_set: ds.Dataset):
     return net, None
 
 
+def baseline_scales(cfg: TrainConfig, train_set: ds.Dataset, prior_record) -> tuple[dict, dict]:
+    """(scales, record): the train-split scales of the baselines (metrics.train_baseline_scales:
+    s·σ̂²H⁻¹ as `hessian`, s·H_self⁻¹ as `self_hessian` and, for a `--prior scan` net, s·P as
+    `scan_prior` = the net's s₀, the same fit), exactly those of the card's baseline rows, for
+    `scancov.calibration`'s `baseline_scales`; the record (training.json `baseline_scales`) adds
+    fitted_on, the frame counts and `omitted` ({key: why} for every fit left out)."""
+    scales, omitted = metrics.train_baseline_scales(train_set, prior=prior_record is not None)
+    if "scan_prior" in scales:
+        scales["scan_prior"] = float(prior_record["s0"])  # the same fit; the net's own s₀
+    frames = int(np.any(train_set.inlier_mask, axis=1).sum()) if len(train_set) else 0
+    record = {**scales, "fitted_on": onnx_export.BASELINE_SCALES_FITTED_ON,
+              "split": f"train split of {cfg.data}: {len(train_set)} frames, {frames} with inliers",
+              "omitted": omitted}
+    return scales, record
+
+
 def train(cfg: TrainConfig, resume: bool = False, log=_log) -> dict:
     cfg = cfg.resolved()
     if cfg.loss not in losses.LOSSES:
@@ -294,6 +314,10 @@ def train(cfg: TrainConfig, resume: bool = False, log=_log) -> dict:
     net, prior_record = make_net(cfg, data, train_set)
     if prior_record is not None:
         log(f"scan prior: s0 = {prior_record['s0']:.4g} (s·P + Λ fitted on train by inlier NLL)")
+    base_scales, base_record = baseline_scales(cfg, train_set, prior_record)
+    log("baseline scales (train inlier NLL): "
+        + ", ".join([f"{k} {v:.4g}" for k, v in base_scales.items()]
+                    + [f"{k} omitted ({why})" for k, why in base_record["omitted"].items()]))
     net.to(device)
     optimiser = torch.optim.Adam(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     schedule = torch.optim.lr_scheduler.CosineAnnealingLR(optimiser, T_max=max(cfg.epochs, 1))
@@ -434,7 +458,7 @@ def train(cfg: TrainConfig, resume: bool = False, log=_log) -> dict:
             + (f", logit offset {offset:.4g}" if two_part else ""))
     calibration = onnx_export.calibration_record(
         s_t, s_r, offset, sigma_out if two_part else None,
-        data.label_definitions.get("inlier_rule", ""), fitted_on)
+        data.label_definitions.get("inlier_rule", ""), fitted_on, baseline_scales=base_scales)
     val_calibrated = evaluate_net(net, val_set, device, train_rate, sigma_out, s_t, s_r,
                                   offset or 0.0)
 
@@ -459,6 +483,7 @@ def train(cfg: TrainConfig, resume: bool = False, log=_log) -> dict:
         "train_outlier_rate": train_rate,
         "prior": prior_record or {"kind": "none", "s0": None},
         "calibration": calibration,
+        "baseline_scales": base_record,
         "val_calibrated": val_calibrated,
         "export": exported,
         "metadata": meta,
