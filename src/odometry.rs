@@ -27,7 +27,7 @@ use crate::cloud::io::FormatError;
 use crate::cloud::io::sequence::Sequence;
 use crate::cloud::normals::NormalConfig;
 use crate::cloud::{PointCloud, voxel::voxel_downsample};
-use crate::geometry::Se3;
+use crate::geometry::{Cov6, Se3};
 use crate::icp::{IcpConfig, IcpError, prepare_source, prepare_target, register};
 use crate::labelling::{LabelSpec, Scenario};
 
@@ -108,6 +108,11 @@ pub struct OdometryFrame {
     pub pose: Se3,
     #[serde(flatten)]
     pub status: FrameStatus,
+    /// The registration's Censi σ̂²H⁻¹ (sensor frame of scan k; [`crate::icp::IcpResult::covariance`]):
+    /// the post-ICP baseline an evaluation's scaled-Hessian row fuses. `None` for frame 0 and
+    /// failed frames.
+    #[serde(skip)]
+    pub hessian_covariance: Option<Cov6>,
     /// Wall time of this frame (map building and ICP), s.
     pub seconds: f64,
 }
@@ -144,18 +149,21 @@ pub fn run(
         }
         let started = Instant::now();
         let scan = sequence.load_scan(k)?;
-        let (pose, status) = if k == 0 {
-            (sequence.poses[0], FrameStatus::Start)
+        let (pose, status, hessian_covariance) = if k == 0 {
+            (sequence.poses[0], FrameStatus::Start, None)
         } else {
             let guess = constant_velocity(&frames, sequence.times.as_deref(), k);
             let previous = frames[k - 1].pose;
             match register_to_map(&scan, &window, &frames, k, &guess, config) {
-                Ok((prev_from_k, status)) => (previous * prev_from_k, status),
+                Ok((prev_from_k, status, covariance)) => {
+                    (previous * prev_from_k, status, Some(covariance))
+                }
                 Err(e) => (
                     previous * guess,
                     FrameStatus::Failed {
                         error: e.to_string(),
                     },
+                    None,
                 ),
             }
         };
@@ -166,6 +174,7 @@ pub fn run(
         frames.push(OdometryFrame {
             pose,
             status,
+            hessian_covariance,
             seconds: started.elapsed().as_secs_f64(),
         });
         progress(k);
@@ -208,7 +217,7 @@ fn register_to_map(
     k: usize,
     guess: &Se3,
     config: &OdometryConfig,
-) -> Result<(Se3, FrameStatus), IcpError> {
+) -> Result<(Se3, FrameStatus, Cov6), IcpError> {
     let prev_from_world = frames[k - 1].pose.inverse();
     let first = k - window.len();
     let mut merged = Vec::with_capacity(window.iter().map(Vec::len).sum());
@@ -237,6 +246,7 @@ fn register_to_map(
             inliers: result.inliers,
             rmse: result.rmse,
         },
+        result.covariance,
     ))
 }
 
@@ -249,6 +259,7 @@ mod tests {
         OdometryFrame {
             pose,
             status: FrameStatus::Start,
+            hessian_covariance: None,
             seconds: 0.0,
         }
     }

@@ -102,7 +102,8 @@ fn filter_and_evaluate_run_on_a_room_sequence_with_the_fixture_model() {
     }
 }
 
-/// A two-part model's evaluation adds the p-gated per-frame row (same settings, outlier gate at
+/// A two-part model's evaluation adds the p-gated per-frame row (and, as its metadata carries
+/// `baseline_scales.hessian`, the per-frame scaled-Hessian row) (same settings, outlier gate at
 /// p ≥ `--outlier-gate`, 0.5 by default) with its own improvement over fixed; the frames it gated
 /// for p are exactly those whose p (the fixture's formula, recomputed here) is at or above the gate.
 #[test]
@@ -155,10 +156,18 @@ fn a_two_part_model_is_also_evaluated_p_gated() {
         serde_json::from_str(&std::fs::read_to_string(&result).unwrap()).unwrap();
     let runs = json["runs"].as_array().unwrap();
     let names: Vec<&str> = runs.iter().map(|r| r["name"].as_str().unwrap()).collect();
+    // The fixture carries baseline_scales.hessian, so the scaled-Hessian row runs as well.
     assert_eq!(
         names,
-        ["odometry", "per_frame", "per_frame_p_gated", "fixed"]
+        [
+            "odometry",
+            "per_frame",
+            "per_frame_p_gated",
+            "per_frame_hessian",
+            "fixed"
+        ]
     );
+    assert!(runs[3]["measurement_nees"]["mean"].as_f64().unwrap() > 0.0);
     assert!(json["improvement_p_gated"]["ape_percent"].is_number());
     let gated = &runs[2];
     assert_eq!(gated["outlier_gated_frames"], want as u64);

@@ -26,6 +26,43 @@ pub const P_GATED: &str = "per_frame_p_gated";
 /// predicted only.
 pub const OUTLIER_GATE: f64 = 0.5;
 
+/// The row of the per-frame scaled-Hessian baseline.
+pub const PER_FRAME_HESSIAN: &str = "per_frame_hessian";
+
+/// `scancov.calibration`'s `baseline_scales.hessian`: s_H fitted on the model's train split.
+fn hessian_scale(calibration: Option<&serde_json::Value>) -> Option<f64> {
+    calibration?["baseline_scales"]["hessian"]
+        .as_f64()
+        .filter(|s| s.is_finite() && *s > 0.0)
+}
+
+/// The measurements with Σ_k = s·σ̂²H⁻¹ of registration k; a frame without one (frame 0, a failed
+/// registration) gets the mean of the others (the fixed baseline of this row).
+fn scaled_hessian_measurements(
+    measurements: &[Measurement],
+    frames: &[odometry::OdometryFrame],
+    s: f64,
+) -> Vec<Measurement> {
+    let known: Vec<_> = frames
+        .iter()
+        .filter_map(|f| f.hessian_covariance.map(|c| c * s))
+        .collect();
+    let fallback = if known.is_empty() {
+        measurements[0].covariance
+    } else {
+        filter::mean_covariance(&known)
+    };
+    measurements
+        .iter()
+        .zip(frames)
+        .map(|(m, f)| Measurement {
+            covariance: f.hessian_covariance.map_or(fallback, |c| c * s),
+            outlier_probability: None,
+            ..*m
+        })
+        .collect()
+}
+
 /// Cells of the map outline drawn under the trajectory plot, at most.
 const OUTLINE_CELLS: usize = 20_000;
 
@@ -64,6 +101,7 @@ pub fn run(
     let started = Instant::now();
     let pin = &job.model;
     let mut model = PinnedModel::open(&pin.root, &pin.name, pin.version, &pin.sha256)?;
+    let hessian_scale = hessian_scale(model.info().calibration.as_ref());
     progress(format!("prediction 0/{n}"));
     let answers = model.predict(
         n,
@@ -123,6 +161,17 @@ pub fn run(
             filtered.push((
                 P_GATED,
                 filter::filter(&measurements, &NoiseModel::PerFrame, &gated)?,
+            ));
+        }
+        // The post-ICP baseline per frame (DESIGN §4): s_H·σ̂²H⁻¹ of the odometry's own
+        // registrations, s_H fitted on the model's train split (a v2 model carries it).
+        if mode == RunMode::PerFrame
+            && let Some(s) = hessian_scale
+        {
+            let scaled = scaled_hessian_measurements(&measurements, &frames, s);
+            filtered.push((
+                PER_FRAME_HESSIAN,
+                filter::filter(&scaled, &NoiseModel::PerFrame, &settings)?,
             ));
         }
     }
@@ -304,5 +353,48 @@ fn outline(sequence: &Sequence, cancel: &AtomicBool) -> Result<Vec<[f64; 2]>, Ev
             return Ok(kept);
         }
         cell *= 1.5;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::Cov6;
+    use crate::odometry::{FrameStatus, OdometryFrame};
+
+    #[test]
+    fn the_scaled_hessian_row_reads_the_train_scale_and_fills_frames_without_one() {
+        let calibration = serde_json::json!({"baseline_scales": {"hessian": 4.0}});
+        assert_eq!(hessian_scale(Some(&calibration)), Some(4.0));
+        assert_eq!(hessian_scale(None), None);
+        for bad in [
+            serde_json::json!({}),
+            serde_json::json!({"baseline_scales": {"hessian": -1.0}}),
+            serde_json::json!({"baseline_scales": {"hessian": "4"}}),
+        ] {
+            assert_eq!(hessian_scale(Some(&bad)), None, "{bad}");
+        }
+        let frame = |c: Option<Cov6>| OdometryFrame {
+            pose: Se3::identity(),
+            status: FrameStatus::Start,
+            hessian_covariance: c,
+            seconds: 0.0,
+        };
+        let (a, b) = (Cov6::identity() * 1e-4, Cov6::identity() * 3e-4);
+        let frames = [frame(None), frame(Some(a)), frame(Some(b))];
+        let measurements: Vec<Measurement> = (0..3)
+            .map(|k| Measurement {
+                time: k as f64,
+                pose: Se3::identity(),
+                covariance: Cov6::identity(),
+                outlier_probability: Some(0.9),
+            })
+            .collect();
+        let scaled = scaled_hessian_measurements(&measurements, &frames, 4.0);
+        assert_eq!(scaled[1].covariance, a * 4.0);
+        assert_eq!(scaled[2].covariance, b * 4.0);
+        assert!((scaled[0].covariance - Cov6::identity() * 8e-4).abs().max() < 1e-15);
+        assert!(scaled.iter().all(|m| m.outlier_probability.is_none()));
+        assert_eq!(scaled[2].time, 2.0);
     }
 }

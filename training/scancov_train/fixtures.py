@@ -351,6 +351,10 @@ def build_nan_output() -> onnx.ModelProto:
     return finish_model(g, "scancov_fixture_nan", LINEAR_NUM_POINTS, meta, doc)
 
 
+#: two_part's `baseline_scales.hessian` (read by the evaluation's per_frame_hessian row).
+FIXTURE_HESSIAN_SCALE = 4.0
+
+
 def two_part_metadata(arch: str) -> dict[str, str]:
     """linear's metadata plus the v2 keys: scancov.floor, scancov.loss, scancov.calibration."""
     meta = metadata(LINEAR_NUM_POINTS, arch)
@@ -363,6 +367,8 @@ def two_part_metadata(arch: str) -> dict[str, str]:
         "outlier_covariance": [float(x) for x in sigma_out.reshape(36)],
         "inlier_rule": "fixture: none (untrained)",
         "fitted_on": TRAINED_ON,
+        # What a trained model carries for the evaluation's scaled-Hessian row (made up here).
+        "baseline_scales": {"hessian": FIXTURE_HESSIAN_SCALE, "fitted_on": TRAINED_ON},
     }
     meta["scancov.floor"] = json.dumps(FLOOR)
     meta["scancov.loss"] = "mixture"
