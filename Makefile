@@ -10,6 +10,8 @@
 #   make fixtures  regenerate tests/fixtures/models with training/'s generator
 #   make default-models  the shipped models/localization/2, models/slam/2 and models/README.md, from
 #               nothing (simulate, label, export, train, evaluate; < 2 h on 2 cores; see models/README.md)
+#   make table3  Table III of the shipped slam model (held-out simulated and real sequences) in
+#               models/TABLE3.md
 
 CARGO ?= cargo
 DEMO  ?= out/demo
@@ -21,7 +23,7 @@ ORT_VERSION := 1.31.1
 ORT_LIB     := .ort/libonnxruntime.so.$(ORT_VERSION)
 export ORT_DYLIB_PATH ?= $(CURDIR)/$(ORT_LIB)
 
-.PHONY: run test lint bench bench-native demo simulate onnxruntime fixtures loadtest default-models FORCE
+.PHONY: run test lint bench bench-native demo simulate onnxruntime fixtures loadtest default-models table3 FORCE
 
 onnxruntime: $(ORT_LIB)
 
@@ -50,6 +52,11 @@ $(VENV_STAMP): training/pyproject.toml tests/python/requirements.txt
 default-models: $(ORT_LIB) $(VENV_STAMP)
 	$(CARGO) build --release --locked --quiet
 	training/default_models.sh
+
+# Table III for the shipped slam model (resumable, out/table3/; see training/table3.sh).
+table3: $(ORT_LIB) $(VENV_STAMP)
+	$(CARGO) build --release --locked --quiet
+	training/table3.sh
 
 fixtures: $(VENV_STAMP)
 	$(VENV)/bin/python -m scancov_train.fixtures fixtures

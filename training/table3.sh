@@ -1,0 +1,75 @@
+#!/usr/bin/env bash
+# Table III (paper §IV-D, DESIGN §4 "Evaluation") for the shipped `slam` model: `scancov evaluate`
+# on held-out sequences — simulated worlds with speed changes and degenerate stretches, seeds never
+# trained on (default-models trains on seeds 1 and 2), riverside02 keyframes 125–165 and
+# nuscenes_keyframes — then `python -m scancov_train.table3` writes models/TABLE3.md.
+# `make table3` runs it. Resumable: every evaluation's result stays in $WORK and is not redone.
+#
+# Rows per sequence: odometry, EKF fixed, EKF per-frame learned, with p-gating (two-part models),
+# EKF per-frame scaled Hessian (models carrying baseline_scales.hessian); the same NIS gate
+# (χ²₆ 0.999) on every filter row, the process noise tuned once on the fixed baseline.
+set -euo pipefail
+
+cd "$(dirname "$0")/.."
+
+WORK=${WORK:-out/table3}
+SCANCOV=${SCANCOV:-target/release/scancov}
+PYTHON=${PYTHON:-.venv/bin/python}
+MODELS=${MODELS:-models}
+MODEL=${MODEL:-slam}
+WORLDS=${WORLDS:-"mixed tunnel highway"}
+SEED=${SEED:-3}
+FRAMES=${FRAMES:-1000}
+WINDOW=${WINDOW:-200}
+REAL_DATA=${REAL_DATA:-${SCANCOV_REAL_DATA:-}}
+OUT=${OUT:-models/TABLE3.md}
+
+mkdir -p "$WORK"
+stage() { echo "== $(date -u +%H:%M:%S) $*" >&2; }
+
+results=()
+evaluate() {
+    local name=$1 dir=$2 window=$3
+    local out="$WORK/$name.json"
+    if [ ! -s "$out" ]; then
+        stage "evaluate $name (window $window)"
+        "$SCANCOV" evaluate --sequence "$dir" --models "$MODELS" --model "$MODEL" \
+            --window "$window" --out "$out.partial" >"$WORK/$name.txt"
+        mv "$out.partial" "$out"
+    fi
+    results+=(--result "$name=$out")
+}
+
+for world in $WORLDS; do
+    dir="$WORK/data/$world-$SEED"
+    if [ ! -f "$dir/poses.txt" ]; then
+        rm -rf "$dir"
+        stage "simulate $world seed $SEED ($FRAMES frames)"
+        "$SCANCOV" simulate --world "$world" --frames "$FRAMES" --seed "$SEED" --out "$dir"
+    fi
+    evaluate "$world-$SEED" "$dir" "$WINDOW"
+done
+
+# riverside02's poses are valid for keyframes 0–165 only, and 0–110 may be trained on: keyframes
+# 125–165 as a sequence of their own (links to the scans, the matching lines of poses and times).
+if [ -n "$REAL_DATA" ] && [ -d "$REAL_DATA/riverside02" ]; then
+    sub="$WORK/data/riverside02-125-165"
+    if [ ! -f "$sub/poses.txt" ]; then
+        rm -rf "$sub" && mkdir -p "$sub/scans"
+        for k in $(seq 125 165); do
+            ln -s "$(realpath "$REAL_DATA/riverside02/scans/$(printf %06d "$k").pcd")" \
+                "$sub/scans/$(printf %06d $((k - 125))).pcd"
+        done
+        sed -n '126,166p' "$REAL_DATA/riverside02/times.txt" >"$sub/times.txt"
+        sed -n '126,166p' "$REAL_DATA/riverside02/poses.txt" >"$sub/poses.txt.partial"
+        mv "$sub/poses.txt.partial" "$sub/poses.txt"
+    fi
+    evaluate riverside02-125-165 "$sub" 20
+    [ -d "$REAL_DATA/nuscenes_keyframes" ] &&
+        evaluate nuscenes_keyframes "$REAL_DATA/nuscenes_keyframes" 13
+else
+    echo "SCANCOV_REAL_DATA is not set: the real sequences are left out" >&2
+fi
+
+"$PYTHON" -m scancov_train.table3 "${results[@]}" --out "$OUT" \
+    --header "## Table III: model \`$MODEL\` of \`$MODELS\` (written by \`make table3\`, training/table3.sh)"
