@@ -47,11 +47,16 @@ SHIP_ARCH=${SHIP_ARCH:-best}   # best: the arch with the better val score (inlie
 DEVICE=${DEVICE:-cpu}
 MODELS=${MODELS:-models}
 MODEL_VERSION=${MODEL_VERSION:-2}   # ships models/<scenario>/$MODEL_VERSION (v1 stays beside it)
-# Real data for evaluation only (never trained on): riverside02 from $SCANCOV_REAL_DATA, frames
-# REAL_FRAMES every REAL_STRIDE-th: 125–165 (its poses are valid for keyframes 0–165 only, and
-# 0–110 is kept for training on real labels).
+# Real data for evaluation only (never trained on): each REAL_SETS entry name:frames is the
+# sequence $REAL_DATA/<name> (REAL_DATA defaults to $SCANCOV_REAL_DATA), labelled on those frames
+# every REAL_STRIDE-th and evaluated as its own held-out set in the model card; a set whose
+# directory is missing is skipped. riverside02: keyframes 125–165 (its poses are valid for
+# keyframes 0–165 only, and 0–110 is kept for training on real labels); nuscenes_keyframes: all
+# 39 keyframes, fully held out (the headline real number).
+# REAL_FRAMES (deprecated): frames of riverside02 alone, used when REAL_SETS is unset.
 REAL_DATA=${REAL_DATA:-${SCANCOV_REAL_DATA:-}}
-REAL_FRAMES=${REAL_FRAMES:-125..166}
+REAL_SETS=${REAL_SETS:-${REAL_FRAMES:+riverside02:$REAL_FRAMES}}
+REAL_SETS=${REAL_SETS:-"riverside02:125..166 nuscenes_keyframes:0..39"}
 REAL_STRIDE=${REAL_STRIDE:-1}
 
 mkdir -p "$WORK/data" "$WORK/jobs" "$WORK/times"
@@ -145,36 +150,69 @@ train() {
     done
 }
 
-# Labels and exports riverside02 per scenario into $WORK/real-<scenario> (skipped without data).
+# Labels and exports each REAL_SETS sequence per scenario: jobs in $WORK/jobs/<name>-<scenario>.json,
+# datasets in $WORK/real-<name>-<scenario> (skipped without REAL_DATA or the sequence's directory).
 real_data() {
-    [ -n "$REAL_DATA" ] && [ -d "$REAL_DATA/riverside02" ] || return 0
-    for scenario in $SCENARIOS; do
-        local job="$WORK/jobs/riverside02-$scenario.json"
-        if [ ! -s "$job" ]; then
-            stage "label riverside02 $scenario (frames $REAL_FRAMES every ${REAL_STRIDE}th, n = $SAMPLES)"
-            "$SCANCOV" label --sequence "$REAL_DATA/riverside02" --scenario "$scenario" \
-                --frames "$REAL_FRAMES" --stride "$REAL_STRIDE" --samples "$SAMPLES" --seed 0 \
-                --db "$WORK/labels.db" --json >"$job.partial"
-            mv "$job.partial" "$job"
+    [ -n "$REAL_DATA" ] || return 0
+    local entry name frames
+    for entry in $REAL_SETS; do
+        name=${entry%%:*}
+        frames=${entry#*:}
+        if [ "$frames" = "$entry" ] || [ -z "$name" ] || [ -z "$frames" ]; then
+            echo "REAL_SETS entry '$entry': expected name:frames" >&2
+            exit 2
         fi
-        local out="$WORK/real-$scenario"
-        if [ -f "$out/manifest.json" ]; then
-            [ "$PRIOR" != scan ] || [ -f "$out/scan_prior_cholesky.npy" ] && continue
-            rm -rf "$out"
+        if [ ! -d "$REAL_DATA/$name" ]; then
+            stage "skip real set $name: no $REAL_DATA/$name"
+            continue
         fi
-        stage "export riverside02 $scenario"
-        "$SCANCOV" export --db "$WORK/labels.db" \
-            --job "$(job_id "$job")" \
-            --out "$out" --num-points "$NUM_POINTS" --voxel "$VOXEL" --max-range "$MAX_RANGE" \
-            --sampling "$SAMPLING"
+        for scenario in $SCENARIOS; do
+            local job="$WORK/jobs/$name-$scenario.json"
+            if [ ! -s "$job" ]; then
+                stage "label $name $scenario (frames $frames every ${REAL_STRIDE}th, n = $SAMPLES)"
+                "$SCANCOV" label --sequence "$REAL_DATA/$name" --scenario "$scenario" \
+                    --frames "$frames" --stride "$REAL_STRIDE" --samples "$SAMPLES" --seed 0 \
+                    --db "$WORK/labels.db" --json >"$job.partial"
+                mv "$job.partial" "$job"
+            fi
+            local out="$WORK/real-$name-$scenario"
+            if [ -f "$out/manifest.json" ]; then
+                [ "$PRIOR" != scan ] || [ -f "$out/scan_prior_cholesky.npy" ] && continue
+                rm -rf "$out"
+            fi
+            stage "export $name $scenario"
+            "$SCANCOV" export --db "$WORK/labels.db" \
+                --job "$(job_id "$job")" \
+                --out "$out" --num-points "$NUM_POINTS" --voxel "$VOXEL" --max-range "$MAX_RANGE" \
+                --sampling "$SAMPLING"
+        done
     done
 }
 
+# The REAL_SETS entries with an export for any scenario (what the card evaluates), space-separated.
+real_sets_done() {
+    local entry scenario found=()
+    for entry in $REAL_SETS; do
+        for scenario in $SCENARIOS; do
+            if [ -f "$WORK/real-${entry%%:*}-$scenario/manifest.json" ]; then
+                found+=("$entry")
+                break
+            fi
+        done
+    done
+    echo "${found[*]-}"
+}
+
 evaluate_and_ship() {
-    local runs=()
+    local runs=() entry dir
     for scenario in $SCENARIOS; do
         runs+=(--scenario "$scenario=$WORK/dataset-$scenario")
-        [ -f "$WORK/real-$scenario/manifest.json" ] && runs+=(--heldout "$scenario=$WORK/real-$scenario")
+        for entry in $REAL_SETS; do
+            dir="$WORK/real-${entry%%:*}-$scenario"
+            if [ -f "$dir/manifest.json" ]; then
+                runs+=(--heldout "$scenario=$dir")
+            fi
+        done
     done
     stage "evaluate, ship and write the model card"
     "$PYTHON" -m scancov_train card --runs "$WORK/runs" "${runs[@]}" --ship "$SHIP_ARCH" \
@@ -186,7 +224,7 @@ recipe() {
 {"worlds": "$WORLDS", "seeds": "$SEEDS", "frames": $FRAMES, "stride": $STRIDE, "samples": $SAMPLES,
  "num_points": $NUM_POINTS, "voxel": $VOXEL, "max_range": $MAX_RANGE, "sampling": "$SAMPLING",
  "epochs": $EPOCHS, "weight_power": $WEIGHT_POWER, "loss": "$LOSS", "prior": "$PRIOR", "archs": "$ARCHS", "device": "$DEVICE",
- "real_frames": "$([ -f "$WORK/real-localization/manifest.json" ] && echo "$REAL_FRAMES")", "real_stride": $REAL_STRIDE}
+ "real_sets": "$(real_sets_done)", "real_stride": $REAL_STRIDE}
 EOF
 }
 

@@ -48,7 +48,7 @@ def _card(args):
     heldout = {}
     for spec in args.heldout or []:
         name, _, path = spec.partition("=")
-        heldout[name] = Path(path)
+        heldout.setdefault(name, []).append(Path(path))
     card(Path(args.runs), scenarios, args.ship, Path(args.models), Path(args.times),
          json.loads(args.recipe), heldout, args.model_version)
 
@@ -129,7 +129,9 @@ def main(argv=None):
                    help="best (lowest best-epoch validation score: inlier NLL, or KL for the "
                         "paper loss) or an arch")
     c.add_argument("--heldout", action="append", metavar="NAME=DATASET_DIR",
-                   help="also evaluate on every row of this dataset (real data, never trained on)")
+                   help="also evaluate on every row of this dataset (real data, never trained on); "
+                        "repeat for several per scenario, each shown separately under its "
+                        "sequence name")
     c.add_argument("--models", default="models")
     c.add_argument("--model-version", type=int, default=2,
                    help="ship as models/<scenario>/<version>/ (default 2: the v2 models)")

@@ -13,6 +13,12 @@ The card's "Sim-to-real: Hessian scale" section (`hessian_scale_table`, metrics.
 `hessian_scale` per scenario) fits, on each evaluated dataset's own frames (simulated train and
 test splits, each held-out real dataset), the scale of s·σ̂²H⁻¹, s·P and s·H_self⁻¹ and prints the
 real/sim ratio of s_H as computed.
+
+A scenario may have several held-out (real) datasets (`card --heldout NAME=DIR`, repeated; e.g.
+riverside02 and nuscenes_keyframes): each is evaluated on its own and shown under its sequence
+name from its index.json (`dataset_name`) — its own Table II, 95 % coverage with Wilson
+intervals, Hessian-scale row and real/sim sentence; metrics.json `scenarios.<s>.heldout` maps
+that name to its table.
 """
 
 from __future__ import annotations
@@ -88,13 +94,16 @@ def onnx_covariances(model_path, points: np.ndarray, batch_size=64,
 def scenario_table(data_dir, runs: dict[str, Path], heldout_dir=None) -> dict:
     """The metrics on the test split of one dataset — or, with `heldout_dir`, on every row of that
     other dataset (data never trained on) — for each run's exported model and the baselines,
-    whose scales and outlier rate always come from `data_dir`'s train split."""
+    whose scales and outlier rate always come from `data_dir`'s train split. A held-out table
+    also has `name` (dataset_name) and `dataset` (the directory)."""
     data = ds.load(data_dir)
     train, test = data.subset("train"), data.subset("test")
+    extra = {}
     if heldout_dir is not None:
         test = ds.load(heldout_dir)
         if test.manifest["preprocess"] != data.manifest["preprocess"]:
             raise SystemExit(f"{heldout_dir}: preprocessed differently from {data_dir}")
+        extra = {"name": dataset_name(test, Path(heldout_dir).name), "dataset": str(heldout_dir)}
     rate = train.outlier_rate()
     sigma_out = outlier_covariance(train.label_spec)
     preds = {ARCH_LABEL.get(a, a): onnx_outputs(Path(r) / "model.onnx", test.points,
@@ -115,7 +124,7 @@ def scenario_table(data_dir, runs: dict[str, Path], heldout_dir=None) -> dict:
             n: {k: v for k, v in score(c[keep], None if p is None else p[keep], sub).items()
                 if k in ("inlier_nll", "coverage95", "inlier_frames")}
             for n, (c, p) in preds.items()}
-    return {"test_rows": len(test), "train_rows": len(train), "rows": rows,
+    return {**extra, "test_rows": len(test), "train_rows": len(train), "rows": rows,
             "by_sequence": by_sequence, "train_outlier_rate": rate,
             "baseline_scales": {BASELINE_LABEL[k]: v["scale"] for k, v in base.items()},
             "outlier_factor": OUTLIER_FACTOR}
@@ -151,16 +160,27 @@ def dataset_name(data, fallback: str) -> str:
     return "+".join(names) if names else fallback
 
 
-def hessian_scale_table(data_dir, heldout_dirs=()) -> dict:
+def unique_names(names: list[str]) -> list[str]:
+    """The names, a repeated one suffixed " (2)", " (3)", … so that each held-out set has its own."""
+    out, seen = [], {}
+    for n in names:
+        seen[n] = seen.get(n, 0) + 1
+        out.append(n if seen[n] == 1 else f"{n} ({seen[n]})")
+    return out
+
+
+def hessian_scale_table(data_dir, heldout_dirs=(), names=None) -> dict:
     """Sim-to-real: metrics.hessian_scale on the simulated train split, the simulated test split
-    and every held-out (real) dataset, each fitted on its own frames; `sentences` says the ratio
-    real/sim (test split) of s_H for each held-out dataset."""
+    and every held-out (real) dataset, each fitted on its own frames (named by `names`, default
+    dataset_name); `sentences` says the ratio real/sim (test split) of s_H for each held-out
+    dataset."""
     data = ds.load(data_dir)
     sets = [("simulated train split", "train", data.subset("train")),
             (SIM_TEST, "test", data.subset("test"))]
-    for d in heldout_dirs:
+    for i, d in enumerate(heldout_dirs):
         real = ds.load(d)
-        sets.append((dataset_name(real, Path(d).name), "heldout", real))
+        name = names[i] if names else dataset_name(real, Path(d).name)
+        sets.append((name, "heldout", real))
     rows = [{"dataset": name, "split": split, **metrics.hessian_scale(sub)}
             for name, split, sub in sets]
     for row in rows:
@@ -248,11 +268,13 @@ def ship(run: Path, models: Path, scenario: str, version: int = 2) -> Path:
 
 
 def card(runs_root: Path, scenarios: dict[str, Path], ship_arch: str, models: Path,
-         times: Path, recipe: dict, heldout: dict[str, Path] | None = None,
+         times: Path, recipe: dict, heldout: dict[str, list[Path] | Path] | None = None,
          version: int = 2) -> dict:
     """Evaluates every run under runs_root/<scenario>-<arch>/, ships one per scenario (`best`:
     the lower best validation KL — chosen on val, never on test), writes models/README.md and
-    models/metrics.json, and returns the summary."""
+    models/metrics.json, and returns the summary. `heldout` maps a scenario to its held-out
+    (real) dataset directories (a single path is one); each is evaluated separately and keyed
+    by its name (dataset_name, made unique) in the summary's `heldout`."""
     summary = {"recipe": recipe, "scenarios": {}, "times_s": {}, "version": version}
     for f in sorted(Path(times).glob("*")):
         summary["times_s"][f.name] = int(f.read_text().strip() or 0)
@@ -262,11 +284,17 @@ def card(runs_root: Path, scenarios: dict[str, Path], ship_arch: str, models: Pa
         if not runs:
             raise SystemExit(f"no trained runs for {scenario} under {runs_root}")
         table = scenario_table(data_dir, runs)
+        dirs = (heldout or {}).get(scenario) or []
+        dirs = [Path(dirs)] if isinstance(dirs, (str, Path)) else [Path(d) for d in dirs]
+        tables = [scenario_table(data_dir, runs, d) for d in dirs]
+        names = unique_names([t["name"] for t in tables])
         real = None
-        if heldout and scenario in heldout:
-            real = scenario_table(data_dir, runs, heldout[scenario])
-            real["dataset"] = str(heldout[scenario])
-        scale = hessian_scale_table(data_dir, [heldout[scenario]] if real else [])
+        if tables:
+            real = {}
+            for name, t in zip(names, tables):
+                t["name"] = name
+                real[name] = t
+        scale = hessian_scale_table(data_dir, dirs, names)
         if ship_arch == "best":
             chosen = min(runs, key=lambda a: _best_val_score(runs[a]))
         elif ship_arch in runs:
@@ -347,9 +375,7 @@ def render(summary: dict) -> str:
         "(paper and `scancov label` default: 100), the LabelSpec defaults otherwise (DESIGN §4).",
         f"- Preprocessing: range ≤ {r['max_range']} m, {r['voxel']} m voxel, "
         f"**N = {r['num_points']}** points by {r['sampling']} sampling.",
-        *([f"- Real data (evaluation only): riverside02 frames {r['real_frames']} every "
-           f"{r['real_stride']}th, labelled with the same n and LabelSpec."]
-          if r.get("real_frames") else []),
+        *real_data_lines(r),
         "- Split: each sequence 70/20/10 into consecutive train/test/val (`scancov export`). The",
         "  tables below are on the **test** split; the shipped arch is chosen on **val**.",
         "",
@@ -415,15 +441,67 @@ def render(summary: dict) -> str:
         lines += ["Inlier NLL per test sequence (in parentheses: the fraction of inlier samples "
                   "inside the 95% ellipsoid):", "", sequence_table(tab), ""]
         lines += calibration(tab)
-        real = s.get("heldout")
-        if real:
-            lines += [f"#### {scenario} on real data never trained on: riverside02 "
-                      f"({real['test_rows']} labelled scans)", "",
-                      "Every labelled riverside02 scan (MulRan, Ouster OS1-64 on a car along a river; FAST-LIO2 keyframes, already downsampled; labelled like the "
-                      "training data, see Data; its reference poses are the keyframe poses), the same preprocessing; baselines fitted on the "
-                      "simulated train split.", "", markdown_table(real), "", verdict(real), ""]
+        for name, real in heldout_tables(s):
+            lines += heldout_lines(scenario, name, real)
     lines += scale_lines(summary)
     return "\n".join(lines) + "\n"
+
+
+# What each known real sequence is (the card's held-out sections); others get no description.
+REAL_NOTES = {
+    "riverside02": "MulRan, Ouster OS1-64 on a car along a river; FAST-LIO2 keyframes, already "
+                   "downsampled; its reference poses are the keyframe poses",
+    "nuscenes_keyframes": "nuScenes lidar keyframes, all of them held out from everything else: "
+                          "the headline real number",
+}
+
+
+def real_data_lines(recipe: dict) -> list[str]:
+    """The Data section's real-data line: recipe `real_sets` ("name:frames …", the sets
+    evaluated), or the older `real_frames` (riverside02 only)."""
+    stride = recipe.get("real_stride", 1)
+    sets = recipe.get("real_sets")
+    if sets:
+        parts = [f"{n} frames {f}" if f else n
+                 for n, _, f in (e.partition(":") for e in sets.split())]
+    elif recipe.get("real_frames"):
+        parts = [f"riverside02 frames {recipe['real_frames']}"]
+    else:
+        return []
+    return [f"- Real data (evaluation only): {', '.join(parts)}, every {stride}th, labelled with "
+            "the same n and LabelSpec."]
+
+
+def heldout_tables(scenario_summary: dict) -> list[tuple[str, dict]]:
+    """(name, table) of each held-out dataset of a scenario (an older summary's single table too)."""
+    real = scenario_summary.get("heldout")
+    if not real:
+        return []
+    if "rows" in real:  # one table, from before several held-out sets
+        return [(real.get("name", "riverside02"), real)]
+    return list(real.items())
+
+
+def coverage_line(table: dict) -> str:
+    """Each method's 95 % coverage with its Wilson 95 % interval over the frames with inliers."""
+    cells = []
+    for name, row in table["rows"].items():
+        lo, hi = row.get("coverage95_ci", [float("nan")] * 2)
+        cells.append(f"{name} {row['coverage95']:.2f} [{lo:.2f}, {hi:.2f}]")
+    return (f"In the 95% ellipsoid, with the Wilson 95% interval over the "
+            f"{_inlier_frames(table)} frames with inliers: " + "; ".join(cells) + ".")
+
+
+def heldout_lines(scenario: str, name: str, real: dict) -> list[str]:
+    """One held-out dataset's subsection: its Table II, verdict and coverage intervals."""
+    note = REAL_NOTES.get(name.split(" (")[0])
+    what = f" ({note}; labelled like the training data, see Data)" if note else \
+        " (labelled like the training data, see Data)"
+    return [f"#### {scenario} on real data never trained on: {name} "
+            f"({real['test_rows']} labelled scans)", "",
+            f"Every labelled {name} scan{what}, the same preprocessing; baselines fitted on the "
+            "simulated train split.", "", markdown_table(real), "", verdict(real), "",
+            coverage_line(real), ""]
 
 
 def scale_lines(summary: dict) -> list[str]:

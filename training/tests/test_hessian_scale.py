@@ -1,7 +1,8 @@
 """Tests of the card's "Sim-to-real: Hessian scale" section: the one-s fit and the per-frame best
 scales recover a known scale k of samples drawn from N(0, k·C); frames with < 2 inliers are
 skipped and counted; the section (with its real/sim sentence) is in models/README.md and
-metrics.json.
+metrics.json; two held-out sets for one scenario (riverside02, nuscenes_keyframes) are each
+evaluated and shown under their own sequence name, in the card and in metrics.json.
 
 No training: the runs are the committed linear.onnx fixture (N = 256) with a hand-written
 training.json; datasets are tests/synthetic.py exports with their samples redrawn.
@@ -97,6 +98,17 @@ def redraw(root: Path, k: float, seed: int) -> None:
     np.save(root / "hessian_covariance.npy", c)
 
 
+def rename_sequence(root: Path, name: str) -> None:
+    """Renames a synthetic export's one sequence (index.json and manifest) to `name`."""
+    index = json.loads((root / "index.json").read_text())
+    for e in index:
+        e["sequence"] = f"seq/{name}"
+    (root / "index.json").write_text(json.dumps(index))
+    manifest = json.loads((root / "manifest.json").read_text())
+    manifest["sequences"] = [{**q, "name": name, "dir": f"seq/{name}"} for q in manifest["sequences"]]
+    (root / "manifest.json").write_text(json.dumps(manifest))
+
+
 def fake_run(run: Path) -> None:
     """A run directory the card accepts without training: the linear fixture and a training.json."""
     run.mkdir(parents=True)
@@ -150,6 +162,68 @@ def test_card_has_the_hessian_scale_section(tmp_path):
     got = stored["scenarios"]["slam"]["hessian_scale"]["rows"][2]["estimates"][h]
     assert got["s"] == pytest.approx(real_row["estimates"][h]["s"])
     assert set(got) >= {"s", "median", "p10", "p90", "frames_fitted"}
+
+    # two held-out datasets for one scenario (as --heldout slam=… twice): each under its own
+    # sequence name, with its own numbers, in the card text and metrics.json
+    river, nus = tmp_path / "riverside", tmp_path / "nuscenes"
+    synthetic.write_dataset(river, rows=8, n=n, samples=30, splits=["test"] * 8, seed=1)
+    synthetic.write_dataset(nus, rows=5, n=n, samples=30, splits=["test"] * 5, seed=2)
+    redraw(river, 50.0, seed=11)
+    redraw(nus, 400.0, seed=12)
+    rename_sequence(river, "riverside02")
+    rename_sequence(nus, "nuscenes_keyframes")
+    summary = card.card(tmp_path / "runs", {"slam": sim}, "best", models, times,
+                        recipe | {"real_sets": "riverside02:125..166 nuscenes_keyframes:0..39",
+                                  "real_stride": 1},
+                        heldout={"slam": [river, nus]})
+    s = summary["scenarios"]["slam"]
+    assert list(s["heldout"]) == ["riverside02", "nuscenes_keyframes"]
+    r_tab, n_tab = s["heldout"]["riverside02"], s["heldout"]["nuscenes_keyframes"]
+    assert (r_tab["test_rows"], n_tab["test_rows"]) == (8, 5)
+    assert r_tab["dataset"] == str(river) and n_tab["dataset"] == str(nus)
+    assert set(r_tab["rows"]) == set(n_tab["rows"]) >= {"PointNet", h}
+    assert r_tab["rows"]["PointNet"]["inlier_nll"] != n_tab["rows"]["PointNet"]["inlier_nll"]
+    for tab in (r_tab, n_tab):  # each set's coverage interval from its own frame count
+        row = tab["rows"]["PointNet"]
+        assert row["coverage95_ci"] == pytest.approx(metrics.wilson(row["coverage95"],
+                                                                    row["inlier_frames"]))
+    sec = s["hessian_scale"]
+    assert [r["dataset"] for r in sec["rows"]] == [
+        "simulated train split", "simulated test split", "riverside02", "nuscenes_keyframes"]
+    r_s, n_s = (r["estimates"][h]["s"] for r in sec["rows"][2:])
+    assert r_s == pytest.approx(50.0, rel=0.15) and n_s == pytest.approx(400.0, rel=0.15)
+    assert len(sec["sentences"]) == 2
+    assert sec["sentences"][0].startswith("riverside02's Hessian scale is")
+    assert sec["sentences"][1].startswith("nuscenes_keyframes's Hessian scale is")
+
+    text = (models / "README.md").read_text()
+    assert "#### slam on real data never trained on: riverside02 (8 labelled scans)" in text
+    assert "#### slam on real data never trained on: nuscenes_keyframes (5 labelled scans)" in text
+    assert "riverside02 frames 125..166, nuscenes_keyframes frames 0..39, every 1th" in text
+    assert "| riverside02 | 8 |" in text and "| nuscenes_keyframes | 5 |" in text
+    for tab in (r_tab, n_tab):
+        assert card.markdown_table(tab) in text and card.coverage_line(tab) in text
+    assert all(x in text for x in sec["sentences"])
+    stored = json.loads((models / "metrics.json").read_text())["scenarios"]["slam"]
+    assert list(stored["heldout"]) == ["riverside02", "nuscenes_keyframes"]
+    for name, tab in (("riverside02", r_tab), ("nuscenes_keyframes", n_tab)):
+        got = stored["heldout"][name]
+        assert got["name"] == name and got["test_rows"] == tab["test_rows"]
+        assert got["rows"]["PointNet"]["inlier_nll"] == pytest.approx(
+            tab["rows"]["PointNet"]["inlier_nll"])
+        assert got["rows"]["PointNet"]["coverage95_ci"] == pytest.approx(
+            tab["rows"]["PointNet"]["coverage95_ci"])
+    assert [r["dataset"] for r in stored["hessian_scale"]["rows"][2:]] == [
+        "riverside02", "nuscenes_keyframes"]
+
+    # the CLI: --heldout repeated for one scenario reaches card() as that scenario's list
+    from scancov_train.__main__ import main
+    main(["card", "--runs", str(tmp_path / "runs"), "--scenario", f"slam={sim}",
+          "--heldout", f"slam={river}", "--heldout", f"slam={nus}", "--models", str(models),
+          "--times", str(times), "--recipe", json.dumps(recipe)])
+    stored = json.loads((models / "metrics.json").read_text())["scenarios"]["slam"]
+    assert list(stored["heldout"]) == ["riverside02", "nuscenes_keyframes"]
+    assert stored["heldout"]["nuscenes_keyframes"]["dataset"] == str(nus)
 
     # without a held-out dataset: the simulated rows only, and the card says there is no ratio
     summary = card.card(tmp_path / "runs", {"slam": sim}, "best", models, times, recipe)
