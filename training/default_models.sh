@@ -12,8 +12,10 @@
 # n = $SAMPLES Monte Carlo runs per frame instead of 100, every $STRIDE-th frame of short simulated
 # sequences, N = $NUM_POINTS points, few epochs. Each knob is an environment variable below.
 # Labelling spends its budget on frames, not samples (DESIGN §4: a label is essentially one draw of
-# the ICP error, so the model learns from many frames; n ≈ 10 is enough): n = 10 on every 3rd frame
-# costs what n = 20 on every 6th did, with twice the frames.
+# the ICP error, so the model learns from many frames; n ≈ 10 is enough): n = 10 on every 5th frame
+# costs less than n = 20 on every 6th did, with more frames. These defaults are what shipped v2
+# (4116 s on the 2-core machine: labelling 3511 s, training 364 s); STRIDE=3 with
+# ARCHS="pointnet2 pointnet" is the bigger recipe (about 2.5 h there).
 set -euo pipefail
 
 cd "$(dirname "$0")/.."
@@ -24,14 +26,14 @@ PYTHON=${PYTHON:-.venv/bin/python}
 WORLDS=${WORLDS:-"urban tunnel highway open mixed"}
 SEEDS=${SEEDS:-"1 2"}
 FRAMES=${FRAMES:-300}
-STRIDE=${STRIDE:-3}
+STRIDE=${STRIDE:-5}
 SAMPLES=${SAMPLES:-10}
 SCENARIOS=${SCENARIOS:-"localization slam"}
 NUM_POINTS=${NUM_POINTS:-1024}
 VOXEL=${VOXEL:-0.4}
 MAX_RANGE=${MAX_RANGE:-80}
 SAMPLING=${SAMPLING:-fps}
-EPOCHS=${EPOCHS:-100}
+EPOCHS=${EPOCHS:-60}
 # mixture (the two-part model, DESIGN §4), gaussian, or paper (the paper's KL + Huber).
 LOSS=${LOSS:-mixture}
 # Sampling weight = (largest |label entry|)^WEIGHT_POWER. The paper's is 1; the simulated labels
@@ -39,7 +41,7 @@ LOSS=${LOSS:-mixture}
 # scan. On the first 300 localization rows (PointNet, v1 paper loss) 0 (uniform) gave validation
 # KL 6.9 after 100 epochs, 1 gave 7.4-7.7 after 60; the model card states which was used.
 WEIGHT_POWER=${WEIGHT_POWER:-0}
-ARCHS=${ARCHS:-"pointnet2 pointnet"}
+ARCHS=${ARCHS:-pointnet}
 # scan: the v2 models take the scan-only prior (scan_prior_cholesky.npy, which the server computes
 # from the scan) as a second input and learn a correction to it (`--prior scan`); none: points only.
 PRIOR=${PRIOR:-scan}
