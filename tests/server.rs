@@ -614,6 +614,20 @@ async fn cancel_stops_work_within_a_second_and_delete_removes_the_labels() {
     assert_eq!(status, StatusCode::NOT_FOUND);
 }
 
+/// Work items of `job` leased right now.
+async fn leased_in_db(db: &Path, job: i64) -> i64 {
+    let store = Store::open(db).await.unwrap();
+    let n = sqlx::query_scalar(
+        "SELECT COUNT(*) FROM work_items WHERE job_id = ?1 AND state = 'leased'",
+    )
+    .bind(job)
+    .fetch_one(store.pool())
+    .await
+    .unwrap();
+    store.close().await;
+    n
+}
+
 async fn labels_in_db(db: &Path, job: i64) -> Vec<i64> {
     let store = Store::open(db).await.unwrap();
     let frames = store
@@ -639,14 +653,25 @@ async fn a_killed_server_restarts_and_labels_every_frame_exactly_once() {
     let id = job["id"].as_i64().unwrap();
     let total = job["progress"]["total"].as_u64().unwrap();
     assert_eq!(total as usize, FRAMES - 1, "frame 0 has no slam map");
-    wait_for(Duration::from_secs(60), "two frames", || async {
-        let done = job_state(&client, &server, id).await["progress"]["done"]
-            .as_u64()
-            .unwrap();
-        (done >= 2).then_some(())
-    })
+    // Kill while a frame is leased (the worker leases the next frame right after finishing one;
+    // a kill in that gap would leave nothing to hand back, so wait until the store shows a lease).
+    wait_for(
+        Duration::from_secs(60),
+        "two frames and one leased",
+        || async {
+            let done = job_state(&client, &server, id).await["progress"]["done"]
+                .as_u64()
+                .unwrap();
+            (done >= 2 && leased_in_db(&db, id).await > 0).then_some(())
+        },
+    )
     .await;
     server.kill9();
+    assert_eq!(
+        leased_in_db(&db, id).await,
+        1,
+        "the kill landed between two frames"
+    );
     let before = labels_in_db(&db, id).await;
     assert!(
         before.len() >= 2 && before.len() < total as usize,
