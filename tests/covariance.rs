@@ -39,6 +39,13 @@ fn start(dir: &Path, models: &Path, extra: &[&str]) -> Server {
     Server::start(&dir.join("scancov.db"), dir, &args(models, extra))
 }
 
+/// The server in-process over a repository holding one fixture model as `name` version 1.
+fn serve_one(dir: &Path, name: &str, file: &str) -> Server {
+    let models = dir.join("models");
+    put_model(&models, name, 1, file);
+    start(dir, &models, &[])
+}
+
 /// The server as a child process (its log file and pid are needed).
 fn start_process(dir: &Path, models: &Path, extra: &[&str]) -> ServerProcess {
     ServerProcess::start(&dir.join("scancov.db"), dir, &args(models, extra))
@@ -337,9 +344,7 @@ async fn predictions_and_every_bad_input() {
 async fn a_scan_prior_model_gets_the_prior_of_each_scan() {
     use scancov::icp::ScanAnalysis;
     let dir = tempfile::tempdir().unwrap();
-    let models = dir.path().join("models");
-    put_model(&models, "localization", 1, "prior_scaled.onnx");
-    let server = start(dir.path(), &models, &[]);
+    let server = serve_one(dir.path(), "localization", "prior_scaled.onnx");
     let mut c = client(&server).await;
     let floor = Matrix6::from_diagonal(&nalgebra::Vector6::new(1e-6, 1e-6, 1e-6, 1e-8, 1e-8, 1e-8));
     let mut answers = Vec::new();
@@ -444,9 +449,7 @@ async fn a_two_part_model_adds_its_floor_and_returns_its_outlier_probability() {
 async fn diagnostics_flag_a_corridor_and_name_its_free_axis() {
     use scancov::cloud::synthetic::{corridor, sample};
     let dir = tempfile::tempdir().unwrap();
-    let models = dir.path().join("models");
-    put_model(&models, "slam", 1, "linear.onnx");
-    let server = start(dir.path(), &models, &[]);
+    let server = serve_one(dir.path(), "slam", "linear.onnx");
     let mut c = client(&server).await;
     let tunnel = sample(
         &corridor(60.0, 4.0, 3.0),
@@ -476,9 +479,7 @@ async fn diagnostics_flag_a_corridor_and_name_its_free_axis() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn stream_answers_each_message_and_survives_bad_ones() {
     let dir = tempfile::tempdir().unwrap();
-    let models = dir.path().join("models");
-    put_model(&models, "localization", 1, "linear.onnx");
-    let server = start(dir.path(), &models, &[]);
+    let server = serve_one(dir.path(), "localization", "linear.onnx");
     let mut c = client(&server).await;
     let scans = [box_scan(1.0, 3000), box_scan(2.0, 3000)];
     let mut messages = Vec::new();
@@ -684,9 +685,7 @@ async fn predicts_on_a_real_riverside02_scan() {
     };
     let scan = read_cloud(&Path::new(&root).join("riverside02/scans/000100.pcd")).unwrap();
     let dir = tempfile::tempdir().unwrap();
-    let models = dir.path().join("models");
-    put_model(&models, "localization", 1, "linear.onnx");
-    let server = start(dir.path(), &models, &[]);
+    let server = serve_one(dir.path(), "localization", "linear.onnx");
     let mut c = client(&server).await;
     let mut r = request("localization", &scan);
     r.scan = Some(pb::Scan {

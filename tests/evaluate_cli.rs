@@ -173,6 +173,23 @@ fn a_two_part_model_is_also_evaluated_p_gated() {
     assert_eq!(gated["outlier_gated_frames"], want as u64);
     assert!(gated["gated_frames"].as_u64().unwrap() >= want as u64);
     assert!(runs[1]["outlier_gated_frames"].is_null());
+
+    // A gate outside (0, 1] is refused before any work, naming the field.
+    let bad = scancov(&[
+        "evaluate",
+        "--sequence",
+        seq.to_str().unwrap(),
+        "--models",
+        models.to_str().unwrap(),
+        "--outlier-gate",
+        "1.5",
+    ]);
+    assert!(!bad.status.success());
+    assert!(
+        stderr(&bad).contains("outlier_gate must be in (0, 1], got 1.5"),
+        "{}",
+        stderr(&bad)
+    );
 }
 
 #[test]

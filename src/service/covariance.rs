@@ -98,6 +98,18 @@ fn expired(deadline: Option<Instant>, start: Instant, stage: &str) -> ServiceErr
     ))
 }
 
+/// The scan analysis of a request, honouring its deadline.
+async fn await_analysis(
+    rx: oneshot::Receiver<Option<ScanAnalysis>>,
+    deadline: Option<Instant>,
+    start: Instant,
+) -> Result<Option<ScanAnalysis>, ServiceError> {
+    until(deadline, rx)
+        .await
+        .ok_or_else(|| expired(deadline, start, "during the scan analysis"))?
+        .map_err(|_| ServiceError::Internal("the scan analysis stopped".into()))
+}
+
 impl CovarianceService {
     /// `queue_capacity`: requests admitted at once (preprocessing, queued or running);
     /// `pool`: where preprocessing runs.
@@ -182,10 +194,8 @@ impl CovarianceService {
             })?;
         let mut prior = None;
         if needs_prior {
-            let got = until(deadline, analysis_rx.take().expect("not awaited yet"))
-                .await
-                .ok_or_else(|| expired(deadline, start, "during the scan analysis"))?
-                .map_err(|_| ServiceError::Internal("the scan analysis stopped".into()))?;
+            let rx = analysis_rx.take().expect("not awaited yet");
+            let got = await_analysis(rx, deadline, start).await?;
             prior = got.as_ref().map(ScanAnalysis::prior_cholesky);
             analysis = got;
         }
@@ -219,10 +229,7 @@ impl CovarianceService {
                 )),
             })?;
         if let Some(rx) = analysis_rx {
-            analysis = until(deadline, rx)
-                .await
-                .ok_or_else(|| expired(deadline, start, "during the scan diagnostics"))?
-                .map_err(|_| ServiceError::Internal("the scan diagnostics stopped".into()))?;
+            analysis = await_analysis(rx, deadline, start).await?;
         }
         let scan_diagnostics = if input.scan_diagnostics {
             analysis.and_then(|a| a.diagnostics)
