@@ -95,7 +95,7 @@ enum Command {
     /// One evaluation in-process (paper Table III): odometry → covariances from --model → EKF
     /// per-frame vs fixed → APE/RPE per --window frames against poses.txt, improvement %.
     ///
-    /// The process noise is tuned on the fixed baseline (13×13 decades, lowest sum of the mean
+    /// The process noise is tuned on the fixed baseline (17×17 decades, lowest sum of the mean
     /// window APE and RPE) and reused for per-frame, unless --no-tune. The server runs the same as an
     /// `evaluation` job (POST /v1/evaluations) and stores it.
     Evaluate(evaluate::EvaluateArgs),
