@@ -100,6 +100,52 @@ fn filter_and_evaluate_run_on_a_room_sequence_with_the_fixture_model() {
         let svg = std::fs::read_to_string(plots.join(format!("{name}.svg"))).unwrap();
         assert!(svg.contains("<svg"), "{name}");
     }
+    assert_eq!(json["measurement"], "pose");
+
+    // --measurement increment: every filter row fuses the odometry's increments instead (other
+    // numbers, the same odometry row), and says so; an unknown kind is refused by name.
+    let increments = dir.path().join("increments.json");
+    let run = scancov(&[
+        "evaluate",
+        "--sequence",
+        seq_s,
+        "--models",
+        models_s,
+        "--window",
+        "8",
+        "--measurement",
+        "increment",
+        "--out",
+        increments.to_str().unwrap(),
+    ]);
+    assert!(run.status.success(), "{}", stderr(&run));
+    let table = String::from_utf8_lossy(&run.stdout);
+    assert!(table.contains("odometry fused as increments"), "{table}");
+    let inc: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&increments).unwrap()).unwrap();
+    assert_eq!(inc["measurement"], "increment");
+    let ape = |j: &serde_json::Value, run: usize| {
+        j["runs"][run]["windows"]["mean_ape_translation_rmse"]
+            .as_f64()
+            .unwrap()
+    };
+    assert_eq!(ape(&inc, 0), ape(&json, 0));
+    assert_ne!(ape(&inc, 1), ape(&json, 1));
+    let run = scancov(&[
+        "evaluate",
+        "--sequence",
+        seq_s,
+        "--models",
+        models_s,
+        "--measurement",
+        "delta",
+    ]);
+    assert!(!run.status.success());
+    assert!(
+        stderr(&run).contains("unknown measurement `delta`"),
+        "{}",
+        stderr(&run)
+    );
 }
 
 /// A two-part model's evaluation adds the p-gated per-frame row (and, as its metadata carries

@@ -1,7 +1,7 @@
 //! The SE(3) EKF (`scancov::filter`) through its public API: Monte Carlo NEES consistency (near
 //! the origin, 1 km away, irregular steps), the misplaced world-origin adjoint, a measurement
-//! that is uninformative along body x, the moving-average transport, gating, the fixed
-//! baseline, and input validation.
+//! that is uninformative along body x, odometry increments (consistency, a tunnel bridged), the
+//! moving-average transport, gating, the fixed baseline, and input validation.
 //!
 //! The synthetic truth follows the filter's model exactly: constant acceleration / constant
 //! angular acceleration driven by white (angular) jerk, sampled from the discrete triple-
@@ -15,7 +15,7 @@ use rand::{RngExt, SeedableRng};
 use rand_distr::{Distribution, StandardNormal};
 use scancov::filter::{
     CHI2_6_P999, Ekf, FilterConfig, FilterError, FilteredPose, InitialUncertainty, Measurement,
-    MovingAverage, NoiseModel, ProcessNoise, filter, mean_covariance,
+    MeasurementKind, MovingAverage, NoiseModel, ProcessNoise, filter, mean_covariance,
 };
 use scancov::geometry::covariance::{
     CovarianceError, body_to_world_origin, check_spd, rotation_blockdiag, transform,
@@ -216,7 +216,17 @@ fn simulate(s: &Scenario, run: usize) -> Run {
             x = step(&x, dt, &s.config.process, &mut rng);
         }
         let sigma = random_covariance(&mut rng);
-        let pose = x.pose() * Se3::exp(&sample_tangent(&sigma, &mut rng));
+        let noise = Se3::exp(&sample_tangent(&sigma, &mut rng));
+        let pose = match (s.config.measurement, truth.last(), measurements.last()) {
+            // An odometry: the previous measured pose times the true increment times its
+            // error, n ~ N(0, Σ_k) in frame k (the per-registration error).
+            (MeasurementKind::Increment, Some(previous), Some(m)) => {
+                let m: &Measurement = m;
+                let previous: &Truth = previous;
+                m.pose * (previous.pose().inverse() * x.pose()) * noise
+            }
+            _ => x.pose() * noise,
+        };
         truth.push(x);
         measurements.push(Measurement {
             time,
@@ -394,6 +404,86 @@ fn nees_is_consistent_with_2s_steps_and_default_noise() {
     };
     // Only 10 frames: one frame outside is 10%.
     assert_consistent("2 s steps, defaults", &s, 0.7);
+}
+
+/// An odometry fused increment by increment (stochastic cloning): each pose is the previous one
+/// times the true motion times its own error, so the absolute error is a random walk; the
+/// filter's pose covariance must grow with it and stay consistent, and its NIS (of the
+/// increments) must be χ²₆. Steps are sensor-rate (0.1 s, or 0.05–0.2 s): with steps up to 0.5 s
+/// the mean NEES was 6.59 with only 65 % of frames inside their bounds — the small-Δφ form of the
+/// rotation chain's Q (src/filter/motion.rs) compounds when no absolute pose resets it.
+#[test]
+fn nees_is_consistent_fusing_odometry_increments() {
+    let mut s = Scenario::new(21);
+    s.config.measurement = MeasurementKind::Increment;
+    assert_consistent_with_nis("increments", &s);
+    let mut far = Scenario::new(22);
+    far.config.measurement = MeasurementKind::Increment;
+    far.origin = Vector3::new(1000.0, -300.0, 50.0);
+    far.dt = |_, rng| rng.random_range(0.05..0.2);
+    assert_consistent_with_nis("increments, 1 km, irregular steps", &far);
+}
+
+/// The odometry of a tunnel: for frames 20–39 its registrations lose the along-axis motion
+/// (1 m a frame at 10 m/s), so from frame 40 on every odometry pose is 20 m behind. Fused as
+/// increments with a Σ that says so (σ_x = 1 km on those frames), the filter bridges the
+/// tunnel on its motion model and ends within 0.5 m; fused as absolute poses with the same Σ it
+/// follows the odometry once the Σ is normal again, and as increments with a Σ that does not
+/// say so it loses the 20 m too.
+#[test]
+fn increments_with_honest_covariance_bridge_an_odometry_that_loses_motion() {
+    let rotation = so3::exp(&Vector3::new(0.0, 0.0, 0.5));
+    let velocity = rotation * Vector3::new(10.0, 0.0, 0.0);
+    let truth = |t: f64| Se3::new(rotation, Vector3::new(500.0, 0.0, 0.0) + velocity * t);
+    let normal = Cov6::from_diagonal(&Vector6::new(4e-4, 4e-4, 4e-4, 1e-6, 1e-6, 1e-6));
+    let mut sliding = normal;
+    sliding[(0, 0)] = 1e6;
+    let mut rng = Rng::seed_from_u64(8);
+    let mut poses = vec![truth(0.0)];
+    for k in 1..60 {
+        let mut step = truth((k - 1) as f64 * 0.1).inverse() * truth(k as f64 * 0.1);
+        if (20..40).contains(&k) {
+            step.translation.x = 0.0;
+        }
+        let n = sample_tangent(&normal, &mut rng);
+        poses.push(poses[k - 1] * step * Se3::exp(&n));
+    }
+    let run = |kind: MeasurementKind, sigma_in_tunnel: &Cov6| {
+        let measurements: Vec<Measurement> = poses
+            .iter()
+            .enumerate()
+            .map(|(k, pose)| Measurement {
+                time: k as f64 * 0.1,
+                pose: *pose,
+                covariance: if (20..40).contains(&k) {
+                    *sigma_in_tunnel
+                } else {
+                    normal
+                },
+                outlier_probability: None,
+            })
+            .collect();
+        let config = FilterConfig {
+            average_window: 1,
+            measurement: kind,
+            ..FilterConfig::default()
+        };
+        let out = filter(&measurements, &NoiseModel::PerFrame, &config).unwrap();
+        let last = out.last().unwrap();
+        (truth(last.time).inverse() * last.pose).translation.norm()
+    };
+    let odometry = (truth(5.9).inverse() * poses[59]).translation.norm();
+    let honest = run(MeasurementKind::Increment, &sliding);
+    let as_poses = run(MeasurementKind::Pose, &sliding);
+    let dishonest = run(MeasurementKind::Increment, &normal);
+    eprintln!(
+        "final error: odometry {odometry:.2} m, increments {honest:.3} m, poses {as_poses:.2} m, \
+         increments with a normal Σ {dishonest:.2} m"
+    );
+    assert!(odometry > 19.0);
+    assert!(honest < 0.5, "{honest}");
+    assert!(as_poses > 15.0, "{as_poses}");
+    assert!(dishonest > 15.0, "{dishonest}");
 }
 
 /// Filtering helps: the output is closer to the truth than the raw ICP poses.

@@ -207,6 +207,7 @@ struct Settings {
     angular_jerk_psd: Option<f64>,
     average_window: Option<u64>,
     gate_chi2: Option<f64>,
+    measurement: Option<&'static str>,
 }
 
 impl Req {
@@ -241,6 +242,7 @@ impl Req {
                 ("angular_jerk_psd", s.angular_jerk_psd.map(Value::from)),
                 ("average_window", s.average_window.map(Value::from)),
                 ("gate_chi2", s.gate_chi2.map(Value::from)),
+                ("measurement", s.measurement.map(Value::from)),
             ];
             for (key, value) in fields {
                 if let Some(v) = value {
@@ -278,6 +280,7 @@ impl Req {
                 angular_jerk_psd: s.angular_jerk_psd,
                 average_window: s.average_window,
                 gate_chi2: s.gate_chi2,
+                measurement: s.measurement.map(String::from),
             }),
             ..Default::default()
         }
@@ -594,6 +597,7 @@ async fn rest_filters_a_noisy_trajectory_and_grpc_gives_the_same_numbers() {
             angular_jerk_psd: Some(0.01),
             average_window: Some(1),
             gate_chi2: Some(GATE),
+            measurement: None,
         }),
         ..Req::given(&t, "both")
     };
@@ -616,6 +620,21 @@ async fn rest_filters_a_noisy_trajectory_and_grpc_gives_the_same_numbers() {
         }
     }
     assert_ne!(gated_answer.runs[0].poses, answers[0].runs[0].poses);
+    // The poses fused as an odometry's increments: another answer; "pose" is the default.
+    let fused_as = |measurement| Req {
+        settings: Some(Settings {
+            measurement: Some(measurement),
+            ..Settings::default()
+        }),
+        ..Req::given(&t, "both")
+    };
+    let (status, body) = f.post("/v1/filter", &fused_as("increment").json()).await;
+    assert_eq!(status, StatusCode::OK, "{body}");
+    let increments = from_json(&body);
+    assert_ne!(increments.runs[0].poses, answers[2].runs[0].poses);
+    let (status, body) = f.post("/v1/filter", &fused_as("pose").json()).await;
+    assert_eq!(status, StatusCode::OK, "{body}");
+    assert_eq!(from_json(&body), answers[2]);
     let unknown = {
         let mut body = Req::given(&t, "both").json();
         body["settings"] = json!({ "jerk": 1.0 });
@@ -649,6 +668,12 @@ async fn rest_filters_a_noisy_trajectory_and_grpc_gives_the_same_numbers() {
         .unwrap()
         .into_inner();
     assert_same_answer(&gated_answer, &from_grpc(r), 1e-9);
+    let r = grpc
+        .filter_trajectory(fused_as("increment").grpc())
+        .await
+        .unwrap()
+        .into_inner();
+    assert_same_answer(&increments, &from_grpc(r), 1e-9);
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -776,6 +801,17 @@ fn bad_cases(t: &Trajectory) -> Vec<Case> {
             with(&|r| r.mode = Some("smooth".into())),
             bad,
             "unknown mode `smooth`",
+        ),
+        case(
+            "an unknown measurement kind",
+            with(&|r| {
+                r.settings = Some(Settings {
+                    measurement: Some("delta"),
+                    ..Settings::default()
+                })
+            }),
+            bad,
+            "unknown measurement `delta`: expected pose or increment",
         ),
         case(
             "neither covariances nor predict (per_frame)",
@@ -1261,6 +1297,7 @@ async fn evaluations_run_end_to_end_with_progress_results_plots_and_idempotency(
     );
     let noise = &result["process_noise"];
     assert_eq!(noise["tuned"], true);
+    assert_eq!(result["measurement"], "pose");
     assert!(noise["jerk_psd"].as_f64().unwrap() > 0.0);
     assert!(noise["angular_jerk_psd"].as_f64().unwrap() > 0.0);
     let (status, model) = f.get(&format!("/v1/models/{MODEL}")).await;
@@ -1402,6 +1439,7 @@ async fn evaluations_run_end_to_end_with_progress_results_plots_and_idempotency(
         spec.modes,
         [pb::RunMode::PerFrame as i32, pb::RunMode::Fixed as i32]
     );
+    assert_eq!(spec.measurement, "pose");
     assert_eq!(spec.model.as_ref().unwrap().name, MODEL);
     let e = grpc
         .get_evaluation(pb::GetEvaluationRequest { id: label_id })
@@ -1484,6 +1522,11 @@ async fn evaluations_run_end_to_end_with_progress_results_plots_and_idempotency(
             "map_frames",
         ),
         (
+            with(json!({"measurement": "delta"})),
+            StatusCode::BAD_REQUEST,
+            "unknown measurement `delta`: expected pose or increment",
+        ),
+        (
             with(json!({"speed": 3})),
             StatusCode::BAD_REQUEST,
             "unknown field `speed`",
@@ -1544,6 +1587,15 @@ async fn evaluations_run_end_to_end_with_progress_results_plots_and_idempotency(
         ),
         (
             pb::SubmitEvaluationRequest {
+                sequence: "room".into(),
+                model: MODEL.into(),
+                measurement: "delta".into(),
+                ..Default::default()
+            },
+            Code::InvalidArgument,
+        ),
+        (
+            pb::SubmitEvaluationRequest {
                 sequence: "missing".into(),
                 model: MODEL.into(),
                 ..Default::default()
@@ -1565,12 +1617,12 @@ async fn evaluations_run_end_to_end_with_progress_results_plots_and_idempotency(
     let (_, list) = f.get("/v1/evaluations").await;
     assert_eq!(list["evaluations"].as_array().unwrap().len(), 1, "{list}");
 
-    // One mode, no tuning: no improvement, the filter's default process noise.
+    // One mode, no tuning, increments: no improvement, the filter's default process noise.
     let (status, job) = f
         .post(
             "/v1/evaluations",
             &json!({ "sequence": "room", "model": MODEL, "window": 20, "modes": ["per_frame"],
-                     "tune": false, "map_frames": 5 }),
+                     "tune": false, "map_frames": 5, "measurement": "increment" }),
         )
         .await;
     assert_eq!(status, StatusCode::CREATED, "{job}");
@@ -1595,6 +1647,8 @@ async fn evaluations_run_end_to_end_with_progress_results_plots_and_idempotency(
         result["process_noise"],
         json!({ "jerk_psd": 1.0, "angular_jerk_psd": 0.1, "tuned": false })
     );
+    assert_eq!(result["measurement"], "increment");
+    assert_eq!(job["spec"]["measurement"], "increment", "{job}");
 }
 
 /// "12 numbers row-major or 3 rows of 4" / "36 numbers or 6 rows of 6": other shapes with the

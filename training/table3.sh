@@ -8,6 +8,8 @@
 # Rows per sequence: odometry, EKF fixed, EKF per-frame learned, with p-gating (two-part models),
 # EKF per-frame scaled Hessian (models carrying baseline_scales.hessian); the same NIS gate
 # (χ²₆ 0.999) on every filter row, the process noise tuned once on the fixed baseline.
+# MEASUREMENT=increment fuses the odometry's increments instead of its poses (`scancov evaluate
+# --measurement`): its results get their own names in $WORK, and OUT should be another file.
 set -euo pipefail
 
 cd "$(dirname "$0")/.."
@@ -22,7 +24,10 @@ SEED=${SEED:-3}
 FRAMES=${FRAMES:-1000}
 WINDOW=${WINDOW:-200}
 REAL_DATA=${REAL_DATA:-${SCANCOV_REAL_DATA:-}}
+MEASUREMENT=${MEASUREMENT:-pose}
 OUT=${OUT:-models/TABLE3.md}
+suffix=""
+[ "$MEASUREMENT" = pose ] || suffix="-$MEASUREMENT"
 
 mkdir -p "$WORK"
 stage() { echo "== $(date -u +%H:%M:%S) $*" >&2; }
@@ -30,11 +35,12 @@ stage() { echo "== $(date -u +%H:%M:%S) $*" >&2; }
 results=()
 evaluate() {
     local name=$1 dir=$2 window=$3
-    local out="$WORK/$name.json"
+    local out="$WORK/$name$suffix.json"
     if [ ! -s "$out" ]; then
-        stage "evaluate $name (window $window)"
+        stage "evaluate $name (window $window, odometry fused as ${MEASUREMENT}s)"
         "$SCANCOV" evaluate --sequence "$dir" --models "$MODELS" --model "$MODEL" \
-            --window "$window" --out "$out.partial" >"$WORK/$name.txt"
+            --window "$window" --measurement "$MEASUREMENT" --out "$out.partial" \
+            >"$WORK/$name$suffix.txt"
         mv "$out.partial" "$out"
     fi
     results+=(--result "$name=$out")
@@ -72,4 +78,4 @@ else
 fi
 
 "$PYTHON" -m scancov_train.table3 "${results[@]}" --out "$OUT" \
-    --header "## Table III: model \`$MODEL\` of \`$MODELS\` (written by \`make table3\`, training/table3.sh)"
+    --header "## Table III: model \`$MODEL\` of \`$MODELS\`, odometry fused as ${MEASUREMENT}s (written by \`make table3\`, training/table3.sh)"

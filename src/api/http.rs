@@ -15,7 +15,7 @@ use tower_http::timeout::TimeoutLayer;
 use tower_http::trace::TraceLayer;
 
 use crate::evaluation::Plot;
-use crate::filter::RunMode;
+use crate::filter::{MeasurementKind, RunMode};
 use crate::geometry::covariance::rows;
 use crate::geometry::{Cov6, Se3};
 use crate::labelling::Scenario;
@@ -310,6 +310,7 @@ struct EvaluationBody {
     modes: Option<Vec<String>>,
     map_frames: Option<u64>,
     tune: Option<bool>,
+    measurement: Option<String>,
 }
 
 impl EvaluationBody {
@@ -331,6 +332,11 @@ impl EvaluationBody {
                 .map_err(invalid)?,
             map_frames: self.map_frames,
             tune: self.tune,
+            measurement: self
+                .measurement
+                .map(|m| m.parse::<MeasurementKind>())
+                .transpose()
+                .map_err(invalid)?,
         };
         Ok((request, self.idempotency_key))
     }

@@ -9,7 +9,7 @@ use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 
 use scancov::evaluation::{self, EvaluationJob, ModelPin, Plot};
-use scancov::filter::RunMode;
+use scancov::filter::{MeasurementKind, RunMode};
 use scancov::model::pinned::PinnedModel;
 use scancov::odometry::OdometryConfig;
 
@@ -37,6 +37,10 @@ pub struct EvaluateArgs {
     /// A two-part model's p-gated row skips frames whose outlier probability is at least this
     #[arg(long, value_name = "P", default_value_t = scancov::evaluation::OUTLIER_GATE)]
     outlier_gate: f64,
+    /// How the filter rows fuse the odometry: `pose` (each pose absolute, the paper's protocol)
+    /// or `increment` (each registration's motion, the error a `slam` covariance describes)
+    #[arg(long, value_name = "KIND", default_value = "pose")]
+    measurement: MeasurementKind,
     /// Write the full result (JSON) here
     #[arg(long, value_name = "FILE")]
     out: Option<PathBuf>,
@@ -73,6 +77,7 @@ pub fn run(args: EvaluateArgs) -> anyhow::Result<()> {
         map_frames: args.map_frames,
         tune: !args.no_tune,
         outlier_gate: args.outlier_gate,
+        measurement: args.measurement,
     };
     let bar = ProgressBar::new_spinner();
     bar.set_style(ProgressStyle::with_template(
@@ -115,10 +120,11 @@ pub fn run(args: EvaluateArgs) -> anyhow::Result<()> {
     );
     let p = result.process_noise;
     println!(
-        "process noise: jerk {:.0e} m²/s⁵, angular jerk {:.0e} rad²/s⁵{}",
+        "process noise: jerk {:.0e} m²/s⁵, angular jerk {:.0e} rad²/s⁵{}; odometry fused as {}s",
         p.jerk_psd,
         p.angular_jerk_psd,
-        if p.tuned { " (tuned on fixed)" } else { "" }
+        if p.tuned { " (tuned on fixed)" } else { "" },
+        result.measurement
     );
     println!(
         "{:<18} {:>14} {:>14} {:>10} {:>7} {:>24}",

@@ -9,7 +9,7 @@ use clap::Args;
 use scancov::cloud::io::poses::{read_poses, read_times, write_poses};
 use scancov::cloud::io::sequence::DEFAULT_FRAME_PERIOD;
 use scancov::cloud::io::sequence::Sequence;
-use scancov::filter::RunMode;
+use scancov::filter::{MeasurementKind, RunMode};
 use scancov::geometry::covariance::row_major;
 use scancov::geometry::{Cov6, Se3};
 use scancov::model::pinned::PinnedModel;
@@ -56,6 +56,11 @@ pub struct FilterArgs {
     /// Gate measurements whose NIS exceeds this χ²₆ value [default: no gating]
     #[arg(long)]
     gate_chi2: Option<f64>,
+    /// `pose`: each pose is absolute, its covariance over its own error. `increment`: the poses
+    /// are an odometry, frame k's covariance is over its registration's motion T_{k−1}⁻¹T_k
+    /// (what a `slam` model predicts)
+    #[arg(long, value_name = "KIND", default_value = "pose")]
+    measurement: MeasurementKind,
 }
 
 fn read_covariances(path: &Path) -> anyhow::Result<Vec<Cov6>> {
@@ -147,6 +152,7 @@ pub fn run(args: FilterArgs) -> anyhow::Result<()> {
             angular_jerk_psd: args.angular_jerk_psd,
             average_window: None,
             gate_chi2: args.gate_chi2,
+            measurement: Some(args.measurement),
         }
         .config(),
     };

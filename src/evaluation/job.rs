@@ -7,7 +7,7 @@ use std::path::PathBuf;
 use serde::{Deserialize, Serialize};
 
 use crate::cloud::io::FormatError;
-use crate::filter::{FilterError, RunMode};
+use crate::filter::{FilterError, MeasurementKind, RunMode};
 use crate::labelling::Scenario;
 use crate::metrics::{self, EvalError};
 use crate::model::pinned::PinnedError;
@@ -51,6 +51,10 @@ pub struct EvaluationJob {
     /// (default [`super::run::OUTLIER_GATE`]).
     #[serde(default = "outlier_gate_default")]
     pub outlier_gate: f64,
+    /// How every filter row fuses the odometry: as absolute poses (default, the paper's
+    /// protocol) or as increments ([`MeasurementKind`]).
+    #[serde(default)]
+    pub measurement: MeasurementKind,
 }
 
 fn tune_default() -> bool {

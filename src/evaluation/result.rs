@@ -3,6 +3,7 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::filter::MeasurementKind;
 use crate::labelling::Scenario;
 use crate::metrics::{KittiErrors, MeasurementNees, Statistics, WindowEvaluation};
 
@@ -81,6 +82,9 @@ pub struct EvaluationResult {
     /// The fixed baseline's covariance (mean of the predictions), sensor frame, SI, row-major.
     pub fixed_covariance: [[f64; 6]; 6],
     pub process_noise: ProcessNoiseUsed,
+    /// How the filter rows fused the odometry (results stored before this field: `pose`).
+    #[serde(default)]
+    pub measurement: MeasurementKind,
     pub runs: Vec<RunResult>,
     /// Present when both modes ran.
     pub improvement: Option<Improvement>,

@@ -132,9 +132,15 @@ pub fn run(
     let reference = &sequence.poses;
     let (settings, process_noise) = if job.tune {
         progress("tuning the process noise on the fixed baseline".into());
-        tune::tune(reference, &measurements, &fixed, job.window)?
+        tune::tune(
+            reference,
+            &measurements,
+            &fixed,
+            job.window,
+            job.measurement,
+        )?
     } else {
-        let d = tune::evaluation_config();
+        let d = tune::evaluation_config(job.measurement);
         let used = ProcessNoiseUsed {
             jerk_psd: d.process.jerk_psd,
             angular_jerk_psd: d.process.angular_jerk_psd,
@@ -235,6 +241,7 @@ pub fn run(
             odometry_failed_frames,
             fixed_covariance: rows(&fixed_covariance),
             process_noise,
+            measurement: job.measurement,
             runs,
             improvement,
             improvement_p_gated,

@@ -1,6 +1,6 @@
 //! Tuning the filter's process noise once, on the fixed baseline (paper protocol).
 
-use crate::filter::{self, FilterConfig, Measurement, NoiseModel};
+use crate::filter::{self, FilterConfig, Measurement, MeasurementKind, NoiseModel};
 use crate::geometry::Se3;
 use crate::metrics::{self};
 
@@ -18,10 +18,12 @@ pub const TUNING_GRID: (std::ops::RangeInclusive<i32>, std::ops::RangeInclusive<
     (-10..=6, -12..=4);
 
 /// The filter settings of every evaluation row (DESIGN §4 "Gating"): the defaults with the NIS
-/// gate at χ²₆'s 0.999 quantile, the same for odometry-fed fixed and per-frame runs.
-pub(super) fn evaluation_config() -> FilterConfig {
+/// gate at χ²₆'s 0.999 quantile and the job's measurement kind, the same for odometry-fed fixed
+/// and per-frame runs.
+pub(super) fn evaluation_config(measurement: MeasurementKind) -> FilterConfig {
     FilterConfig {
         gate_chi2: Some(filter::CHI2_6_P999),
+        measurement,
         ..FilterConfig::default()
     }
 }
@@ -32,11 +34,12 @@ pub(super) fn tune(
     measurements: &[Measurement],
     fixed: &NoiseModel,
     window: usize,
+    measurement: MeasurementKind,
 ) -> Result<(FilterConfig, ProcessNoiseUsed), EvaluationError> {
     let mut best: Option<(f64, FilterConfig)> = None;
     for a in TUNING_GRID.0 {
         for b in TUNING_GRID.1.clone() {
-            let mut config = evaluation_config();
+            let mut config = evaluation_config(measurement);
             config.process.jerk_psd = 10f64.powi(a);
             config.process.angular_jerk_psd = 10f64.powi(b);
             let out = filter::filter(measurements, fixed, &config)?;
@@ -112,7 +115,14 @@ mod tests {
             broad[(i, i)] = (s * if i < 3 { 20.0 } else { 1.0 }).powi(2);
         }
         let fixed = NoiseModel::Fixed(broad);
-        let (config, used) = tune(&reference, &measurements, &fixed, 100).unwrap();
+        let (config, used) = tune(
+            &reference,
+            &measurements,
+            &fixed,
+            100,
+            MeasurementKind::Pose,
+        )
+        .unwrap();
         let score = |poses: &[Se3]| {
             let w = metrics::evaluate_windows(&reference, poses, 100).unwrap();
             w.mean_ape_translation_rmse + w.mean_rpe_translation_rmse

@@ -29,7 +29,7 @@
 //! reset `δθ ← J_r(δθ̂)(δθ − δθ̂)` (so P's δθ block refers to the new R̂), and symmetrise. All
 //! products use the sparsity of H and F; no step allocates.
 
-use nalgebra::{Cholesky, Matrix3, Matrix6, Rotation3, SMatrix, Vector6};
+use nalgebra::{Cholesky, Matrix3, Matrix6, Rotation3, SMatrix, Vector3, Vector6};
 
 use super::error::FilterError;
 use super::motion::{ProcessNoise, Transition, add_process_noise, propagate};
@@ -91,8 +91,46 @@ pub struct Ekf {
     state: NominalState,
     covariance: ErrorMatrix,
     process: ProcessNoise,
-    /// Frames seen: 1 after [`Ekf::new`], +1 per [`Ekf::update`] (gated or not).
+    /// Frames seen: 1 after [`Ekf::new`], +1 per update (gated or not).
     frames: usize,
+    /// The pose at the last frame, for [`Ekf::update_increment`].
+    clone: PoseClone,
+}
+
+/// The pose at the previous frame kept beside the state (stochastic cloning, Roumeliotis &
+/// Burdick 2002), so that an odometry increment can be fused as what it measures: the motion
+/// between two frames. Its error is `[δp_c (world); δθ_c (right)]`, copied from the state's δp,
+/// δθ when taken; `cross` is its covariance with the 18-dim error state (propagated by F at
+/// every predict), `own` with itself.
+#[derive(Debug, Clone, Copy)]
+struct PoseClone {
+    rotation: Rotation3<f64>,
+    position: Vector3<f64>,
+    cross: Gain,
+    own: Cov6,
+}
+
+impl PoseClone {
+    fn of(state: &NominalState, p: &ErrorMatrix) -> Self {
+        let mut cross = Gain::zeros();
+        cross
+            .fixed_columns_mut::<3>(0)
+            .copy_from(&p.fixed_columns::<3>(POSITION));
+        cross
+            .fixed_columns_mut::<3>(3)
+            .copy_from(&p.fixed_columns::<3>(ROTATION));
+        let mut own = Cov6::zeros();
+        own.fixed_rows_mut::<3>(0)
+            .copy_from(&cross.fixed_rows::<3>(POSITION));
+        own.fixed_rows_mut::<3>(3)
+            .copy_from(&cross.fixed_rows::<3>(ROTATION));
+        Self {
+            rotation: state.rotation,
+            position: state.position,
+            cross,
+            own: symmetrize(&own),
+        }
+    }
 }
 
 impl Ekf {
@@ -126,9 +164,11 @@ impl Ekf {
                 covariance[(offset + axis, offset + axis)] = sigma * sigma;
             }
         }
+        let covariance = symmetrize(&covariance);
         Self {
+            clone: PoseClone::of(&state, &covariance),
             state,
-            covariance: symmetrize(&covariance),
+            covariance,
             process,
             frames: 1,
         }
@@ -180,6 +220,8 @@ impl Ekf {
         add_process_noise(&mut m, &self.process, dt);
         symmetrize_in_place(&mut m);
         self.covariance = m;
+        // The clone does not move: its cross-covariance rows follow the state's, F·P_xc.
+        transition.left_multiply(&mut self.clone.cross);
         self.state = propagate(&self.state, dt);
         Ok(())
     }
@@ -215,6 +257,7 @@ impl Ekf {
         let l = chol.l_dirty();
         let nis = residual.dot(&cholesky_solve(l, &residual));
         if gate_chi2.is_some_and(|g| nis > g) {
+            self.clone = PoseClone::of(&self.state, &self.covariance);
             return Ok(Update { nis, gated: true });
         }
 
@@ -229,9 +272,100 @@ impl Ekf {
         let z = times_h_transpose(&p_new, &r_hat) - gain * noise_eff;
         subtract_outer(&mut p_new, &z, &gain);
 
-        // Inject, then reset δθ to the new R̂: P ← G_r P G_rᵀ, G_r = I except J_r(δθ̂) at δθ.
+        self.correct(&dx, p_new);
+        Ok(Update { nis, gated: false })
+    }
+
+    /// Applies an odometry increment: the measured motion `previous_from_current` = T_{k−1}⁻¹T_k
+    /// from the last frame to this one, with `noise` Σ over its body-frame (frame k) error, the
+    /// per-registration error of DESIGN §4's measurement NEES. What a `slam` covariance
+    /// describes is this error, not the drift an absolute odometry pose has accumulated;
+    /// fused as a pose ([`Ekf::update`]) a broad Σ cannot stop the drift, fused here it leaves
+    /// that direction of this step to the motion model.
+    ///
+    /// With the clone (R_c, p_c) of the last frame and the prior (R̂, p̂), the predicted
+    /// increment is R̂_rel = R_cᵀR̂, t̂_rel = R_cᵀ(p̂ − p_c), and in the chart of [`Ekf::update`]
+    /// ```text
+    ///   r = [ R̂_relᵀ(t_z − t̂_rel) ; Log(R̂_relᵀ R_z) ]
+    ///     = H_x δx + H_c [δp_c; δθ_c] + G n,
+    ///   H_x = [R̂ᵀ at δp, I at δθ],   H_c = [ −R̂ᵀ   R̂_relᵀ[t̂_rel]× ]
+    ///                                      [  0         −R̂_relᵀ     ]
+    /// ```
+    /// (first order in the clone's error). `S = H P_aug Hᵀ + GΣGᵀ` over the state and the clone,
+    /// `K = (P_xx H_xᵀ + P_xc H_cᵀ) S⁻¹` for the state (the clone is replaced after every frame,
+    /// so its own correction is not needed), `P_xx ←` the state block of the Joseph form
+    /// `A P_aug Aᵀ + K GΣGᵀ Kᵀ` (A = I − K_aug H; with many informative increments and little
+    /// process noise the short form `P − K S Kᵀ` lost definiteness after ~1000 frames), then
+    /// the same injection and reset as [`Ekf::update`]. Gated or not, this frame's pose becomes
+    /// the next clone.
+    pub fn update_increment(
+        &mut self,
+        previous_from_current: &Se3,
+        noise: &Cov6,
+        gate_chi2: Option<f64>,
+    ) -> Result<Update, FilterError> {
+        let index = self.frames;
+        self.frames += 1;
+        let c = self.clone;
+        let r_hat = *self.state.rotation.matrix();
+        let r_hat_t = r_hat.transpose();
+        let rc_t = c.rotation.matrix().transpose();
+        let r_rel = rc_t * r_hat;
+        let r_rel_t = r_rel.transpose();
+        let t_rel = rc_t * (self.state.position - c.position);
+        let r_res = r_rel_t * previous_from_current.rotation.matrix();
+        let t_res = r_rel_t * (previous_from_current.translation - t_rel);
+        let phi = so3::log(&Rotation3::from_matrix_unchecked(r_res));
+        let residual = Vector6::new(t_res.x, t_res.y, t_res.z, phi.x, phi.y, phi.z);
+
+        let mut g = rotation_blockdiag(&r_res);
+        g.fixed_view_mut::<3, 3>(3, 3)
+            .copy_from(&so3::right_jacobian_inverse(&phi));
+        let noise_eff = transform(noise, &g);
+
+        let mut h_c = Cov6::zeros();
+        h_c.fixed_view_mut::<3, 3>(0, 0).copy_from(&-r_hat_t);
+        h_c.fixed_view_mut::<3, 3>(0, 3)
+            .copy_from(&(r_rel_t * so3::hat(&t_rel)));
+        h_c.fixed_view_mut::<3, 3>(3, 3).copy_from(&-r_rel_t);
+
+        // PHᵀ for the state rows, and H P_aug Hᵀ from its blocks.
+        let p = &self.covariance;
+        let pht = times_h_transpose(p, &r_hat) + c.cross * h_c.transpose();
+        let hx_pxc = h_times(&c.cross, &r_hat_t);
+        let s = symmetrize(
+            &(h_times(&times_h_transpose(p, &r_hat), &r_hat_t)
+                + hx_pxc * h_c.transpose()
+                + h_c * hx_pxc.transpose()
+                + h_c * c.own * h_c.transpose()
+                + noise_eff),
+        );
+        let chol = Cholesky::new(s).ok_or(FilterError::InnovationNotPositiveDefinite { index })?;
+        let l = chol.l_dirty();
+        let nis = residual.dot(&cholesky_solve(l, &residual));
+        if gate_chi2.is_some_and(|g| nis > g) {
+            self.clone = PoseClone::of(&self.state, &self.covariance);
+            return Ok(Update { nis, gated: true });
+        }
+        let gain: Gain = cholesky_solve(l, &pht.transpose()).transpose();
+        let dx: ErrorVector = gain * residual;
+        // Joseph form on the state's rows of A = I − K_aug H (A_x = [I − K H_x, −K H_c]):
+        // Z = A_x P_aug = [Z_x, Z_c] = [P_xx − K (PHᵀ)ᵀ, P_xc − K (H_x P_xc + H_c P_cc)], then
+        // A_x P_aug A_xᵀ + K N Kᵀ = Z_x − (Z_x H_xᵀ + Z_c H_cᵀ − K N) Kᵀ.
+        let mut z_x = *p;
+        subtract_outer(&mut z_x, &gain, &pht);
+        let z_c = c.cross - gain * (hx_pxc + h_c * c.own);
+        let w = times_h_transpose(&z_x, &r_hat) + z_c * h_c.transpose() - gain * noise_eff;
+        subtract_outer(&mut z_x, &w, &gain);
+        self.correct(&dx, z_x);
+        Ok(Update { nis, gated: false })
+    }
+
+    /// Injects `dx` (R ← R·Exp(δθ)), resets δθ to the new R̂ (P ← G_r P G_rᵀ, G_r = I except
+    /// J_r(δθ̂) at δθ), stores the symmetrised `p_new` and clones the new pose.
+    fn correct(&mut self, dx: &ErrorVector, mut p_new: ErrorMatrix) {
         let dtheta = dx.fixed_rows::<3>(ROTATION).into_owned();
-        self.state = self.state.inject(&dx);
+        self.state = self.state.inject(dx);
         self.state.reorthonormalise();
         let jr = so3::right_jacobian(&dtheta);
         let rows = jr * p_new.fixed_rows::<3>(ROTATION);
@@ -240,7 +374,7 @@ impl Ekf {
         p_new.fixed_columns_mut::<3>(ROTATION).copy_from(&cols);
         symmetrize_in_place(&mut p_new);
         self.covariance = p_new;
-        Ok(Update { nis, gated: false })
+        self.clone = PoseClone::of(&self.state, &self.covariance);
     }
 }
 
@@ -397,6 +531,119 @@ mod tests {
         assert!((e.covariance - want).amax() < 1e-9 * want.amax());
         let want_state = x.inject(&dx);
         assert!(e.state.difference(&want_state).amax() < 1e-9);
+    }
+
+    /// The increment residual of [`Ekf::update_increment`] written out for the test: state
+    /// pose (R, p), clone (R_c, p_c), measured increment z.
+    fn increment_residual(
+        r: &Rotation3<f64>,
+        p: &Vector3<f64>,
+        clone: &Se3,
+        z: &Se3,
+    ) -> Vector6<f64> {
+        let rc_t = clone.rotation.inverse();
+        let r_rel = rc_t * r;
+        let t_rel = rc_t * (p - clone.translation);
+        let t = r_rel.inverse() * (z.translation - t_rel);
+        let phi = so3::log(&(r_rel.inverse() * z.rotation));
+        Vector6::new(t.x, t.y, t.z, phi.x, phi.y, phi.z)
+    }
+
+    /// update_increment = the textbook dense EKF over the state augmented with the clone
+    /// (24 dims): the clone's cross-covariance propagated by the dense F, H by central finite
+    /// differences of the residual in the state's and the clone's errors, K = P_aug Hᵀ S⁻¹,
+    /// P_aug − K S Kᵀ, then the reset — compared on the state's 18 dims.
+    #[test]
+    fn increment_update_matches_the_dense_augmented_form() {
+        let mut e = ekf();
+        e.predict(0.1).unwrap();
+        let sigma = Cov6::from_diagonal(&Vector6::new(0.01, 0.02, 0.03, 1e-4, 2e-4, 3e-4));
+        let m1 = e.pose() * Se3::exp(&Tangent::new(0.05, -0.02, 0.01, 0.003, -0.002, 0.004));
+        e.update(&m1, &sigma, None).unwrap();
+        let (clone_state, p_clone) = (e.state, e.covariance);
+        e.predict(0.3).unwrap();
+        let (x, p) = (e.state, e.covariance);
+
+        // The clone: its pose and [δp; δθ] columns of P at cloning, carried by F.
+        let f = transition_jacobian(&clone_state, 0.3);
+        let idx = [
+            POSITION,
+            POSITION + 1,
+            POSITION + 2,
+            ROTATION,
+            ROTATION + 1,
+            ROTATION + 2,
+        ];
+        let mut aug = SMatrix::<f64, 24, 24>::zeros();
+        aug.fixed_view_mut::<18, 18>(0, 0).copy_from(&p);
+        for (c, &i) in idx.iter().enumerate() {
+            let col = f * p_clone.column(i);
+            for r in 0..18 {
+                aug[(r, 18 + c)] = col[r];
+                aug[(18 + c, r)] = col[r];
+            }
+            for (c2, &j) in idx.iter().enumerate() {
+                aug[(18 + c, 18 + c2)] = p_clone[(i, j)];
+            }
+        }
+        assert!((e.clone.cross - aug.fixed_view::<18, 6>(0, 18)).amax() < 1e-12);
+        let clone = clone_state.pose();
+
+        // A measured increment off the prediction.
+        let predicted = clone.inverse() * x.pose();
+        let z = predicted * Se3::exp(&Tangent::new(0.2, -0.1, 0.05, 0.01, 0.02, -0.015));
+        let r = increment_residual(&x.rotation, &x.position, &clone, &z);
+        // H = ∂h/∂[δ; δc] at the prior: r(x ⊞ δ, clone ⊞ δc; z = h(x, clone)) ≈ −H·[δ; δc],
+        // by central differences.
+        let mut h = SMatrix::<f64, 6, 24>::zeros();
+        let eps = 1e-6;
+        for i in 0..24 {
+            let at = |sign: f64| {
+                let (mut xs, mut cs) = (x, clone);
+                if i < 18 {
+                    let mut d = ErrorVector::zeros();
+                    d[i] = sign * eps;
+                    xs = x.inject(&d);
+                } else if i < 21 {
+                    cs.translation[i - 18] += sign * eps;
+                } else {
+                    let mut d = Vector3::zeros();
+                    d[i - 21] = sign * eps;
+                    cs.rotation *= so3::exp(&d);
+                }
+                increment_residual(&xs.rotation, &xs.position, &cs, &predicted)
+            };
+            h.set_column(i, &((at(-1.0) - at(1.0)) / (2.0 * eps)));
+        }
+        let phi = r.fixed_rows::<3>(3).into_owned();
+        let r_res = so3::exp(&phi);
+        let mut g = rotation_blockdiag(r_res.matrix());
+        g.fixed_view_mut::<3, 3>(3, 3)
+            .copy_from(&so3::right_jacobian_inverse(&phi));
+        let n = g * sigma * g.transpose();
+        let s = h * aug * h.transpose() + n;
+        let k = aug * h.transpose() * s.try_inverse().unwrap();
+        let dx_aug = k * r;
+        let p_aug = aug - k * s * k.transpose();
+        let dx: ErrorVector = dx_aug.fixed_rows::<18>(0).into_owned();
+        let mut reset = ErrorMatrix::identity();
+        reset
+            .fixed_view_mut::<3, 3>(ROTATION, ROTATION)
+            .copy_from(&so3::right_jacobian(
+                &dx.fixed_rows::<3>(ROTATION).into_owned(),
+            ));
+        let want = reset * p_aug.fixed_view::<18, 18>(0, 0) * reset.transpose();
+
+        let u = e.update_increment(&z, &sigma, None).unwrap();
+        assert!((u.nis - r.dot(&(s.try_inverse().unwrap() * r))).abs() < 1e-6 * u.nis);
+        assert!(
+            (e.covariance - want).amax() < 1e-6 * want.amax(),
+            "{:e}",
+            (e.covariance - want).amax()
+        );
+        assert!(e.state.difference(&x.inject(&dx)).amax() < 1e-7);
+        // The new clone is the updated pose.
+        assert_eq!(e.clone.position, e.state.position);
     }
 
     /// A precise measurement after a long gap (large prior error in R and p) lands on the

@@ -4,7 +4,9 @@
 //! - [`state`]: nominal state R ∈ SO(3), [p, v, a, ω, ω̇], and the 18-dim error state
 //!   (δp, δv, δa world; δθ right/body; δω, δω̇ body).
 //! - [`motion`]: constant acceleration / constant angular acceleration, exact F, white-jerk Q.
-//! - [`ekf`]: [`Ekf::predict`] / [`Ekf::update`] (body-frame residual, Joseph form).
+//! - [`ekf`]: [`Ekf::predict`] / [`Ekf::update`] (body-frame residual, Joseph form), and
+//!   [`Ekf::update_increment`] for an odometry's increments (stochastic cloning,
+//!   [`MeasurementKind::Increment`]).
 //! - [`noise`]: the moving average of the last N covariances rotated into the current frame,
 //!   and the fixed baseline [`mean_covariance`].
 //! - [`filter`]: checks a whole trajectory and runs it, one [`FilteredPose`] per input.
@@ -29,7 +31,7 @@ pub mod state;
 
 pub use ekf::{Ekf, InitialUncertainty, Update};
 pub use error::FilterError;
-pub use mode::RunMode;
+pub use mode::{MeasurementKind, RunMode};
 pub use motion::ProcessNoise;
 pub use noise::{MovingAverage, mean_covariance};
 pub use run::filter;
@@ -56,6 +58,9 @@ pub struct FilterConfig {
     /// `outlier_probability` ≥ this (in (0, 1]) is predicted only and flagged `gated` and
     /// `outlier_gated`. `None` (default) ignores p.
     pub outlier_gate: Option<f64>,
+    /// Whether each pose is fused as an absolute pose (default) or the poses as an odometry,
+    /// one increment per frame ([`MeasurementKind`]).
+    pub measurement: MeasurementKind,
 }
 
 impl Default for FilterConfig {
@@ -66,6 +71,7 @@ impl Default for FilterConfig {
             average_window: 5,
             gate_chi2: None,
             outlier_gate: None,
+            measurement: MeasurementKind::Pose,
         }
     }
 }

@@ -30,11 +30,11 @@
 
 use std::ops::Index;
 
-use nalgebra::{Matrix3, Vector3};
+use nalgebra::{Matrix3, SMatrix, Vector3};
 
 use super::state::{
-    ACCELERATION, ANGULAR_ACCELERATION, ANGULAR_VELOCITY, ErrorMatrix, NominalState, POSITION,
-    ROTATION, VELOCITY,
+    ACCELERATION, ANGULAR_ACCELERATION, ANGULAR_VELOCITY, ERROR_DIM, ErrorMatrix, NominalState,
+    POSITION, ROTATION, VELOCITY,
 };
 use crate::geometry::so3;
 
@@ -101,9 +101,9 @@ impl Transition {
         }
     }
 
-    /// `m ← F·m` for any 18×18 `m`, one (contiguous) column at a time using F's block
+    /// `m ← F·m` for any 18×C `m`, one (contiguous) column at a time using F's block
     /// structure (≈ 60 multiply-adds per column instead of 324).
-    pub(crate) fn left_multiply(&self, m: &mut ErrorMatrix) {
+    pub(crate) fn left_multiply<const C: usize>(&self, m: &mut SMatrix<f64, ERROR_DIM, C>) {
         let dt = self.dt;
         let h = 0.5 * dt * dt;
         for mut col in m.column_iter_mut() {
@@ -193,7 +193,7 @@ pub fn process_covariance(noise: &ProcessNoise, dt: f64) -> ErrorMatrix {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::filter::state::{ERROR_DIM, ErrorVector};
+    use crate::filter::state::ErrorVector;
 
     fn state() -> NominalState {
         NominalState {

@@ -5,7 +5,7 @@ use std::num::NonZeroUsize;
 use super::ekf::Ekf;
 use super::error::FilterError;
 use super::noise::MovingAverage;
-use super::{FilterConfig, FilteredPose, Measurement, NoiseModel};
+use super::{FilterConfig, FilteredPose, Measurement, MeasurementKind, NoiseModel};
 use crate::geometry::covariance::check_spd;
 use crate::geometry::se3::ROTATION_TOLERANCE;
 use crate::geometry::{Cov6, Se3, Se3Error};
@@ -15,7 +15,8 @@ use crate::geometry::{Cov6, Se3, Se3Error};
 ///
 /// Frame 0 initialises the filter: its pose, its measurement noise (below) as the pose
 /// covariance, zero derivatives with `config.initial`. Each later frame k is predicted by
-/// `t_k − t_{k−1}` and updated with its pose. The measurement noise of frame k is, for
+/// `t_k − t_{k−1}` and updated with its pose ([`MeasurementKind::Pose`]) or with the increment
+/// from frame k − 1's pose ([`MeasurementKind::Increment`]). The measurement noise of frame k is, for
 /// [`NoiseModel::PerFrame`], the mean of the last `config.average_window` covariances rotated
 /// into frame k ([`MovingAverage`], using the measured ICP rotations), and for
 /// [`NoiseModel::Fixed`] the fixed matrix. Gated frames still enter the moving average: their
@@ -64,7 +65,13 @@ pub fn filter(
         } else {
             config.gate_chi2
         };
-        let update = ekf.update(&m.pose, &measurement_noise, gate)?;
+        let update = match config.measurement {
+            MeasurementKind::Pose => ekf.update(&m.pose, &measurement_noise, gate)?,
+            MeasurementKind::Increment => {
+                let increment = previous.pose.inverse() * m.pose;
+                ekf.update_increment(&increment, &measurement_noise, gate)?
+            }
+        };
         out.push(FilteredPose {
             time: m.time,
             pose: ekf.pose(),

@@ -14,7 +14,7 @@ use super::data_root;
 use super::error::ServiceError;
 use super::labelling::{JOBS_PAGE, JobView, Page, page_size, page_token};
 use crate::evaluation::{self, DEFAULT_WINDOW, EvaluationJob, EvaluationResult, ModelPin, Plot};
-use crate::filter::RunMode;
+use crate::filter::{MeasurementKind, RunMode};
 use crate::jobs::JobKind;
 use crate::jobs::queue::{self, Submitted};
 use crate::jobs::spec::JobSpec;
@@ -41,6 +41,8 @@ pub struct EvaluationRequest {
     /// Tune the filter's process noise on the fixed baseline (default true); false uses the
     /// filter's defaults for both runs.
     pub tune: Option<bool>,
+    /// How the filter rows fuse the odometry; default `pose` (the paper's protocol).
+    pub measurement: Option<MeasurementKind>,
 }
 
 /// An evaluation as clients see it: the job, and its result once it succeeded.
@@ -107,6 +109,7 @@ impl EvaluationService {
                 as usize,
             tune: request.tune.unwrap_or(true),
             outlier_gate: crate::evaluation::OUTLIER_GATE,
+            measurement: request.measurement.unwrap_or_default(),
         };
         job.validate().map_err(invalid)?;
         Ok(job)

@@ -14,7 +14,8 @@ use super::data_root;
 use super::error::ServiceError;
 use crate::cloud::io::sequence::Sequence;
 use crate::filter::{
-    self, FilterConfig, FilteredPose, Measurement, NoiseModel, ProcessNoise, RunMode,
+    self, FilterConfig, FilteredPose, Measurement, MeasurementKind, NoiseModel, ProcessNoise,
+    RunMode,
 };
 use crate::geometry::{Cov6, Se3};
 use crate::model::pinned::PinnedModel;
@@ -47,6 +48,9 @@ pub struct FilterSettings {
     pub average_window: Option<usize>,
     /// NIS gate (χ²₆ value); absent: no gating.
     pub gate_chi2: Option<f64>,
+    /// `pose` (default: each pose absolute) or `increment` (the poses are an odometry, each
+    /// frame's covariance over its registration's motion).
+    pub measurement: Option<MeasurementKind>,
 }
 
 impl FilterSettings {
@@ -59,6 +63,7 @@ impl FilterSettings {
             },
             average_window: self.average_window.unwrap_or(d.average_window),
             gate_chi2: self.gate_chi2.or(d.gate_chi2),
+            measurement: self.measurement.unwrap_or(d.measurement),
             ..d
         }
     }

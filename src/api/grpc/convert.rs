@@ -163,6 +163,7 @@ fn evaluation_job(j: &EvaluationJob) -> pb::EvaluationJobSpec {
         modes: j.modes.iter().map(|&m| run_mode(m) as i32).collect(),
         map_frames: j.map_frames as u64,
         tune: j.tune,
+        measurement: j.measurement.as_str().into(),
     }
 }
 
@@ -332,6 +333,7 @@ pub fn evaluation_result(r: &EvaluationResult) -> pb::EvaluationResult {
         runs: r.runs.iter().map(run_result).collect(),
         improvement: r.improvement.as_ref().map(improvement),
         improvement_p_gated: r.improvement_p_gated.as_ref().map(improvement),
+        measurement: r.measurement.as_str().into(),
         seconds: Some(pb::StageSeconds {
             odometry: r.seconds.odometry,
             prediction: r.seconds.prediction,

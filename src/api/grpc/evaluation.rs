@@ -5,7 +5,7 @@ use tonic::{Request, Response, Status};
 
 use super::labelling::job;
 use super::{convert, pb};
-use crate::filter::RunMode;
+use crate::filter::{MeasurementKind, RunMode};
 use crate::labelling::Scenario;
 use crate::service::ServiceError;
 use crate::service::evaluation::{EvaluationRequest, EvaluationService, EvaluationView};
@@ -76,6 +76,10 @@ impl Grpc for EvaluationService {
             modes,
             map_frames: r.map_frames,
             tune: r.tune,
+            measurement: non_empty(r.measurement)
+                .map(|m| m.parse::<MeasurementKind>())
+                .transpose()
+                .map_err(invalid)?,
         };
         let (view, _) = self
             .submit(&request, Some(r.idempotency_key.as_str()))

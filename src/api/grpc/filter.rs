@@ -3,7 +3,7 @@
 use tonic::{Request, Response, Status};
 
 use super::{convert, pb};
-use crate::filter::RunMode;
+use crate::filter::{MeasurementKind, RunMode};
 use crate::service::ServiceError;
 use crate::service::filter::{
     Covariances, FilterInput, FilterService, FilterSettings, covariance_from_values, pose_from_row,
@@ -37,14 +37,20 @@ fn input(r: pb::FilterRequest) -> Result<FilterInput, ServiceError> {
         .fixed_covariance
         .map(|m| covariance_from_values("fixed_covariance", &m.values))
         .transpose()?;
-    let settings = r
-        .settings
-        .map_or(FilterSettings::default(), |s| FilterSettings {
+    let settings = match r.settings {
+        None => FilterSettings::default(),
+        Some(s) => FilterSettings {
             jerk_psd: s.jerk_psd,
             angular_jerk_psd: s.angular_jerk_psd,
             average_window: s.average_window.map(|w| w as usize),
             gate_chi2: s.gate_chi2,
-        });
+            measurement: s
+                .measurement
+                .map(|m| m.parse::<MeasurementKind>())
+                .transpose()
+                .map_err(ServiceError::InvalidArgument)?,
+        },
+    };
     Ok(FilterInput {
         times: r.times,
         poses,
