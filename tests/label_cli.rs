@@ -101,7 +101,7 @@ async fn label_writes_the_tables_and_prints_json_identical_for_any_thread_count(
     let job = store.get_job(1).await.unwrap().unwrap();
     assert_eq!(job.state.as_str(), "succeeded");
 
-    // The plain form prints the job id alone.
+    // The plain form prints the job id alone; --sigma is the start perturbation stored.
     let out = scancov(&[
         "label",
         "--sequence",
@@ -114,6 +114,8 @@ async fn label_writes_the_tables_and_prints_json_identical_for_any_thread_count(
         "2",
         "--frames",
         "0..1",
+        "--sigma",
+        "0.05,0.04,0.02,0.005,0.004,0.01",
         "--db",
         db.to_str().unwrap(),
     ]);
@@ -123,6 +125,18 @@ async fn label_writes_the_tables_and_prints_json_identical_for_any_thread_count(
         String::from_utf8_lossy(&out.stderr)
     );
     assert_eq!(String::from_utf8_lossy(&out.stdout).trim(), "3");
+    let spec: Value = serde_json::from_str(&store.get_job(3).await.unwrap().unwrap().spec).unwrap();
+    assert_eq!(
+        spec["label"]["sigma"],
+        serde_json::json!([0.05, 0.04, 0.02, 0.005, 0.004, 0.01]),
+        "{spec}"
+    );
+    let default: Value =
+        serde_json::from_str(&store.get_job(1).await.unwrap().unwrap().spec).unwrap();
+    assert_eq!(
+        default["label"]["sigma"][0], 1.0,
+        "the paper's σ by default: {default}"
+    );
 
     // Export those labels.
     let out_dir = dir.path().join("dataset");
@@ -160,7 +174,7 @@ fn bad_arguments_are_explained() {
     room_sequence(&seq, 3);
     let db = dir.path().join("x.db");
     let (s, d) = (seq.to_str().unwrap(), db.to_str().unwrap());
-    let cases: [(&[&str], &str); 5] = [
+    let cases: [(&[&str], &str); 7] = [
         (&["--scenario", "tunnel"], "unknown scenario `tunnel`"),
         (
             &["--scenario", "slam", "--samples", "1"],
@@ -169,6 +183,19 @@ fn bad_arguments_are_explained() {
         (&["--scenario", "slam", "--frames", "2..1"], "are empty"),
         (&["--scenario", "slam", "--frames", "0..7"], "run past"),
         (&["--scenario", "slam", "--frames", "0-3"], "not a range"),
+        (
+            &["--scenario", "slam", "--sigma", "0.1,0.1,0.1,0.01,0.01"],
+            "sigma needs 6 values (m, m, m, rad, rad, rad), got 5",
+        ),
+        (
+            &[
+                "--scenario",
+                "slam",
+                "--sigma",
+                "0.1,0.1,0.1,-0.01,0.01,0.01",
+            ],
+            "sigma.roll must be finite and ≥ 0",
+        ),
     ];
     for (extra, needle) in cases {
         let mut args = vec!["label", "--sequence", s, "--db", d];

@@ -38,6 +38,11 @@ pub struct LabelArgs {
     /// Seed of the per-(frame, sample) RNG streams
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// σ of the start perturbation, six comma-separated values: x, y, z (m), roll, pitch, yaw
+    /// (rad) [default: the paper's 1, 1, 0.2 m, 5°, 5°, 10°]. An odometry starts centimetres
+    /// from the truth; the default models the scan-to-map start error of the paper
+    #[arg(long, value_name = "X,Y,Z,ROLL,PITCH,YAW", value_delimiter = ',')]
+    sigma: Option<Vec<f64>>,
     /// SQLite database to write (created and migrated if needed)
     #[arg(long, value_name = "FILE")]
     db: PathBuf,
@@ -77,7 +82,7 @@ pub fn run(args: LabelArgs) -> anyhow::Result<()> {
         stride: Some(args.stride),
         samples: Some(args.samples),
         seed: Some(args.seed),
-        sigma: None,
+        sigma: args.sigma.clone(),
     };
     let job = request.resolve(&dir).map_err(anyhow::Error::msg)?;
     let spec = JobSpec::Labelling(job);
