@@ -239,30 +239,23 @@ impl Ekf {
         self.frames += 1;
         let r_hat = *self.state.rotation.matrix();
         let r_hat_t = r_hat.transpose();
-        let r_rel = r_hat_t * world_from_sensor.rotation.matrix();
-        let t_rel = r_hat_t * (world_from_sensor.translation - self.state.position);
-        let phi = so3::log(&Rotation3::from_matrix_unchecked(r_rel));
-        let residual = Vector6::new(t_rel.x, t_rel.y, t_rel.z, phi.x, phi.y, phi.z);
+        let (residual, noise_eff) = chart_residual(
+            &r_hat,
+            &(world_from_sensor.translation - self.state.position),
+            world_from_sensor.rotation.matrix(),
+            noise,
+        );
 
-        // G = blockdiag(Exp(δθ), J_r(δθ)⁻¹) at δθ ≈ Log(R_rel); Exp(Log R_rel) = R_rel.
-        let mut g = rotation_blockdiag(&r_rel);
-        g.fixed_view_mut::<3, 3>(3, 3)
-            .copy_from(&so3::right_jacobian_inverse(&phi));
-        let noise_eff = transform(noise, &g);
-
-        let p = &self.covariance;
+        let p = &self.covariance.clone();
         let pht = times_h_transpose(p, &r_hat);
-        let s = symmetrize(&(h_times(&pht, &r_hat_t) + noise_eff));
-        let chol = Cholesky::new(s).ok_or(FilterError::InnovationNotPositiveDefinite { index })?;
-        let l = chol.l_dirty();
-        let nis = residual.dot(&cholesky_solve(l, &residual));
-        if gate_chi2.is_some_and(|g| nis > g) {
-            self.clone = PoseClone::of(&self.state, &self.covariance);
-            return Ok(Update { nis, gated: true });
-        }
+        let s = h_times(&pht, &r_hat_t) + noise_eff;
+        let (nis, l) = match self.innovation(&s, &residual, gate_chi2, index)? {
+            (nis, None) => return Ok(Update { nis, gated: true }),
+            (nis, Some(l)) => (nis, l),
+        };
 
         // K = PHᵀS⁻¹ = (S⁻¹ (PHᵀ)ᵀ)ᵀ.
-        let gain: Gain = cholesky_solve(l, &pht.transpose()).transpose();
+        let gain: Gain = cholesky_solve(&l, &pht.transpose()).transpose();
         let dx: ErrorVector = gain * residual;
 
         // Joseph form, A = I − KH, N = GΣGᵀ: A P = P − K(HP) with HP = (PHᵀ)ᵀ, and
@@ -313,15 +306,12 @@ impl Ekf {
         let r_rel = rc_t * r_hat;
         let r_rel_t = r_rel.transpose();
         let t_rel = rc_t * (self.state.position - c.position);
-        let r_res = r_rel_t * previous_from_current.rotation.matrix();
-        let t_res = r_rel_t * (previous_from_current.translation - t_rel);
-        let phi = so3::log(&Rotation3::from_matrix_unchecked(r_res));
-        let residual = Vector6::new(t_res.x, t_res.y, t_res.z, phi.x, phi.y, phi.z);
-
-        let mut g = rotation_blockdiag(&r_res);
-        g.fixed_view_mut::<3, 3>(3, 3)
-            .copy_from(&so3::right_jacobian_inverse(&phi));
-        let noise_eff = transform(noise, &g);
+        let (residual, noise_eff) = chart_residual(
+            &r_rel,
+            &(previous_from_current.translation - t_rel),
+            previous_from_current.rotation.matrix(),
+            noise,
+        );
 
         let mut h_c = Cov6::zeros();
         h_c.fixed_view_mut::<3, 3>(0, 0).copy_from(&-r_hat_t);
@@ -330,24 +320,19 @@ impl Ekf {
         h_c.fixed_view_mut::<3, 3>(3, 3).copy_from(&-r_rel_t);
 
         // PHᵀ for the state rows, and H P_aug Hᵀ from its blocks.
-        let p = &self.covariance;
+        let p = &self.covariance.clone();
         let pht = times_h_transpose(p, &r_hat) + c.cross * h_c.transpose();
         let hx_pxc = h_times(&c.cross, &r_hat_t);
-        let s = symmetrize(
-            &(h_times(&times_h_transpose(p, &r_hat), &r_hat_t)
-                + hx_pxc * h_c.transpose()
-                + h_c * hx_pxc.transpose()
-                + h_c * c.own * h_c.transpose()
-                + noise_eff),
-        );
-        let chol = Cholesky::new(s).ok_or(FilterError::InnovationNotPositiveDefinite { index })?;
-        let l = chol.l_dirty();
-        let nis = residual.dot(&cholesky_solve(l, &residual));
-        if gate_chi2.is_some_and(|g| nis > g) {
-            self.clone = PoseClone::of(&self.state, &self.covariance);
-            return Ok(Update { nis, gated: true });
-        }
-        let gain: Gain = cholesky_solve(l, &pht.transpose()).transpose();
+        let s = h_times(&times_h_transpose(p, &r_hat), &r_hat_t)
+            + hx_pxc * h_c.transpose()
+            + h_c * hx_pxc.transpose()
+            + h_c * c.own * h_c.transpose()
+            + noise_eff;
+        let (nis, l) = match self.innovation(&s, &residual, gate_chi2, index)? {
+            (nis, None) => return Ok(Update { nis, gated: true }),
+            (nis, Some(l)) => (nis, l),
+        };
+        let gain: Gain = cholesky_solve(&l, &pht.transpose()).transpose();
         let dx: ErrorVector = gain * residual;
         // Joseph form on the state's rows of A = I − K_aug H (A_x = [I − K H_x, −K H_c]):
         // Z = A_x P_aug = [Z_x, Z_c] = [P_xx − K (PHᵀ)ᵀ, P_xc − K (H_x P_xc + H_c P_cc)], then
@@ -359,6 +344,27 @@ impl Ekf {
         subtract_outer(&mut z_x, &w, &gain);
         self.correct(&dx, z_x);
         Ok(Update { nis, gated: false })
+    }
+
+    /// The NIS rᵀS⁻¹r of innovation covariance `s` (symmetrised here) and S's lower Cholesky
+    /// factor — `None` when the NIS gate rejects the frame, which then stays predicted and
+    /// becomes the next clone.
+    fn innovation(
+        &mut self,
+        s: &Cov6,
+        residual: &Vector6<f64>,
+        gate_chi2: Option<f64>,
+        index: usize,
+    ) -> Result<(f64, Option<Matrix6<f64>>), FilterError> {
+        let chol = Cholesky::new(symmetrize(s))
+            .ok_or(FilterError::InnovationNotPositiveDefinite { index })?;
+        let l = chol.l_dirty();
+        let nis = residual.dot(&cholesky_solve(l, residual));
+        if gate_chi2.is_some_and(|g| nis > g) {
+            self.clone = PoseClone::of(&self.state, &self.covariance);
+            return Ok((nis, None));
+        }
+        Ok((nis, Some(*l)))
     }
 
     /// Injects `dx` (R ← R·Exp(δθ)), resets δθ to the new R̂ (P ← G_r P G_rᵀ, G_r = I except
@@ -376,6 +382,27 @@ impl Ekf {
         self.covariance = p_new;
         self.clone = PoseClone::of(&self.state, &self.covariance);
     }
+}
+
+/// The residual of a measured pose (R_z, t_z) against a predicted one (R_p, t_p) in the chart of
+/// the module docs, `r = [R_pᵀ(t_z − t_p); Log(R_pᵀR_z)]`, and the measurement noise as it enters
+/// r, GΣGᵀ with G = blockdiag(Exp(φ), J_r(φ)⁻¹) at φ = Log(R_pᵀR_z). `t_diff` is t_z − t_p.
+fn chart_residual(
+    r_p: &Matrix3<f64>,
+    t_diff: &Vector3<f64>,
+    r_z: &Matrix3<f64>,
+    noise: &Cov6,
+) -> (Vector6<f64>, Cov6) {
+    let r_res = r_p.transpose() * r_z;
+    let t = r_p.transpose() * t_diff;
+    let phi = so3::log(&Rotation3::from_matrix_unchecked(r_res));
+    let mut g = rotation_blockdiag(&r_res);
+    g.fixed_view_mut::<3, 3>(3, 3)
+        .copy_from(&so3::right_jacobian_inverse(&phi));
+    (
+        Vector6::new(t.x, t.y, t.z, phi.x, phi.y, phi.z),
+        transform(noise, &g),
+    )
 }
 
 /// `X Hᵀ` for an 18×18 X: columns `X[:, δp]·R̂` and `X[:, δθ]`.
