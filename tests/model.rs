@@ -196,6 +196,13 @@ fn a_scan_prior_model_takes_chol_p_per_item() {
     assert_eq!(linear.info.scan_prior, None);
     let e = onnx::infer(&mut linear.sessions[0], &points[..n * 3], &example, n).unwrap_err();
     assert!(e.contains("does not take"), "{e}");
+    // The same graph with its prior declared [batch, 36] (reshaped inside): refused at load,
+    // naming the input and the shape the contract wants.
+    let e = load("prior_flat.onnx").err().unwrap().to_string();
+    assert!(
+        e.contains("second input `scan_prior_cholesky` has shape [?, 36], expected [batch, 6, 6]"),
+        "{e}"
+    );
 }
 
 #[test]

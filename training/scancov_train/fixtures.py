@@ -79,6 +79,8 @@ inputs, ``points`` float32 ``[batch, 256, 3]`` and ``scan_prior_cholesky`` float
 
 (the zero term keeps ``points`` a used input), so the server's Σ = 4·L_p L_pᵀ + diag(floor) = 4·P +
 Λ.  ``prior_scaled.json`` holds the factor, floor, num_points, input names and a worked example.
+``prior_flat.onnx`` is the same graph with ``scan_prior_cholesky`` declared ``[batch, 36]`` (reshaped
+to [B, 6, 6] inside): valid ONNX that breaks the contract, which the server must refuse to load.
 
 Command ``pointnet``: a PointNet-size model with seeded random He-initialised
 weights (arch ``fixture-pointnet-random``), for load tests; not committed.
@@ -245,11 +247,12 @@ def finish_model(
     doc: str,
     two_part: bool = False,
     prior: bool = False,
+    prior_shape: tuple = ("batch", 6, 6),
 ) -> onnx.ModelProto:
     inp, out = make_io(num_points)
     inputs = [inp]
     if prior:
-        inputs.append(helper.make_tensor_value_info(PRIOR_INPUT, TensorProto.FLOAT, ["batch", 6, 6]))
+        inputs.append(helper.make_tensor_value_info(PRIOR_INPUT, TensorProto.FLOAT, list(prior_shape)))
     outs = [out]
     if two_part:
         outs.append(helper.make_tensor_value_info("outlier_probability", TensorProto.FLOAT, ["batch"]))
@@ -420,16 +423,29 @@ def prior_metadata(arch: str) -> dict[str, str]:
     return meta
 
 
-def build_prior_scaled() -> onnx.ModelProto:
-    """cholesky = 2·scan_prior_cholesky + 0·mean(points²) (points stays a used input)."""
+def build_prior_scaled(flat: bool = False) -> onnx.ModelProto:
+    """cholesky = 2·scan_prior_cholesky + 0·mean(points²) (points stays a used input).
+
+    ``flat``: the prior input declared [B, 36] and reshaped inside (``prior_flat.onnx``), a valid
+    graph whose second input breaks the contract's [B, 6, 6]: the server must refuse to load it."""
     g = GraphBuilder()
     g.const("prior_factor", np.array(PRIOR_FACTOR, dtype=np.float32))
     g.const("zero", np.array(0.0, dtype=np.float32))
     sq = g.op("Mul", ["points", "points"], "points_sq")
     h = g.op("ReduceMean", [sq], "mean_sq", axes=[1, 2], keepdims=1)  # [B,1,1]
     nothing = g.op("Mul", [h, "zero"], "zero_from_points")
-    scaled = g.op("Mul", [PRIOR_INPUT, "prior_factor"], "prior_scaled")
+    prior = PRIOR_INPUT
+    if flat:
+        g.const("square", np.array([-1, 6, 6], dtype=np.int64))
+        prior = g.op("Reshape", [PRIOR_INPUT, "square"], "prior_square")
+    scaled = g.op("Mul", [prior, "prior_factor"], "prior_scaled")
     g.op("Add", [scaled, nothing], "cholesky")
+    if flat:
+        doc = ("fixture-prior-flat: inputs points [B,256,3], scan_prior_cholesky declared [B,36] "
+               "(the contract says [B,6,6]); otherwise prior_scaled. Must not load.")
+        return finish_model(g, "scancov_fixture_prior_flat", LINEAR_NUM_POINTS,
+                            prior_metadata("fixture-prior-flat"), doc, prior=True,
+                            prior_shape=("batch", 36))
     doc = ("fixture-prior-scaled: inputs points [B,256,3], scan_prior_cholesky [B,6,6]; cholesky = "
            "2 scan_prior_cholesky + 0 mean(points^2), so Sigma = 4 P + floor. Untrained test fixture.")
     return finish_model(g, "scancov_fixture_prior_scaled", LINEAR_NUM_POINTS,
@@ -553,6 +569,7 @@ def fixture_files() -> dict[str, bytes]:
         "bad_probability.onnx": serialize(build_two_part(bad=True)),
         "prior_scaled.onnx": serialize(build_prior_scaled()),
         "prior_scaled.json": dump_json(prior_scaled_json()),
+        "prior_flat.onnx": serialize(build_prior_scaled(flat=True)),
     }
 
 
