@@ -1440,6 +1440,7 @@ async fn evaluations_run_end_to_end_with_progress_results_plots_and_idempotency(
         [pb::RunMode::PerFrame as i32, pb::RunMode::Fixed as i32]
     );
     assert_eq!(spec.measurement, "pose");
+    assert_eq!(spec.outlier_gate, scancov::evaluation::OUTLIER_GATE);
     assert_eq!(spec.model.as_ref().unwrap().name, MODEL);
     let e = grpc
         .get_evaluation(pb::GetEvaluationRequest { id: label_id })
@@ -1527,6 +1528,11 @@ async fn evaluations_run_end_to_end_with_progress_results_plots_and_idempotency(
             "unknown measurement `delta`: expected pose or increment",
         ),
         (
+            with(json!({"outlier_gate": 1.5})),
+            StatusCode::BAD_REQUEST,
+            "outlier_gate must be in (0, 1], got 1.5",
+        ),
+        (
             with(json!({"speed": 3})),
             StatusCode::BAD_REQUEST,
             "unknown field `speed`",
@@ -1596,6 +1602,15 @@ async fn evaluations_run_end_to_end_with_progress_results_plots_and_idempotency(
         ),
         (
             pb::SubmitEvaluationRequest {
+                sequence: "room".into(),
+                model: MODEL.into(),
+                outlier_gate: Some(0.0),
+                ..Default::default()
+            },
+            Code::InvalidArgument,
+        ),
+        (
+            pb::SubmitEvaluationRequest {
                 sequence: "missing".into(),
                 model: MODEL.into(),
                 ..Default::default()
@@ -1622,7 +1637,8 @@ async fn evaluations_run_end_to_end_with_progress_results_plots_and_idempotency(
         .post(
             "/v1/evaluations",
             &json!({ "sequence": "room", "model": MODEL, "window": 20, "modes": ["per_frame"],
-                     "tune": false, "map_frames": 5, "measurement": "increment" }),
+                     "tune": false, "map_frames": 5, "measurement": "increment",
+                     "outlier_gate": 0.7 }),
         )
         .await;
     assert_eq!(status, StatusCode::CREATED, "{job}");
@@ -1649,6 +1665,7 @@ async fn evaluations_run_end_to_end_with_progress_results_plots_and_idempotency(
     );
     assert_eq!(result["measurement"], "increment");
     assert_eq!(job["spec"]["measurement"], "increment", "{job}");
+    assert_eq!(job["spec"]["outlier_gate"], 0.7, "{job}");
 }
 
 /// "12 numbers row-major or 3 rows of 4" / "36 numbers or 6 rows of 6": other shapes with the

@@ -311,6 +311,7 @@ struct EvaluationBody {
     map_frames: Option<u64>,
     tune: Option<bool>,
     measurement: Option<String>,
+    outlier_gate: Option<f64>,
 }
 
 impl EvaluationBody {
@@ -337,6 +338,7 @@ impl EvaluationBody {
                 .map(|m| m.parse::<MeasurementKind>())
                 .transpose()
                 .map_err(invalid)?,
+            outlier_gate: self.outlier_gate,
         };
         Ok((request, self.idempotency_key))
     }

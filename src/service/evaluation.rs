@@ -43,6 +43,8 @@ pub struct EvaluationRequest {
     pub tune: Option<bool>,
     /// How the filter rows fuse the odometry; default `pose` (the paper's protocol).
     pub measurement: Option<MeasurementKind>,
+    /// A two-part model's p-gated row skips frames with p ≥ this, in (0, 1]; default 0.5.
+    pub outlier_gate: Option<f64>,
 }
 
 /// An evaluation as clients see it: the job, and its result once it succeeded.
@@ -108,7 +110,9 @@ impl EvaluationService {
                 .unwrap_or(OdometryConfig::default().map_frames as u64)
                 as usize,
             tune: request.tune.unwrap_or(true),
-            outlier_gate: crate::evaluation::OUTLIER_GATE,
+            outlier_gate: request
+                .outlier_gate
+                .unwrap_or(crate::evaluation::OUTLIER_GATE),
             measurement: request.measurement.unwrap_or_default(),
         };
         job.validate().map_err(invalid)?;

@@ -164,6 +164,7 @@ fn evaluation_job(j: &EvaluationJob) -> pb::EvaluationJobSpec {
         map_frames: j.map_frames as u64,
         tune: j.tune,
         measurement: j.measurement.as_str().into(),
+        outlier_gate: j.outlier_gate,
     }
 }
 

@@ -80,6 +80,7 @@ impl Grpc for EvaluationService {
                 .map(|m| m.parse::<MeasurementKind>())
                 .transpose()
                 .map_err(invalid)?,
+            outlier_gate: r.outlier_gate,
         };
         let (view, _) = self
             .submit(&request, Some(r.idempotency_key.as_str()))
