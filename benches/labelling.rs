@@ -103,7 +103,14 @@ fn benches(c: &mut Criterion) {
     group.bench_function("map_and_normals/localization", |b| {
         b.iter(|| {
             let mut cache = ScanCache::new();
-            build_frame_map(&sequence, black_box(15), &spec, &mut cache).expect("map")
+            build_frame_map(
+                &sequence,
+                black_box(15),
+                &spec,
+                &mut cache,
+                &AtomicBool::new(false),
+            )
+            .expect("map")
         })
     });
     group.measurement_time(Duration::from_secs(60));

@@ -52,7 +52,14 @@ pub struct OdometryConfig {
 
 impl Default for OdometryConfig {
     fn default() -> Self {
-        let spec = LabelSpec::new(Scenario::Slam);
+        Self::of_spec(&LabelSpec::new(Scenario::Slam))
+    }
+}
+
+impl OdometryConfig {
+    /// The odometry whose registration problem `spec` describes: its map of `previous_scans`
+    /// scans, its voxels, normals and ICP.
+    pub fn of_spec(spec: &LabelSpec) -> Self {
         Self {
             map_frames: spec.previous_scans,
             map_voxel: spec.map_voxel,
@@ -113,6 +120,10 @@ pub struct OdometryFrame {
     /// failed frames.
     #[serde(skip)]
     pub hessian_covariance: Option<Cov6>,
+    /// The constant-velocity `prev_from_k` the registration started from (the identity for
+    /// frame 0): what a labelling with `start = odometry` perturbs.
+    #[serde(skip)]
+    pub guess: Se3,
     /// Wall time of this frame (map building and ICP), s.
     pub seconds: f64,
 }
@@ -149,10 +160,10 @@ pub fn run(
         }
         let started = Instant::now();
         let scan = sequence.load_scan(k)?;
+        let guess = constant_velocity(&frames, sequence.times.as_deref(), k);
         let (pose, status, hessian_covariance) = if k == 0 {
             (sequence.poses[0], FrameStatus::Start, None)
         } else {
-            let guess = constant_velocity(&frames, sequence.times.as_deref(), k);
             let previous = frames[k - 1].pose;
             match register_to_map(&scan, &window, &frames, k, &guess, config) {
                 Ok((prev_from_k, status, covariance)) => {
@@ -175,6 +186,7 @@ pub fn run(
             pose,
             status,
             hessian_covariance,
+            guess,
             seconds: started.elapsed().as_secs_f64(),
         });
         progress(k);
@@ -260,6 +272,7 @@ mod tests {
             pose,
             status: FrameStatus::Start,
             hessian_covariance: None,
+            guess: Se3::identity(),
             seconds: 0.0,
         }
     }

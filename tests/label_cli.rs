@@ -137,6 +137,45 @@ async fn label_writes_the_tables_and_prints_json_identical_for_any_thread_count(
         default["label"]["sigma"][0], 1.0,
         "the paper's σ by default: {default}"
     );
+    assert_eq!(default["label"]["start"], "reference", "{default}");
+
+    // --start odometry: stored in the spec, and its labels are the odometry's problem (other
+    // samples than the same frame's from the reference, with the same seed and σ).
+    let start = |start: &str| {
+        let out = scancov(&[
+            "label",
+            "--sequence",
+            seq.to_str().unwrap(),
+            "--scenario",
+            "slam",
+            "--samples",
+            "2",
+            "--frames",
+            "6..7",
+            "--sigma",
+            "0.05,0.04,0.02,0.005,0.004,0.01",
+            "--start",
+            start,
+            "--db",
+            db.to_str().unwrap(),
+            "--json",
+        ]);
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        serde_json::from_slice::<Value>(&out.stdout).unwrap()
+    };
+    let (odometry, reference) = (start("odometry"), start("reference"));
+    let id = odometry["job_id"].as_i64().unwrap();
+    let spec: Value =
+        serde_json::from_str(&store.get_job(id).await.unwrap().unwrap().spec).unwrap();
+    assert_eq!(spec["label"]["start"], "odometry", "{spec}");
+    assert_ne!(
+        odometry["frames"][0]["covariance"], reference["frames"][0]["covariance"],
+        "the odometry's map and start give other runs"
+    );
 
     // Export those labels.
     let out_dir = dir.path().join("dataset");
@@ -174,7 +213,15 @@ fn bad_arguments_are_explained() {
     room_sequence(&seq, 3);
     let db = dir.path().join("x.db");
     let (s, d) = (seq.to_str().unwrap(), db.to_str().unwrap());
-    let cases: [(&[&str], &str); 7] = [
+    let cases: [(&[&str], &str); 9] = [
+        (
+            &["--scenario", "slam", "--start", "truth"],
+            "unknown start `truth` (expected `reference` or `odometry`)",
+        ),
+        (
+            &["--scenario", "localization", "--start", "odometry"],
+            "start odometry needs the slam window",
+        ),
         (&["--scenario", "tunnel"], "unknown scenario `tunnel`"),
         (
             &["--scenario", "slam", "--samples", "1"],

@@ -91,6 +91,10 @@ async fn grpc_and_rest_label_a_sequence_end_to_end() {
     assert_eq!((label_spec.samples, label_spec.seed), (6, 3));
     assert_eq!((label_spec.previous_scans, label_spec.next_scans), (10, 20));
     assert_eq!(label_spec.sigma.len(), 6);
+    assert_eq!(
+        label_spec.start, "reference",
+        "the paper's start by default"
+    );
     let icp = label_spec.icp.as_ref().unwrap();
     assert_eq!(
         (icp.max_correspondence_distance, icp.max_iterations),
@@ -222,6 +226,39 @@ async fn grpc_and_rest_label_a_sequence_end_to_end() {
         services.contains(&"grpc.health.v1.Health".to_string()),
         "{services:?}"
     );
+
+    // `start = odometry` travels in the typed spec and is labelled like any job.
+    let spec = pb::LabellingSpec {
+        sequence: "room".into(),
+        scenario_enum: pb::Scenario::Slam as i32,
+        frame_start: Some(4),
+        frame_end: Some(5),
+        samples: Some(2),
+        start: "odometry".into(),
+        ..Default::default()
+    };
+    let odometry = grpc
+        .submit_job(pb::SubmitJobRequest {
+            idempotency_key: String::new(),
+            spec: Some(pb::submit_job_request::Spec::Labelling(spec)),
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    let Some(pb::job::Resolved::Labelling(resolved)) = &odometry.resolved else {
+        panic!("no typed labelling spec: {:?}", odometry.resolved);
+    };
+    assert_eq!(resolved.label.as_ref().unwrap().start, "odometry");
+    let mut watch = grpc
+        .watch_job(pb::WatchJobRequest { id: odometry.id })
+        .await
+        .unwrap()
+        .into_inner();
+    let mut last = None;
+    while let Some(update) = watch.next().await {
+        last = Some(update.unwrap().job_state());
+    }
+    assert_eq!(last, Some(pb::JobState::Succeeded));
 }
 
 async fn channel(server: &impl Endpoint) -> tonic::transport::Channel {
@@ -324,6 +361,16 @@ async fn bad_input_gets_a_clear_error_and_writes_nothing() {
             labelling(json!({"stride": 0})),
             StatusCode::BAD_REQUEST,
             "stride",
+        ),
+        (
+            labelling(json!({"start": "truth"})),
+            StatusCode::BAD_REQUEST,
+            "unknown start `truth` (expected `reference` or `odometry`)",
+        ),
+        (
+            labelling(json!({"scenario": "localization", "start": "odometry"})),
+            StatusCode::BAD_REQUEST,
+            "start odometry needs the slam window",
         ),
         (
             labelling(json!({"speed": 3})),
@@ -454,6 +501,13 @@ async fn bad_input_gets_a_clear_error_and_writes_nothing() {
         (
             pb::LabellingSpec {
                 sequence: "../outside".into(),
+                ..base.clone()
+            },
+            tonic::Code::InvalidArgument,
+        ),
+        (
+            pb::LabellingSpec {
+                start: "truth".into(),
                 ..base.clone()
             },
             tonic::Code::InvalidArgument,

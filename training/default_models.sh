@@ -29,6 +29,10 @@ FRAMES=${FRAMES:-300}
 STRIDE=${STRIDE:-5}
 SAMPLES=${SAMPLES:-10}
 SIGMA=${SIGMA:-}   # start perturbation σ (x,y,z m, roll,pitch,yaw rad; `scancov label --sigma`); empty: the paper's
+# reference: the paper's Algorithm 1; odometry (slam only): the odometry's own registration — its
+# map from its estimated poses, its constant-velocity guess perturbed by SIGMA — so the samples
+# are its increments' errors (`scancov label --start`). Pair odometry with a small SIGMA.
+START=${START:-reference}
 SCENARIOS=${SCENARIOS:-"localization slam"}
 NUM_POINTS=${NUM_POINTS:-1024}
 VOXEL=${VOXEL:-0.4}
@@ -107,7 +111,7 @@ label() {
                 stage "label $world-$seed $scenario (every ${STRIDE}th frame, n = $SAMPLES)"
                 "$SCANCOV" label --sequence "$WORK/data/$world-$seed" --scenario "$scenario" \
                     --stride "$STRIDE" --samples "$SAMPLES" --seed 0 --db "$WORK/labels.db" \
-                    ${SIGMA:+--sigma "$SIGMA"} --json >"$out.partial"
+                    ${SIGMA:+--sigma "$SIGMA"} --start "$START" --json >"$out.partial"
                 mv "$out.partial" "$out"
             done
         done
@@ -175,7 +179,7 @@ real_data() {
                 stage "label $name $scenario (frames $frames every ${REAL_STRIDE}th, n = $SAMPLES)"
                 "$SCANCOV" label --sequence "$REAL_DATA/$name" --scenario "$scenario" \
                     --frames "$frames" --stride "$REAL_STRIDE" --samples "$SAMPLES" --seed 0 \
-                    ${SIGMA:+--sigma "$SIGMA"} --db "$WORK/labels.db" --json >"$job.partial"
+                    ${SIGMA:+--sigma "$SIGMA"} --start "$START" --db "$WORK/labels.db" --json >"$job.partial"
                 mv "$job.partial" "$job"
             fi
             local out="$WORK/real-$name-$scenario"
@@ -224,7 +228,7 @@ evaluate_and_ship() {
 
 recipe() {
     cat <<EOF
-{"worlds": "$WORLDS", "seeds": "$SEEDS", "frames": $FRAMES, "stride": $STRIDE, "samples": $SAMPLES, "sigma": "${SIGMA:-paper}",
+{"worlds": "$WORLDS", "seeds": "$SEEDS", "frames": $FRAMES, "stride": $STRIDE, "samples": $SAMPLES, "sigma": "${SIGMA:-paper}", "start": "$START",
  "num_points": $NUM_POINTS, "voxel": $VOXEL, "max_range": $MAX_RANGE, "sampling": "$SAMPLING",
  "epochs": $EPOCHS, "weight_power": $WEIGHT_POWER, "loss": "$LOSS", "prior": "$PRIOR", "archs": "$ARCHS", "device": "$DEVICE",
  "real_sets": "$(real_sets_done)", "real_stride": $REAL_STRIDE}

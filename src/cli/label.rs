@@ -43,6 +43,12 @@ pub struct LabelArgs {
     /// from the truth; the default models the scan-to-map start error of the paper
     #[arg(long, value_name = "X,Y,Z,ROLL,PITCH,YAW", value_delimiter = ',')]
     sigma: Option<Vec<f64>>,
+    /// Where the runs start: `reference` (the paper's: the reference pose perturbed by σ) or
+    /// `odometry` (slam only: the odometry's own registration — its map from its estimated
+    /// poses, its constant-velocity guess perturbed by σ — so each sample is the error of its
+    /// increment k−1 → k; pair it with a small --sigma)
+    #[arg(long, default_value = "reference")]
+    start: String,
     /// SQLite database to write (created and migrated if needed)
     #[arg(long, value_name = "FILE")]
     db: PathBuf,
@@ -83,6 +89,7 @@ pub fn run(args: LabelArgs) -> anyhow::Result<()> {
         samples: Some(args.samples),
         seed: Some(args.seed),
         sigma: args.sigma.clone(),
+        start: Some(args.start.clone()),
     };
     let job = request.resolve(&dir).map_err(anyhow::Error::msg)?;
     let spec = JobSpec::Labelling(job);

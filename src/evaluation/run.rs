@@ -385,6 +385,7 @@ mod tests {
             pose: Se3::identity(),
             status: FrameStatus::Start,
             hessian_covariance: c,
+            guess: Se3::identity(),
             seconds: 0.0,
         };
         let (a, b) = (Cov6::identity() * 1e-4, Cov6::identity() * 3e-4);

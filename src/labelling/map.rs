@@ -24,11 +24,13 @@
 use std::collections::HashMap;
 use std::ops::RangeInclusive;
 use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
 use std::time::Instant;
 
 use nalgebra::Point3;
 use rayon::prelude::*;
 
+use super::start::placement;
 use super::{LabelError, LabelSpec, MapWindow, Timings};
 use crate::cloud::PointCloud;
 use crate::cloud::crop::sanitize;
@@ -132,6 +134,9 @@ impl ScanCache {
 
 /// Scan k and its map, ready for the Monte Carlo runs (reference pose: the identity).
 pub struct FrameMap {
+    /// The nominal start of the runs in the map's frame ([`super::start`]; the identity for
+    /// `start = reference`).
+    pub start: Se3,
     /// The voxelised map with normals and k-d tree, in scan k's sensor frame.
     pub target: Target,
     /// Scan k voxelised at `scan_voxel` (sensor frame).
@@ -142,13 +147,15 @@ pub struct FrameMap {
 }
 
 /// Builds frame `frame`'s problem: reads (or takes from `cache`) the window's scans and scan k,
-/// places them in scan k's sensor frame, merges and voxelises the map at `map_voxel`, estimates
-/// its normals, and voxelises scan k at `scan_voxel`. The spec is assumed valid.
+/// places them in scan k's reference frame as `spec.start` says ([`super::start::placement`]),
+/// merges and voxelises the map at `map_voxel`, estimates its normals, and voxelises scan k at
+/// `scan_voxel`. The spec is assumed valid. `cancel` stops a `start = odometry` run.
 pub fn build_frame_map(
     sequence: &Sequence,
     frame: usize,
     spec: &LabelSpec,
     cache: &mut ScanCache,
+    cancel: &AtomicBool,
 ) -> Result<FrameMap, LabelError> {
     let window = map_window(frame, sequence.len(), spec)?;
     let icp_error = |source| LabelError::Icp { frame, source };
@@ -157,15 +164,13 @@ pub fn build_frame_map(
     let (mut scans, load) = cache.get(sequence, &indices)?;
     let scan_k = scans.pop().expect("frame k was requested");
 
+    let placement = placement(sequence, frame, &indices[..scans.len()], spec, cancel)?;
     let started = Instant::now();
-    let sensor_k_from_world = sequence.poses[frame].inverse();
-    let placed: Vec<Vec<Point3<f32>>> = indices[..scans.len()]
+    let placed: Vec<Vec<Point3<f32>>> = placement
+        .k_from_j
         .par_iter()
         .zip(scans.par_iter())
-        .map(|(&j, points)| {
-            let k_from_j: Se3 = sensor_k_from_world * sequence.poses[j];
-            transform_points(points, &k_from_j)
-        })
+        .map(|(k_from_j, points)| transform_points(points, k_from_j))
         .collect();
     let mut merged = Vec::with_capacity(placed.iter().map(Vec::len).sum());
     for points in placed {
@@ -203,6 +208,7 @@ pub fn build_frame_map(
     let normals_seconds = started.elapsed().as_secs_f64();
 
     Ok(FrameMap {
+        start: placement.start,
         target,
         source,
         window,

@@ -7,7 +7,9 @@
 //! 2. Sample i draws ξ_o ~ N(0, diag σ²) from its own stream, [`sample_seed`]`(seed, frame, i)`,
 //!    starts ICP at T_init = T̄·Exp(ξ_o) (= Exp(ξ_o) in that frame: the perturbation is in the
 //!    sensor frame, DESIGN §3), and records ξ_i = Log(T̄⁻¹·T̂_i). A run whose ICP fails outright
-//!    keeps ξ_i = ξ_o (ICP did not move it) with the error in its [`RunStats`].
+//!    keeps ξ_i = ξ_o (ICP did not move it) with the error in its [`RunStats`]. With
+//!    `start = odometry` the map and the start are the odometry's ([`super::start`]): T_init =
+//!    S·Exp(ξ_o), S the odometry's guess in that frame, and ξ_i the error of its increment.
 //! 3. Y = 1/(n−1) Σ ξ_i ξ_iᵀ, about the reference, not the sample mean (as in the paper).
 //! 4. The Censi-style σ̂²H⁻¹ of scan k at the reference pose is stored as a baseline, and so is
 //!    the scan-only H_self⁻¹ ([`crate::icp::self_hessian`] of the voxelised scan k).
@@ -30,7 +32,7 @@ use rand_distr::{Distribution, StandardNormal};
 use rayon::prelude::*;
 
 use super::map::{FrameMap, ScanCache, build_frame_map};
-use super::{Label, LabelError, LabelSpec, ReferenceStats, RunStats};
+use super::{Label, LabelError, LabelSpec, ReferenceStats, RunStats, Start};
 use crate::cloud::io::sequence::Sequence;
 use crate::cloud::normals::NormalConfig;
 use crate::geometry::{Cov6, Se3, Tangent};
@@ -115,7 +117,7 @@ fn prepare(
     if cancel.load(Ordering::Relaxed) {
         return Err(LabelError::Cancelled);
     }
-    let frame_map = build_frame_map(sequence, frame, spec, cache)?;
+    let frame_map = build_frame_map(sequence, frame, spec, cache, cancel)?;
     let w = &frame_map.window;
     cache.retain(w.first.min(frame)..=w.last.max(frame));
     Ok(frame_map)
@@ -130,6 +132,7 @@ fn run(
 ) -> Result<Label, LabelError> {
     let icp_started = Instant::now();
     let FrameMap {
+        start: nominal,
         target,
         source,
         window,
@@ -161,8 +164,9 @@ fn run(
             if cancel.load(Ordering::Relaxed) {
                 return Err(LabelError::Cancelled);
             }
-            let start = start_offset(spec, frame, i);
-            let (xi, mut stats) = match register(&source, &target, &Se3::exp(&start), &config) {
+            let offset = start_offset(spec, frame, i);
+            let start = nominal * Se3::exp(&offset);
+            let (xi, mut stats) = match register(&source, &target, &start, &config) {
                 Ok(r) => (
                     r.target_from_source.log(),
                     RunStats {
@@ -176,7 +180,11 @@ fn run(
                         inlier: None,
                     },
                 ),
-                Err(e) => (start, failed_run(&e)),
+                // ICP did not move it: the sample is where it started.
+                Err(e) => match spec.start {
+                    Start::Reference => (offset, failed_run(&e)),
+                    Start::Odometry => (start.log(), failed_run(&e)),
+                },
             };
             stats.near_reference = near_reference(&xi, spec);
             stats.inlier = Some(is_inlier(

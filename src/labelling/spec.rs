@@ -53,6 +53,54 @@ impl FromStr for Scenario {
     }
 }
 
+/// Where the runs start and which poses place the map.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Start {
+    /// Algorithm 1 as in the paper: the map placed with the reference poses, each run started at
+    /// the reference pose perturbed by ξ_o. The label is the error of a scan-to-map ICP whose
+    /// start is off by about σ.
+    #[default]
+    Reference,
+    /// The odometry's own registration problem (`slam` only; [`crate::odometry`] run over the
+    /// sequence from its first scan with this spec's map and ICP parameters): the map placed
+    /// with the odometry's *estimated* poses, each run started at its constant-velocity guess
+    /// perturbed by ξ_o, and ξ_i the error of the registered increment k−1 → k against the
+    /// reference increment, Log((T̄_{k−1}⁻¹T̄_k)⁻¹·(T̂_{k−1}⁻¹T̂_k)): at ξ_o = 0, the per-registration
+    /// error whose covariance an increment filter fuses (DESIGN §4's measurement NEES e_k).
+    /// A departure from DESIGN §4, which labels only from the reference: a filter fuses the
+    /// odometry's error, and in a tunnel that is its lost velocity, not a σ-sized start error.
+    Odometry,
+}
+
+impl Start {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Start::Reference => "reference",
+            Start::Odometry => "odometry",
+        }
+    }
+}
+
+impl fmt::Display for Start {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+impl FromStr for Start {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "reference" => Ok(Start::Reference),
+            "odometry" => Ok(Start::Odometry),
+            _ => Err(format!(
+                "unknown start `{s}` (expected `reference` or `odometry`)"
+            )),
+        }
+    }
+}
+
 /// Default start spread σ of ξ_o = (ρ; φ): 1 m, 1 m, 0.2 m, 5°, 5°, 10° (paper Table I).
 pub const DEFAULT_SIGMA: [f64; 6] = [
     1.0,
@@ -93,6 +141,10 @@ pub struct LabelSpec {
     pub converged_rotation: f64,
     /// Seed of the RNG streams: one per (seed, frame, sample).
     pub seed: u64,
+    /// Where the runs start ([`Start`]). `reference` (the paper's); specs stored before the
+    /// field existed read as `reference`.
+    #[serde(default)]
+    pub start: Start,
 }
 
 impl LabelSpec {
@@ -111,6 +163,7 @@ impl LabelSpec {
             converged_translation: 0.5,
             converged_rotation: 2.0_f64.to_radians(),
             seed: 0,
+            start: Start::Reference,
         }
     }
 
@@ -142,6 +195,13 @@ impl LabelSpec {
                     "sigma.{axis} must be finite and ≥ 0, got {s} (units: m, rad)"
                 ));
             }
+        }
+        if self.start == Start::Odometry && self.next_scans != 0 {
+            return Err(format!(
+                "start odometry needs the slam window (an odometry maps only past scans), got \
+                 next_scans = {} (scenario {})",
+                self.next_scans, self.scenario
+            ));
         }
         if self.normal_neighbours < 3 {
             return Err(format!(
@@ -191,5 +251,24 @@ mod tests {
         s.sigma[3] = -0.1;
         assert!(s.validate().unwrap_err().contains("sigma.roll"));
         assert!("tunnel".parse::<Scenario>().unwrap_err().contains("tunnel"));
+        let mut s = LabelSpec::new(Scenario::Localization);
+        s.start = Start::Odometry;
+        assert!(s.validate().unwrap_err().contains("next_scans = 20"));
+        assert!("truth".parse::<Start>().unwrap_err().contains("`truth`"));
+    }
+
+    #[test]
+    fn the_start_reads_as_reference_in_specs_stored_before_it() {
+        let mut s = LabelSpec::new(Scenario::Slam);
+        s.start = Start::Odometry;
+        s.validate().unwrap();
+        let text = serde_json::to_string(&s).unwrap();
+        assert!(text.contains("\"start\":\"odometry\""), "{text}");
+        assert_eq!(serde_json::from_str::<LabelSpec>(&text).unwrap(), s);
+        let old = text.replace(",\"start\":\"odometry\"", "");
+        assert_eq!(
+            serde_json::from_str::<LabelSpec>(&old).unwrap().start,
+            Start::Reference
+        );
     }
 }

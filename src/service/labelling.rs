@@ -35,6 +35,8 @@ pub struct LabellingRequest {
     pub seed: Option<u64>,
     /// Six σ's (m, m, m, rad, rad, rad); default (1, 1, 0.2 m, 5°, 5°, 10°).
     pub sigma: Option<Vec<f64>>,
+    /// `reference` (default) or `odometry` (slam only; [`crate::labelling::Start`]).
+    pub start: Option<String>,
 }
 
 impl LabellingRequest {
@@ -57,6 +59,9 @@ impl LabellingRequest {
                     sigma.len()
                 ))
             })?;
+        }
+        if let Some(start) = &self.start {
+            label.start = start.parse().map_err(invalid)?;
         }
         label
             .validate()

@@ -372,7 +372,8 @@ def render(summary: dict) -> str:
         f"- Sequences: `scancov simulate` worlds {r['worlds']} × seeds {r['seeds']}, "
         f"{r['frames']} frames each (10 Hz, the default 64-beam sensor).",
         f"- Labels: every {r['stride']}th frame, **n = {r['samples']}** Monte Carlo ICP runs per frame "
-        "(paper and `scancov label` default: 100), the LabelSpec defaults otherwise (DESIGN §4).",
+        f"(paper and `scancov label` default: 100), {start_text(r)}, the LabelSpec defaults "
+        "otherwise (DESIGN §4).",
         f"- Preprocessing: range ≤ {r['max_range']} m, {r['voxel']} m voxel, "
         f"**N = {r['num_points']}** points by {r['sampling']} sampling.",
         *real_data_lines(r),
@@ -454,6 +455,18 @@ REAL_NOTES = {
     "nuscenes_keyframes": "nuScenes lidar keyframes, all of them held out from everything else: "
                           "the headline real number",
 }
+
+
+def start_text(recipe: dict) -> str:
+    """Where the recipe's labelling runs started, and with which σ."""
+    sigma = recipe.get("sigma", "paper")
+    sigma = "the paper's σ (1, 1, 0.2 m, 5°, 5°, 10°)" if sigma == "paper" else \
+        f"σ = ({sigma}) (m, rad)"
+    if recipe.get("start", "reference") == "odometry":
+        return ("**started from the odometry** (`--start odometry`: its map from its estimated poses, "
+                f"its constant-velocity guess perturbed by {sigma}; a sample is the error of its "
+                "increment k−1 → k)")
+    return f"started from the reference pose perturbed by {sigma}"
 
 
 def real_data_lines(recipe: dict) -> list[str]:

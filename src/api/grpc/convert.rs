@@ -129,6 +129,7 @@ pub fn label_spec(s: &LabelSpec) -> pb::LabelSpec {
         converged_translation: s.converged_translation,
         converged_rotation: s.converged_rotation,
         seed: s.seed,
+        start: s.start.as_str().to_string(),
     }
 }
 

@@ -110,6 +110,7 @@ impl Grpc for LabellingService {
             samples: spec.samples,
             seed: spec.seed,
             sigma: (!spec.sigma.is_empty()).then_some(spec.sigma),
+            start: (!spec.start.is_empty()).then_some(spec.start),
         };
         let key = page_token(&r.idempotency_key);
         let (view, _) = self.submit(&request, key).await?;
