@@ -64,6 +64,7 @@ fn filter_and_evaluate_run_on_a_room_sequence_with_the_fixture_model() {
     // evaluate: the table, the JSON result and the plots.
     let result = dir.path().join("result.json");
     let plots = dir.path().join("plots");
+    let series = dir.path().join("series.json");
     let run = scancov(&[
         "evaluate",
         "--sequence",
@@ -76,10 +77,33 @@ fn filter_and_evaluate_run_on_a_room_sequence_with_the_fixture_model() {
         result.to_str().unwrap(),
         "--plots",
         plots.to_str().unwrap(),
+        "--series",
+        series.to_str().unwrap(),
     ]);
     assert!(run.status.success(), "{}", stderr(&run));
     let table = String::from_utf8_lossy(&run.stdout);
     assert!(table.contains("room: 24 frames, 3 windows of 8"), "{table}");
+    // --series: the per-frame data behind the plots, one entry per frame and run.
+    let series: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&series).unwrap()).unwrap();
+    assert_eq!(series["reference_xy"].as_array().unwrap().len(), 24);
+    assert_eq!(series["variance_x"].as_array().unwrap().len(), 24);
+    assert!(
+        series["variance_x"][5].as_f64().unwrap() > 0.0,
+        "{}",
+        series["variance_x"]
+    );
+    let runs: Vec<&str> = series["runs_xy"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| r[0].as_str().unwrap())
+        .collect();
+    assert!(
+        runs.contains(&"odometry") && runs.contains(&"per_frame"),
+        "{runs:?}"
+    );
+    assert_eq!(series["windows"].as_array().unwrap().len(), 3);
     assert!(
         table.contains("improvement of per-frame over fixed"),
         "{table}"

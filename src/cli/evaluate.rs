@@ -47,6 +47,10 @@ pub struct EvaluateArgs {
     /// Write the plots (SVG) into this directory
     #[arg(long, value_name = "DIR")]
     plots: Option<PathBuf>,
+    /// Write the per-frame data behind the plots (JSON: trajectories, predicted σ²x, σ²y, σ²yaw
+    /// per frame, windows) here
+    #[arg(long, value_name = "FILE")]
+    series: Option<PathBuf>,
     /// Print the full result as JSON instead of the table
     #[arg(long)]
     json: bool,
@@ -93,6 +97,10 @@ pub fn run(args: EvaluateArgs) -> anyhow::Result<()> {
     let json = serde_json::to_value(result)?;
     if let Some(path) = &args.out {
         std::fs::write(path, serde_json::to_string_pretty(&json)?)
+            .with_context(|| format!("writing {}", path.display()))?;
+    }
+    if let Some(path) = &args.series {
+        std::fs::write(path, serde_json::to_string(&output.series)?)
             .with_context(|| format!("writing {}", path.display()))?;
     }
     if let Some(dir) = &args.plots {
