@@ -10,8 +10,9 @@
 //!   error — at ξ_o = 0 the odometry's own, up to the map's voxel grid (anchored in frame k here,
 //!   in frame k−1 in the odometry).
 //!
-//! The odometry of a sequence is computed once per process and kept (a few poses per scan): the
-//! first frame of a job pays ≈ one odometry run of the whole sequence, later frames nothing.
+//! The odometry of a sequence is computed once per process and kept (a few poses per scan, for
+//! the last [`KEPT_RUNS`] sequences): the first frame of a job pays ≈ one odometry run of the
+//! whole sequence, later frames nothing.
 
 use std::collections::HashMap;
 use std::path::PathBuf;
@@ -94,6 +95,9 @@ struct RunKey {
 
 type Slot = Arc<Mutex<Option<Arc<Trajectory>>>>;
 
+/// Sequences whose odometry is kept at once (each a few hundred bytes a scan).
+const KEPT_RUNS: usize = 16;
+
 /// The odometry of `sequence` under `spec`'s parameters, computed on first use in this process.
 /// Concurrent callers for the same sequence wait for one run; a cancelled or failed run is not
 /// kept.
@@ -115,6 +119,11 @@ pub fn trajectory(
             .get_or_init(Default::default)
             .lock()
             .unwrap_or_else(|e| e.into_inner());
+        if !runs.contains_key(&key) && runs.len() >= KEPT_RUNS {
+            // A long-running server labels many sequences: forget the others (a job in flight
+            // keeps its own slot alive through its Arc).
+            runs.clear();
+        }
         Arc::clone(runs.entry(key).or_default())
     };
     let mut slot = slot.lock().unwrap_or_else(|e| e.into_inner());
