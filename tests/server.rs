@@ -363,6 +363,16 @@ async fn bad_input_gets_a_clear_error_and_writes_nothing() {
             "stride",
         ),
         (
+            labelling(json!({"samples": 100_000_000})),
+            StatusCode::BAD_REQUEST,
+            "samples must be ≤ 10000",
+        ),
+        (
+            labelling(json!({"sigma": [1e300, 1, 0.2, 0.1, 0.1, 0.1]})),
+            StatusCode::BAD_REQUEST,
+            "sigma.x must be ≤ 100 m",
+        ),
+        (
             labelling(json!({"start": "truth"})),
             StatusCode::BAD_REQUEST,
             "unknown start `truth` (expected `reference` or `odometry`)",

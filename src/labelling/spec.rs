@@ -111,6 +111,12 @@ pub const DEFAULT_SIGMA: [f64; 6] = [
     10.0 * std::f64::consts::PI / 180.0,
 ];
 
+/// Most runs per frame a spec may ask for (the paper: 100).
+pub const MAX_SAMPLES: usize = 10_000;
+
+/// Largest translation σ of the start perturbation (m); rotation σ's are at most π.
+pub const MAX_SIGMA_TRANSLATION: f64 = 100.0;
+
 /// Parameters of Monte Carlo labelling. [`LabelSpec::new`] gives DESIGN §4's defaults for a
 /// scenario; the stored JSON always holds every field, so a label can be recomputed from it.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -175,6 +181,12 @@ impl LabelSpec {
                 self.samples
             ));
         }
+        if self.samples > MAX_SAMPLES {
+            return Err(format!(
+                "samples must be ≤ {MAX_SAMPLES} (each is one ICP run and 48 stored bytes), got {}",
+                self.samples
+            ));
+        }
         if self.previous_scans + self.next_scans == 0 {
             return Err("the map window is empty: previous_scans + next_scans must be ≥ 1".into());
         }
@@ -189,11 +201,19 @@ impl LabelSpec {
             }
         }
         const AXES: [&str; 6] = ["x", "y", "z", "roll", "pitch", "yaw"];
-        for (axis, s) in AXES.iter().zip(self.sigma) {
+        for (j, (axis, s)) in AXES.iter().zip(self.sigma).enumerate() {
             if !(s.is_finite() && s >= 0.0) {
                 return Err(format!(
                     "sigma.{axis} must be finite and ≥ 0, got {s} (units: m, rad)"
                 ));
+            }
+            let (max, unit) = if j < 3 {
+                (MAX_SIGMA_TRANSLATION, "m")
+            } else {
+                (std::f64::consts::PI, "rad (π)")
+            };
+            if s > max {
+                return Err(format!("sigma.{axis} must be ≤ {max} {unit}, got {s}"));
             }
         }
         if self.start == Start::Odometry && self.next_scans != 0 {
@@ -255,6 +275,24 @@ mod tests {
         s.start = Start::Odometry;
         assert!(s.validate().unwrap_err().contains("next_scans = 20"));
         assert!("truth".parse::<Start>().unwrap_err().contains("`truth`"));
+        let mut s = LabelSpec::new(Scenario::Slam);
+        s.samples = 100_000_000;
+        assert!(
+            s.validate()
+                .unwrap_err()
+                .contains("samples must be ≤ 10000")
+        );
+        s.samples = MAX_SAMPLES;
+        s.validate().unwrap();
+        s.sigma[0] = 1e300;
+        assert!(
+            s.validate()
+                .unwrap_err()
+                .contains("sigma.x must be ≤ 100 m")
+        );
+        s.sigma[0] = 1.0;
+        s.sigma[5] = 4.0;
+        assert!(s.validate().unwrap_err().contains("sigma.yaw must be ≤"));
     }
 
     #[test]
