@@ -29,7 +29,7 @@ pub struct LabelArgs {
     /// Label every STRIDE-th frame
     #[arg(long, default_value_t = 50)]
     stride: u64,
-    /// Perturbed ICP runs per frame (n ≥ 2)
+    /// Perturbed ICP runs per frame (2 ≤ n ≤ 10 000)
     #[arg(long, default_value_t = 100)]
     samples: u64,
     /// Frames A..B, half-open as a Rust range [default: the whole sequence]

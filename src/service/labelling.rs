@@ -30,10 +30,11 @@ pub struct LabellingRequest {
     pub frame_end: Option<u64>,
     /// Every `stride`-th frame; default 50.
     pub stride: Option<u64>,
-    /// n ≥ 2; default 100.
+    /// 2 ≤ n ≤ 10 000; default 100.
     pub samples: Option<u64>,
     pub seed: Option<u64>,
-    /// Six σ's (m, m, m, rad, rad, rad); default (1, 1, 0.2 m, 5°, 5°, 10°).
+    /// Six σ's (m, m, m, rad, rad, rad; translation ≤ 100 m, rotation ≤ π); default (1, 1, 0.2 m,
+    /// 5°, 5°, 10°).
     pub sigma: Option<Vec<f64>>,
     /// `reference` (default) or `odometry` (slam only; [`crate::labelling::Start`]).
     pub start: Option<String>,
