@@ -33,27 +33,12 @@ fn export(db: &Path, jobs: &[&str], out: &Path) -> Output {
     scancov(&args)
 }
 
-fn label_json(seq: &Path, db: &Path, threads: &str) -> Value {
-    let out = scancov(&[
-        "label",
-        "--sequence",
-        seq.to_str().unwrap(),
-        "--scenario",
-        "slam",
-        "--stride",
-        "4",
-        "--samples",
-        "6",
-        "--frames",
-        "1..9",
-        "--seed",
-        "5",
-        "--db",
-        db.to_str().unwrap(),
-        "--json",
-        "--threads",
-        threads,
-    ]);
+/// `scancov label --sequence SEQ --db DB --json EXTRA…`, which must succeed; its JSON.
+fn label_json(seq: &Path, db: &Path, extra: &[&str]) -> Value {
+    let mut args = vec!["label", "--sequence", seq.to_str().unwrap()];
+    args.extend_from_slice(extra);
+    args.extend(["--db", db.to_str().unwrap(), "--json"]);
+    let out = scancov(&args);
     assert!(
         out.status.success(),
         "{}",
@@ -62,14 +47,36 @@ fn label_json(seq: &Path, db: &Path, threads: &str) -> Value {
     serde_json::from_slice(&out.stdout).unwrap()
 }
 
+/// The thread-count run: slam, frames 1..9 every 4th, n = 6, seed 5.
+fn label_threads(seq: &Path, db: &Path, threads: &str) -> Value {
+    label_json(
+        seq,
+        db,
+        &[
+            "--scenario",
+            "slam",
+            "--stride",
+            "4",
+            "--samples",
+            "6",
+            "--frames",
+            "1..9",
+            "--seed",
+            "5",
+            "--threads",
+            threads,
+        ],
+    )
+}
+
 #[tokio::test]
 async fn label_writes_the_tables_and_prints_json_identical_for_any_thread_count() {
     let dir = tempfile::tempdir().unwrap();
     let seq = dir.path().join("room");
     room_sequence(&seq, 10);
     let db = dir.path().join("labels.db");
-    let two = label_json(&seq, &db, "2");
-    let one = label_json(&seq, &db, "1");
+    let two = label_threads(&seq, &db, "2");
+    let one = label_threads(&seq, &db, "1");
     assert_eq!(
         (two["job_id"].as_i64(), one["job_id"].as_i64()),
         (Some(1), Some(2))
@@ -142,30 +149,22 @@ async fn label_writes_the_tables_and_prints_json_identical_for_any_thread_count(
     // --start odometry: stored in the spec, and its labels are the odometry's problem (other
     // samples than the same frame's from the reference, with the same seed and σ).
     let start = |start: &str| {
-        let out = scancov(&[
-            "label",
-            "--sequence",
-            seq.to_str().unwrap(),
-            "--scenario",
-            "slam",
-            "--samples",
-            "2",
-            "--frames",
-            "6..7",
-            "--sigma",
-            "0.05,0.04,0.02,0.005,0.004,0.01",
-            "--start",
-            start,
-            "--db",
-            db.to_str().unwrap(),
-            "--json",
-        ]);
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        serde_json::from_slice::<Value>(&out.stdout).unwrap()
+        label_json(
+            &seq,
+            &db,
+            &[
+                "--scenario",
+                "slam",
+                "--samples",
+                "2",
+                "--frames",
+                "6..7",
+                "--sigma",
+                "0.05,0.04,0.02,0.005,0.004,0.01",
+                "--start",
+                start,
+            ],
+        )
     };
     let (odometry, reference) = (start("odometry"), start("reference"));
     let id = odometry["job_id"].as_i64().unwrap();
@@ -273,7 +272,7 @@ async fn export_refuses_labels_made_before_the_inlier_flags() {
     let seq = dir.path().join("room");
     room_sequence(&seq, 10);
     let db = dir.path().join("labels.db");
-    let labelled = label_json(&seq, &db, "2");
+    let labelled = label_threads(&seq, &db, "2");
     for f in labelled["frames"].as_array().unwrap() {
         let o = f["outlier_fraction"].as_f64().unwrap();
         assert!((0.0..=1.0).contains(&o), "{f}");

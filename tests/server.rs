@@ -49,6 +49,32 @@ fn labelling(extra: Value) -> Value {
     body
 }
 
+/// A labelling submission of `spec` under idempotency key `key` ("" for none).
+fn labelling_request(key: &str, spec: pb::LabellingSpec) -> pb::SubmitJobRequest {
+    pb::SubmitJobRequest {
+        idempotency_key: key.into(),
+        spec: Some(pb::submit_job_request::Spec::Labelling(spec)),
+    }
+}
+
+/// Every (state, frames done) a WatchJob stream of job `id` reports, until it ends.
+async fn watch_states(
+    grpc: &mut LabellingServiceClient<tonic::transport::Channel>,
+    id: i64,
+) -> Vec<(pb::JobState, u64)> {
+    let mut watch = grpc
+        .watch_job(pb::WatchJobRequest { id })
+        .await
+        .unwrap()
+        .into_inner();
+    let mut seen = Vec::new();
+    while let Some(update) = watch.next().await {
+        let update = update.unwrap();
+        seen.push((update.job_state(), update.progress.unwrap().done));
+    }
+    seen
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn grpc_and_rest_label_a_sequence_end_to_end() {
     let (_dir, root, db) = setup();
@@ -68,10 +94,7 @@ async fn grpc_and_rest_label_a_sequence_end_to_end() {
         ..Default::default()
     };
     let job = grpc
-        .submit_job(pb::SubmitJobRequest {
-            idempotency_key: String::new(),
-            spec: Some(pb::submit_job_request::Spec::Labelling(spec)),
-        })
+        .submit_job(labelling_request("", spec))
         .await
         .unwrap()
         .into_inner();
@@ -114,16 +137,7 @@ async fn grpc_and_rest_label_a_sequence_end_to_end() {
         let v1: Value = serde_json::from_str(&job.spec_json).unwrap();
         assert_eq!(v1["label"]["samples"], 6);
     }
-    let mut watch = grpc
-        .watch_job(pb::WatchJobRequest { id: job.id })
-        .await
-        .unwrap()
-        .into_inner();
-    let mut seen = Vec::new();
-    while let Some(update) = watch.next().await {
-        let update = update.unwrap();
-        seen.push((update.job_state(), update.progress.unwrap().done));
-    }
+    let seen = watch_states(&mut grpc, job.id).await;
     assert_eq!(
         seen.last().unwrap(),
         &(pb::JobState::Succeeded, 3),
@@ -238,10 +252,7 @@ async fn grpc_and_rest_label_a_sequence_end_to_end() {
         ..Default::default()
     };
     let odometry = grpc
-        .submit_job(pb::SubmitJobRequest {
-            idempotency_key: String::new(),
-            spec: Some(pb::submit_job_request::Spec::Labelling(spec)),
-        })
+        .submit_job(labelling_request("", spec))
         .await
         .unwrap()
         .into_inner();
@@ -249,16 +260,8 @@ async fn grpc_and_rest_label_a_sequence_end_to_end() {
         panic!("no typed labelling spec: {:?}", odometry.resolved);
     };
     assert_eq!(resolved.label.as_ref().unwrap().start, "odometry");
-    let mut watch = grpc
-        .watch_job(pb::WatchJobRequest { id: odometry.id })
-        .await
-        .unwrap()
-        .into_inner();
-    let mut last = None;
-    while let Some(update) = watch.next().await {
-        last = Some(update.unwrap().job_state());
-    }
-    assert_eq!(last, Some(pb::JobState::Succeeded));
+    let seen = watch_states(&mut grpc, odometry.id).await;
+    assert_eq!(seen.last(), Some(&(pb::JobState::Succeeded, 1)), "{seen:?}");
 }
 
 async fn channel(server: &impl Endpoint) -> tonic::transport::Channel {
@@ -463,10 +466,6 @@ async fn bad_input_gets_a_clear_error_and_writes_nothing() {
     let mut grpc = LabellingServiceClient::connect(server.grpc_url())
         .await
         .unwrap();
-    let submit = |spec: pb::LabellingSpec| pb::SubmitJobRequest {
-        idempotency_key: String::new(),
-        spec: Some(pb::submit_job_request::Spec::Labelling(spec)),
-    };
     let base = pb::LabellingSpec {
         sequence: "room".into(),
         scenario: "slam".into(),
@@ -524,7 +523,10 @@ async fn bad_input_gets_a_clear_error_and_writes_nothing() {
         ),
     ];
     for (spec, code) in cases {
-        let e = grpc.submit_job(submit(spec.clone())).await.unwrap_err();
+        let e = grpc
+            .submit_job(labelling_request("", spec.clone()))
+            .await
+            .unwrap_err();
         assert_eq!(e.code(), code, "{spec:?}: {}", e.message());
         assert!(!e.message().is_empty());
     }
@@ -587,10 +589,7 @@ async fn resubmitting_with_the_same_key_returns_the_same_job() {
         ..Default::default()
     };
     let job = grpc
-        .submit_job(pb::SubmitJobRequest {
-            idempotency_key: "batch-7".into(),
-            spec: Some(pb::submit_job_request::Spec::Labelling(spec)),
-        })
+        .submit_job(labelling_request("batch-7", spec))
         .await
         .unwrap()
         .into_inner();
