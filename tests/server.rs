@@ -421,14 +421,26 @@ async fn bad_input_gets_a_clear_error_and_writes_nothing() {
             .contains("malformed JSON"),
         "{body}"
     );
-    let too_big = "x".repeat(2 << 20);
-    let r = client
-        .post(server.url("/v1/jobs"))
-        .header("content-type", "application/json")
-        .body(too_big)
-        .send()
-        .await
-        .unwrap();
+    // One byte over the 1 MiB limit. The server answers from the Content-Length and closes
+    // without reading the body, so the client can see a broken pipe or a reset before it reads
+    // the 413 (a race of the transport, not of the server's answer): retry those, each on a
+    // fresh connection; any answer that arrives must be the 413.
+    let too_big = "x".repeat((1 << 20) + 1);
+    let mut attempts = 0;
+    let r = loop {
+        attempts += 1;
+        let sent = reqwest::Client::new()
+            .post(server.url("/v1/jobs"))
+            .header("content-type", "application/json")
+            .body(too_big.clone())
+            .send()
+            .await;
+        match sent {
+            Ok(r) => break r,
+            Err(e) if e.is_request() && attempts < 20 => continue,
+            Err(e) => panic!("no answer to an oversized body after {attempts} tries: {e:?}"),
+        }
+    };
     assert_eq!(r.status(), StatusCode::PAYLOAD_TOO_LARGE);
     // tower-http's 413 and the router's 405 carry the same JSON error body as everything else.
     let body: Value = r.json().await.expect("a JSON 413 body");
@@ -437,6 +449,10 @@ async fn bad_input_gets_a_clear_error_and_writes_nothing() {
         body["error"]["message"].as_str().unwrap().contains("limit"),
         "{body}"
     );
+    // The server closes the connection after a 413 without reading the body; a pooled client
+    // may not have seen the close yet and would resend on it (hyper's IncompleteMessage): the
+    // requests after it get a fresh connection.
+    let client = reqwest::Client::new();
     let r = client.put(server.url("/v1/jobs/1")).send().await.unwrap();
     assert_eq!(r.status(), StatusCode::METHOD_NOT_ALLOWED);
     let body: Value = r.json().await.expect("a JSON 405 body");
