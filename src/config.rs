@@ -49,6 +49,9 @@ pub struct Settings {
     pub max_message_bytes: usize,
     /// ONNX Runtime library file; empty = `$ORT_DYLIB_PATH`, then `.ort/` (`make onnxruntime`).
     pub onnxruntime: PathBuf,
+    /// API key file (`sha256:<hex> <role> <name>` a line, `crate::auth`); empty = no keys, which
+    /// is allowed on loopback addresses only.
+    pub api_keys: PathBuf,
 }
 
 impl Default for Settings {
@@ -72,6 +75,7 @@ impl Default for Settings {
             queue_capacity: 256,
             max_message_bytes: 16 << 20,
             onnxruntime: PathBuf::new(),
+            api_keys: PathBuf::new(),
         }
     }
 }
@@ -135,7 +139,7 @@ const fn setting(
 use TextKind::{Number, Text};
 
 /// Every setting, once, in the order `--help` and the README list them.
-pub const SETTINGS: [Setting; 18] = [
+pub const SETTINGS: [Setting; 19] = [
     setting(
         "grpc_addr",
         "grpc-addr",
@@ -262,6 +266,14 @@ pub const SETTINGS: [Setting; 18] = [
         Text,
         "ONNX Runtime library; empty = $ORT_DYLIB_PATH, then .ort/ from `make onnxruntime`",
     ),
+    setting(
+        "api_keys",
+        "api-keys",
+        "FILE",
+        Text,
+        "API key file (`scancov keys add`), reloaded on change and SIGHUP; empty = no keys, \
+         allowed only when both addresses are loopback",
+    ),
 ];
 
 /// The setting named `key`.
@@ -354,6 +366,18 @@ impl Settings {
                 return Err(format!("{key} must be ≥ 1"));
             }
         }
+        if self.api_keys.as_os_str().is_empty() {
+            for (key, addr) in [("grpc_addr", self.grpc_addr), ("http_addr", self.http_addr)] {
+                if !addr.ip().is_loopback() {
+                    return Err(format!(
+                        "{key} = {addr} without API keys is refused: anyone who can reach it \
+                         could delete jobs and reload models. Set api_keys (--api-keys FILE, \
+                         SCANCOV_API_KEYS; `scancov keys add` writes one) or bind a loopback \
+                         address (127.0.0.1, ::1)"
+                    ));
+                }
+            }
+        }
         if self.default_model.is_empty() {
             return Err("default_model must not be empty".into());
         }
@@ -397,6 +421,11 @@ impl Settings {
                 max_delay: Duration::from_secs_f64(self.max_batch_delay_ms / 1e3),
             },
         }
+    }
+
+    /// The `api_keys` setting, `None` when empty.
+    pub fn api_keys_file(&self) -> Option<&Path> {
+        (!self.api_keys.as_os_str().is_empty()).then_some(self.api_keys.as_path())
     }
 
     /// The `onnxruntime` setting, `None` when empty.
@@ -448,6 +477,21 @@ mod tests {
         assert!(e.contains("SCANCOV_GRPC_ADDR"), "{e}");
         let e = Settings::load(None, vec![], &[("workers", "0".into())]).unwrap_err();
         assert!(e.contains("workers"), "{e}");
+
+        // No keys: loopback only (IPv4 and IPv6); any other address needs a key file.
+        let e = Settings::load(None, vec![], &[("http_addr", "0.0.0.0:8080".into())]).unwrap_err();
+        assert!(
+            e.contains("http_addr = 0.0.0.0:8080 without API keys"),
+            "{e}"
+        );
+        let flags = [("grpc_addr", "[::1]:0".into())];
+        assert!(Settings::load(None, vec![], &flags).is_ok());
+        let flags = [
+            ("grpc_addr", "10.1.2.3:50051".into()),
+            ("api_keys", "keys.txt".into()),
+        ];
+        let s = Settings::load(None, vec![], &flags).unwrap();
+        assert_eq!(s.api_keys_file(), Some(Path::new("keys.txt")));
     }
 
     #[test]

@@ -10,10 +10,11 @@
 //! [`plot`] (the evaluation plots as standalone SVG); [`model`] runs ONNX models on threads.
 //! Around it, async and thin: [`store`] (SQLite), [`jobs`] (the durable queue and its workers),
 //! [`service`] (the use cases, one `ServiceError`), [`api`] (gRPC and REST render them),
-//! [`proto`] (the wire types), [`server`] (build and run), [`shutdown`] and [`config`] (one
+//! [`proto`] (the wire types), [`auth`] (API keys and roles), [`server`] (build and run), [`telemetry`] (Prometheus metrics), [`shutdown`] and [`config`] (one
 //! settings table).
 
 pub mod api;
+pub mod auth;
 pub mod cloud;
 pub mod config;
 pub mod dataset;
@@ -33,4 +34,5 @@ pub mod service;
 pub mod shutdown;
 pub mod sim;
 pub mod store;
+pub mod telemetry;
 pub mod time;

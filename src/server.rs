@@ -12,12 +12,15 @@ use anyhow::Context;
 use tokio::net::TcpListener;
 use tokio::sync::Notify;
 
+use crate::api::auth::{AuthLayer, Guard, watch_keys};
 use crate::api::grpc::FILE_DESCRIPTOR_SET;
 use crate::api::grpc::pb::covariance_service_server::CovarianceServiceServer;
 use crate::api::grpc::pb::evaluation_service_server::EvaluationServiceServer;
 use crate::api::grpc::pb::filter_service_server::FilterServiceServer;
 use crate::api::grpc::pb::labelling_service_server::LabellingServiceServer;
 use crate::api::http;
+use crate::api::metrics::MetricsLayer;
+use crate::auth::KeySet;
 use crate::config::Settings;
 use crate::jobs::queue::InFlight;
 use crate::jobs::worker::{WorkerConfig, WorkerPool, release_dead_local_leases};
@@ -38,6 +41,7 @@ pub struct Server {
     grpc_listener: TcpListener,
     http_listener: TcpListener,
     repository: Arc<Repository>,
+    guard: Guard,
     in_flight: InFlight,
     wake: Arc<Notify>,
     labelling: LabellingService,
@@ -50,6 +54,20 @@ impl Server {
     /// Everything that can fail at start-up fails here, with a message naming the fix: a
     /// missing ONNX Runtime library, an unopenable database, a taken port.
     pub async fn build(settings: Settings) -> anyhow::Result<Server> {
+        let guard = match settings.api_keys_file() {
+            Some(path) => {
+                let keys = KeySet::load(path)?;
+                tracing::info!(keys = keys.entries().len(), path = %path.display(),
+                               "API keys required (reloaded on change and SIGHUP)");
+                Guard::with_keys(keys)
+            }
+            None => {
+                // `Settings::validate` has refused any non-loopback address without keys.
+                tracing::warn!("no api_keys: serving without authentication, loopback only");
+                Guard::open()
+            }
+        };
+        crate::telemetry::handle();
         let env = runtime::environment(settings.onnxruntime_library())?;
         let store = Store::open(&settings.db).await?;
         if !settings.data_root.is_dir() {
@@ -120,6 +138,7 @@ impl Server {
             grpc_listener,
             http_listener,
             repository,
+            guard,
             in_flight,
             wake,
             labelling,
@@ -163,6 +182,14 @@ impl Server {
             shutdown.clone(),
         );
         let watcher = self.repository.watch();
+        let key_watch = settings.api_keys_file().map(|path| {
+            tokio::spawn(watch_keys(
+                self.guard.clone(),
+                path.to_path_buf(),
+                KEY_FILE_POLL,
+                shutdown.clone(),
+            ))
+        });
 
         let (health_reporter, health) = tonic_health::server::health_reporter();
         health_reporter
@@ -191,6 +218,9 @@ impl Server {
         let grpc = tonic::transport::Server::builder()
             .initial_stream_window_size(window)
             .initial_connection_window_size(window.saturating_mul(4))
+            // Outermost first: every answer is measured, refusals included.
+            .layer(MetricsLayer::grpc())
+            .layer(AuthLayer::grpc(self.guard.clone()))
             .add_service(health)
             .add_service(reflection)
             .add_service(
@@ -230,7 +260,9 @@ impl Server {
                 self.covariance,
                 self.filter,
                 self.evaluations,
+                self.guard.clone(),
                 settings.request_timeout(),
+                settings.lease(),
             ),
         )
         .with_graceful_shutdown({
@@ -250,6 +282,9 @@ impl Server {
         workers.join().await;
         health_task.abort();
         drop(watcher);
+        if let Some(task) = key_watch {
+            task.await?;
+        }
         grpc.await?.context("gRPC server")?;
         rest.await?.context("REST server")?;
         self.store.close().await;
@@ -257,6 +292,9 @@ impl Server {
         Ok(())
     }
 }
+
+/// How often the API key file is checked for changes (SIGHUP reloads at once).
+const KEY_FILE_POLL: std::time::Duration = std::time::Duration::from_secs(1);
 
 /// Largest encoded `FilterTrajectory` response: `MAX_POSES` poses × (12 + 36 doubles + NIS, time)
 /// × two runs, with room to spare.

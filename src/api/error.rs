@@ -21,6 +21,8 @@ impl From<ServiceError> for tonic::Status {
             ServiceError::DeadlineExceeded(_) => tonic::Status::deadline_exceeded(message),
             ServiceError::Unavailable(_) => tonic::Status::unavailable(message),
             ServiceError::Internal(_) => tonic::Status::internal(message),
+            ServiceError::Unauthenticated(_) => tonic::Status::unauthenticated(message),
+            ServiceError::PermissionDenied(_) => tonic::Status::permission_denied(message),
         }
     }
 }
@@ -37,6 +39,8 @@ pub fn http_status(e: &ServiceError) -> StatusCode {
         ServiceError::DeadlineExceeded(_) => StatusCode::GATEWAY_TIMEOUT,
         ServiceError::Unavailable(_) => StatusCode::SERVICE_UNAVAILABLE,
         ServiceError::Internal(_) => StatusCode::INTERNAL_SERVER_ERROR,
+        ServiceError::Unauthenticated(_) => StatusCode::UNAUTHORIZED,
+        ServiceError::PermissionDenied(_) => StatusCode::FORBIDDEN,
     }
 }
 
@@ -46,6 +50,15 @@ impl IntoResponse for ServiceError {
         let body = serde_json::json!({
             "error": { "code": self.code(), "message": self.to_string() }
         });
-        (http_status(&self), Json(body)).into_response()
+        let status = http_status(&self);
+        let mut response = (status, Json(body)).into_response();
+        if status == StatusCode::UNAUTHORIZED {
+            // RFC 6750 §3: a 401 names the scheme the client should use.
+            response.headers_mut().insert(
+                axum::http::header::WWW_AUTHENTICATE,
+                axum::http::HeaderValue::from_static("Bearer"),
+            );
+        }
+        response
     }
 }

@@ -14,6 +14,8 @@ use tower_http::limit::RequestBodyLimitLayer;
 use tower_http::timeout::TimeoutLayer;
 use tower_http::trace::TraceLayer;
 
+use crate::api::auth::{AuthLayer, Guard};
+use crate::api::metrics::{self, MetricsLayer};
 use crate::evaluation::Plot;
 use crate::filter::{MeasurementKind, RunMode};
 use crate::geometry::covariance::rows;
@@ -455,8 +457,17 @@ pub fn router(
     covariance: CovarianceService,
     filter_service: FilterService,
     evaluations: EvaluationService,
+    guard: Guard,
     timeout: Duration,
+    lease: Duration,
 ) -> Router {
+    let scrape = Router::new()
+        .route("/metrics", get(metrics::scrape))
+        .with_state((
+            service.clone(),
+            covariance.clone(),
+            lease.as_millis() as i64,
+        ));
     let models = Router::new()
         .route("/v1/models", get(list_models))
         .route("/v1/models/{name}", get(get_model))
@@ -489,7 +500,11 @@ pub fn router(
         .layer(RequestBodyLimitLayer::new(MAX_BODY_BYTES))
         .merge(evaluations)
         .merge(filtering)
+        .merge(scrape)
         .fallback(no_route)
+        .layer(AuthLayer::rest(guard))
+        // Outside the key check: refusals are measured too.
+        .layer(MetricsLayer::rest())
         .layer(TimeoutLayer::with_status_code(
             StatusCode::GATEWAY_TIMEOUT,
             timeout,

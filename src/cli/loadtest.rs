@@ -59,7 +59,33 @@ pub struct LoadtestArgs {
     /// Print the results as JSON.
     #[arg(long)]
     json: bool,
+    /// API key sent as `authorization: Bearer KEY` when the server has `api_keys` (role
+    /// predict; admin for --reloads).
+    #[arg(long, env = "SCANCOV_API_KEY", hide_env_values = true)]
+    api_key: Option<String>,
 }
+
+/// Adds the `authorization` header to every call when a key was given.
+#[derive(Clone)]
+struct Bearer(Option<tonic::metadata::MetadataValue<tonic::metadata::Ascii>>);
+
+impl tonic::service::Interceptor for Bearer {
+    fn call(
+        &mut self,
+        mut request: tonic::Request<()>,
+    ) -> Result<tonic::Request<()>, tonic::Status> {
+        if let Some(value) = &self.0 {
+            request
+                .metadata_mut()
+                .insert("authorization", value.clone());
+        }
+        Ok(request)
+    }
+}
+
+type Client = CovarianceServiceClient<
+    tonic::service::interceptor::InterceptedService<tonic::transport::Channel, Bearer>,
+>;
 
 #[derive(Debug, Default, Serialize)]
 struct Level {
@@ -177,7 +203,7 @@ struct Sample {
 }
 
 async fn level(
-    client: &CovarianceServiceClient<tonic::transport::Channel>,
+    client: &Client,
     request: &pb::PredictRequest,
     concurrency: usize,
     until: Option<Instant>,
@@ -253,9 +279,20 @@ pub fn run(args: LoadtestArgs) -> anyhow::Result<()> {
         .enable_all()
         .build()?;
     let levels = runtime.block_on(async {
-        let client = CovarianceServiceClient::connect(args.grpc.clone())
+        let bearer = match &args.api_key {
+            Some(key) => Some(
+                format!("Bearer {key}")
+                    .parse()
+                    .context("the API key must be printable ASCII")?,
+            ),
+            None => None,
+        };
+        let channel = tonic::transport::Endpoint::from_shared(args.grpc.clone())
+            .with_context(|| format!("the address {}", args.grpc))?
+            .connect()
             .await
-            .with_context(|| format!("connecting to {}", args.grpc))?
+            .with_context(|| format!("connecting to {}", args.grpc))?;
+        let client: Client = CovarianceServiceClient::with_interceptor(channel, Bearer(bearer))
             .max_encoding_message_size(usize::MAX);
         // Reloads spread evenly over the measured run: by completed requests with --requests,
         // by time otherwise.

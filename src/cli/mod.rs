@@ -4,6 +4,7 @@ mod evaluate;
 mod export;
 mod filter;
 mod icp;
+mod keys;
 mod label;
 mod loadtest;
 mod metrics;
@@ -99,6 +100,9 @@ enum Command {
     /// window APE and RPE) and reused for per-frame, unless --no-tune. The server runs the same as an
     /// `evaluation` job (POST /v1/evaluations) and stores it.
     Evaluate(evaluate::EvaluateArgs),
+    /// API keys for `scancov serve --api-keys FILE`: `scancov keys add --file FILE --role R
+    /// --name N` prints a new key once and appends its SHA-256 to FILE.
+    Keys(keys::KeysArgs),
 }
 
 impl Cli {
@@ -114,7 +118,8 @@ impl Cli {
             | Command::Metrics(_)
             | Command::Odometry(_)
             | Command::Filter(_)
-            | Command::Evaluate(_) => false,
+            | Command::Evaluate(_)
+            | Command::Keys(_) => false,
         }
     }
 }
@@ -132,6 +137,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Odometry(args) => odometry::run(args),
         Command::Filter(args) => filter::run(args),
         Command::Evaluate(args) => evaluate::run(args),
+        Command::Keys(args) => keys::run(args),
     }
 }
 

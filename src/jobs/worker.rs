@@ -16,6 +16,7 @@ use crate::evaluation::{self, EvaluationError};
 use crate::labelling::{LabelError, label_frame};
 use crate::shutdown::Shutdown;
 use crate::store::{Claim, EvaluationRow, ItemResult, LabelRow, Store, now_ms};
+use crate::telemetry;
 
 /// How often a running item's progress line is written to its job.
 const PROGRESS_EVERY: std::time::Duration = std::time::Duration::from_secs(1);
@@ -358,6 +359,8 @@ pub async fn run_claim(
             return Ok(None);
         }
     };
+    let kind = job.kind.clone();
+    telemetry::work_item(&kind, "leased");
     let guard = in_flight.register(claim.job_id);
     let flag = guard.flag();
     let (job_id, item) = (claim.job_id, claim.item);
@@ -421,12 +424,14 @@ pub async fn run_claim(
             let stored = store
                 .complete_with(claim, owner, output.as_ref().map(ItemOutput::stored))
                 .await?;
+            telemetry::work_item(&kind, if stored { "done" } else { "handed_back" });
             Ok(if stored { output } else { None })
         }
         Ok(Err(ItemError::Cancelled)) => {
             // Cancelled or deleted jobs have no leased items left, so this only hands back work
             // stopped by shutdown or by a lost lease that is still ours.
             store.release(claim, owner).await?;
+            telemetry::work_item(&kind, "handed_back");
             Ok(None)
         }
         Ok(Err(error)) => {
@@ -434,13 +439,14 @@ pub async fn run_claim(
             tracing::warn!(job = job_id, item, %error, attempt = claim.attempt, retry,
                            retryable = error.is_retryable(), "work item failed");
             store.fail(claim, owner, &error.to_string(), retry).await?;
+            telemetry::work_item(&kind, if retry { "retried" } else { "failed" });
             Ok(None)
         }
         Err(panic) => {
             let error = format!("worker panicked: {panic}");
-            store
-                .fail(claim, owner, &error, claim.attempt < max_attempts)
-                .await?;
+            let retry = claim.attempt < max_attempts;
+            store.fail(claim, owner, &error, retry).await?;
+            telemetry::work_item(&kind, if retry { "retried" } else { "failed" });
             Ok(None)
         }
     }

@@ -131,6 +131,11 @@ impl CovarianceService {
         self.in_flight.load(Ordering::Acquire)
     }
 
+    /// The `queue_capacity` setting.
+    pub fn capacity(&self) -> usize {
+        self.capacity
+    }
+
     fn admit(&self) -> Result<Admitted, ServiceError> {
         let before = self.in_flight.fetch_add(1, Ordering::AcqRel);
         let slot = Admitted(self.in_flight.clone());
@@ -239,6 +244,22 @@ impl CovarianceService {
         let covariance_world_axes = input
             .pose
             .map(|pose| body_to_world_axes(&pose, &inference.covariance));
+        let timings = Timings {
+            preprocess: preprocessed,
+            queue: inference.queued,
+            inference: inference.inference,
+            total: start.elapsed(),
+        };
+        crate::telemetry::prediction(
+            &served.info.name,
+            [
+                timings.preprocess,
+                timings.queue,
+                timings.inference,
+                timings.total,
+            ],
+            inference.batch_size,
+        );
         Ok(Prediction {
             covariance: inference.covariance,
             covariance_world_axes,
@@ -250,12 +271,7 @@ impl CovarianceService {
                 sha256: served.info.sha256.clone(),
             },
             counts: prepared.counts,
-            timings: Timings {
-                preprocess: preprocessed,
-                queue: inference.queued,
-                inference: inference.inference,
-                total: start.elapsed(),
-            },
+            timings,
             batch_size: inference.batch_size,
         })
     }

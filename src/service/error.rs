@@ -31,6 +31,12 @@ pub enum ServiceError {
     Unavailable(String),
     #[error("{0}")]
     Internal(String),
+    /// No key, or a key the server does not know.
+    #[error("{0}")]
+    Unauthenticated(String),
+    /// A known key whose role does not allow the call.
+    #[error("{0}")]
+    PermissionDenied(String),
 }
 
 impl ServiceError {
@@ -45,6 +51,8 @@ impl ServiceError {
             ServiceError::DeadlineExceeded(_) => "DEADLINE_EXCEEDED",
             ServiceError::Unavailable(_) => "UNAVAILABLE",
             ServiceError::Internal(_) => "INTERNAL",
+            ServiceError::Unauthenticated(_) => "UNAUTHENTICATED",
+            ServiceError::PermissionDenied(_) => "PERMISSION_DENIED",
         }
     }
 

@@ -5,6 +5,7 @@
 pub mod evaluations;
 pub mod jobs;
 pub mod labels;
+pub mod stats;
 pub mod work_items;
 
 use std::path::Path;

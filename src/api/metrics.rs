@@ -1,0 +1,226 @@
+//! Request metrics as one tower layer around each transport ([`MetricsLayer`]: count and
+//! latency per route and status, `crate::telemetry`), and the `GET /metrics` scrape.
+
+use std::future::Future;
+use std::pin::Pin;
+use std::task::{Context, Poll};
+use std::time::Instant;
+
+use axum::extract::{MatchedPath, State};
+use axum::http::{Request, Response};
+use axum::response::IntoResponse;
+
+use super::auth::{Access, grpc_access};
+use crate::jobs::spec::JobKind;
+use crate::model::repository::VersionState;
+use crate::service::ServiceError;
+use crate::service::covariance::CovarianceService;
+use crate::service::labelling::LabellingService;
+use crate::store::jobs::JobState;
+use crate::telemetry::{self, ModelGauges, Snapshot};
+
+/// Records every request the wrapped transport answers.
+#[derive(Clone, Copy)]
+pub struct MetricsLayer {
+    transport: &'static str,
+    /// The route label: bounded (a route pattern or a known method, never a raw path).
+    route: fn(&axum::http::Extensions, &str) -> String,
+    status: fn(&axum::http::response::Parts) -> String,
+}
+
+impl MetricsLayer {
+    pub fn grpc() -> Self {
+        MetricsLayer {
+            transport: "grpc",
+            route: |_, path| match grpc_access(path) {
+                Access::AnyKey => "unknown".into(),
+                Access::Open | Access::Role(_) => path.into(),
+            },
+            // Errors answered before a body are trailers-only: their status is a header. A
+            // successful call's status comes in the trailers, after this layer has answered.
+            status: |parts| {
+                let code = parts
+                    .headers
+                    .get("grpc-status")
+                    .and_then(|v| v.to_str().ok())
+                    .and_then(|v| v.parse::<i32>().ok())
+                    .map_or(tonic::Code::Ok, tonic::Code::from_i32);
+                code_name(code).into()
+            },
+        }
+    }
+
+    pub fn rest() -> Self {
+        MetricsLayer {
+            transport: "rest",
+            route: |extensions, _| {
+                extensions
+                    .get::<MatchedPath>()
+                    .map_or_else(|| "unmatched".into(), |m| m.as_str().to_string())
+            },
+            status: |parts| parts.status.as_u16().to_string(),
+        }
+    }
+}
+
+/// The gRPC code as the REST error bodies and `ServiceError::code` spell it.
+fn code_name(code: tonic::Code) -> &'static str {
+    use tonic::Code::*;
+    match code {
+        Ok => "OK",
+        Cancelled => "CANCELLED",
+        Unknown => "UNKNOWN",
+        InvalidArgument => "INVALID_ARGUMENT",
+        DeadlineExceeded => "DEADLINE_EXCEEDED",
+        NotFound => "NOT_FOUND",
+        AlreadyExists => "ALREADY_EXISTS",
+        PermissionDenied => "PERMISSION_DENIED",
+        ResourceExhausted => "RESOURCE_EXHAUSTED",
+        FailedPrecondition => "FAILED_PRECONDITION",
+        Aborted => "ABORTED",
+        OutOfRange => "OUT_OF_RANGE",
+        Unimplemented => "UNIMPLEMENTED",
+        Internal => "INTERNAL",
+        Unavailable => "UNAVAILABLE",
+        DataLoss => "DATA_LOSS",
+        Unauthenticated => "UNAUTHENTICATED",
+    }
+}
+
+impl<S> tower::Layer<S> for MetricsLayer {
+    type Service = Measured<S>;
+
+    fn layer(&self, inner: S) -> Self::Service {
+        Measured {
+            inner,
+            layer: *self,
+        }
+    }
+}
+
+#[derive(Clone)]
+pub struct Measured<S> {
+    inner: S,
+    layer: MetricsLayer,
+}
+
+type BoxFuture<T> = Pin<Box<dyn Future<Output = T> + Send>>;
+
+impl<S, ReqBody, B> tower::Service<Request<ReqBody>> for Measured<S>
+where
+    S: tower::Service<Request<ReqBody>, Response = Response<B>>,
+    S::Future: Send + 'static,
+    S::Error: Send + 'static,
+    B: Send + 'static,
+{
+    type Response = Response<B>;
+    type Error = S::Error;
+    type Future = BoxFuture<Result<Response<B>, S::Error>>;
+
+    fn poll_ready(&mut self, cx: &mut Context<'_>) -> Poll<Result<(), Self::Error>> {
+        self.inner.poll_ready(cx)
+    }
+
+    fn call(&mut self, request: Request<ReqBody>) -> Self::Future {
+        let start = Instant::now();
+        let layer = self.layer;
+        let route = (layer.route)(request.extensions(), request.uri().path());
+        let answer = self.inner.call(request);
+        Box::pin(async move {
+            let response = answer.await?;
+            let (parts, body) = response.into_parts();
+            let status = (layer.status)(&parts);
+            telemetry::request(layer.transport, route, status, start.elapsed());
+            Ok(Response::from_parts(parts, body))
+        })
+    }
+}
+
+/// `GET /metrics`: Prometheus text, open like the health endpoints.
+pub async fn scrape(
+    State((labelling, covariance, lease_ms)): State<(LabellingService, CovarianceService, i64)>,
+) -> Result<axum::response::Response, ServiceError> {
+    let now = crate::time::now_ms();
+    let stats = labelling.store.queue_stats(now - 60_000, lease_ms).await?;
+    let count = |kind: &str, state: &str| {
+        stats
+            .jobs
+            .iter()
+            .find(|(k, s, _)| k == kind && s == state)
+            .map_or(0, |j| j.2)
+    };
+    let kinds = [JobKind::Labelling, JobKind::Evaluation];
+    let states = [
+        JobState::Queued,
+        JobState::Running,
+        JobState::Succeeded,
+        JobState::Failed,
+        JobState::Cancelled,
+    ];
+    let mut jobs = Vec::new();
+    for kind in kinds {
+        for state in states {
+            jobs.push((
+                kind.as_str(),
+                state.as_str(),
+                count(kind.as_str(), state.as_str()),
+            ));
+        }
+    }
+    let done_last_minute = kinds
+        .iter()
+        .map(|k| {
+            let n = stats.done_since.iter().find(|(kind, _)| kind == k.as_str());
+            (k.as_str(), n.map_or(0, |d| d.1))
+        })
+        .collect();
+    let repository = covariance.repository.clone();
+    let statuses = tokio::task::spawn_blocking(move || repository.statuses())
+        .await
+        .map_err(|e| ServiceError::Internal(format!("reading model states: {e}")))?;
+    let all_states = [
+        VersionState::Pending,
+        VersionState::Serving,
+        VersionState::Standby,
+        VersionState::Failed,
+    ];
+    let models = statuses
+        .into_iter()
+        .map(|m| ModelGauges {
+            versions: all_states
+                .iter()
+                .map(|s| {
+                    (
+                        s.as_str(),
+                        m.versions.iter().filter(|v| v.state == *s).count(),
+                    )
+                })
+                .collect(),
+            serving: m
+                .serving_version
+                .zip(m.counters)
+                .map(|(v, c)| (v, [c.requests, c.batches, c.bad_outputs, c.runtime_errors])),
+            ready: m.ready,
+            name: m.name,
+        })
+        .collect();
+    let snapshot = Snapshot {
+        models,
+        queue_depth: covariance.in_flight(),
+        queue_capacity: covariance.capacity(),
+        jobs,
+        leased: stats.leased,
+        heartbeat_age: stats
+            .oldest_heartbeat_ms
+            .map(|t| std::time::Duration::from_millis(now.saturating_sub(t).max(0) as u64)),
+        done_last_minute,
+    };
+    Ok((
+        [(
+            axum::http::header::CONTENT_TYPE,
+            "text/plain; version=0.0.4; charset=utf-8",
+        )],
+        telemetry::render(&snapshot),
+    )
+        .into_response())
+}
