@@ -52,6 +52,11 @@ pub struct Settings {
     /// API key file (`sha256:<hex> <role> <name>` a line, `crate::auth`); empty = no keys, which
     /// is allowed on loopback addresses only.
     pub api_keys: PathBuf,
+    /// PEM certificate chain and private key: both transports serve TLS; empty = plaintext.
+    pub tls_cert: PathBuf,
+    pub tls_key: PathBuf,
+    /// PEM CA certificates: clients must present a certificate signed by one (mutual TLS).
+    pub tls_client_ca: PathBuf,
 }
 
 impl Default for Settings {
@@ -76,6 +81,9 @@ impl Default for Settings {
             max_message_bytes: 16 << 20,
             onnxruntime: PathBuf::new(),
             api_keys: PathBuf::new(),
+            tls_cert: PathBuf::new(),
+            tls_key: PathBuf::new(),
+            tls_client_ca: PathBuf::new(),
         }
     }
 }
@@ -139,7 +147,7 @@ const fn setting(
 use TextKind::{Number, Text};
 
 /// Every setting, once, in the order `--help` and the README list them.
-pub const SETTINGS: [Setting; 19] = [
+pub const SETTINGS: [Setting; 22] = [
     setting(
         "grpc_addr",
         "grpc-addr",
@@ -274,6 +282,27 @@ pub const SETTINGS: [Setting; 19] = [
         "API key file (`scancov keys add`), reloaded on change and SIGHUP; empty = no keys, \
          allowed only when both addresses are loopback",
     ),
+    setting(
+        "tls_cert",
+        "tls-cert",
+        "FILE",
+        Text,
+        "PEM certificate chain: gRPC and REST serve TLS (with tls_key); empty = plaintext",
+    ),
+    setting(
+        "tls_key",
+        "tls-key",
+        "FILE",
+        Text,
+        "PEM private key of tls_cert",
+    ),
+    setting(
+        "tls_client_ca",
+        "tls-client-ca",
+        "FILE",
+        Text,
+        "PEM CA certificates: clients must present a certificate they signed (mutual TLS)",
+    ),
 ];
 
 /// The setting named `key`.
@@ -378,6 +407,13 @@ impl Settings {
                 }
             }
         }
+        let set = |p: &PathBuf| !p.as_os_str().is_empty();
+        if set(&self.tls_cert) != set(&self.tls_key) {
+            return Err("tls_cert and tls_key go together: set both (TLS) or neither".into());
+        }
+        if set(&self.tls_client_ca) && !set(&self.tls_cert) {
+            return Err("tls_client_ca needs tls_cert and tls_key (mutual TLS is TLS)".into());
+        }
         if self.default_model.is_empty() {
             return Err("default_model must not be empty".into());
         }
@@ -426,6 +462,16 @@ impl Settings {
     /// The `api_keys` setting, `None` when empty.
     pub fn api_keys_file(&self) -> Option<&Path> {
         (!self.api_keys.as_os_str().is_empty()).then_some(self.api_keys.as_path())
+    }
+
+    /// (certificate, key, client CA) when TLS is configured.
+    pub fn tls_files(&self) -> Option<(&Path, &Path, Option<&Path>)> {
+        if self.tls_cert.as_os_str().is_empty() {
+            return None;
+        }
+        let ca =
+            (!self.tls_client_ca.as_os_str().is_empty()).then_some(self.tls_client_ca.as_path());
+        Some((self.tls_cert.as_path(), self.tls_key.as_path(), ca))
     }
 
     /// The `onnxruntime` setting, `None` when empty.
@@ -492,6 +538,11 @@ mod tests {
         ];
         let s = Settings::load(None, vec![], &flags).unwrap();
         assert_eq!(s.api_keys_file(), Some(Path::new("keys.txt")));
+
+        let e = Settings::load(None, vec![], &[("tls_cert", "c.pem".into())]).unwrap_err();
+        assert!(e.contains("tls_cert and tls_key go together"), "{e}");
+        let e = Settings::load(None, vec![], &[("tls_client_ca", "ca.pem".into())]).unwrap_err();
+        assert!(e.contains("tls_client_ca needs"), "{e}");
     }
 
     #[test]

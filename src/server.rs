@@ -20,6 +20,7 @@ use crate::api::grpc::pb::filter_service_server::FilterServiceServer;
 use crate::api::grpc::pb::labelling_service_server::LabellingServiceServer;
 use crate::api::http;
 use crate::api::metrics::MetricsLayer;
+use crate::api::tls::Tls;
 use crate::auth::KeySet;
 use crate::config::Settings;
 use crate::jobs::queue::InFlight;
@@ -42,6 +43,7 @@ pub struct Server {
     http_listener: TcpListener,
     repository: Arc<Repository>,
     guard: Guard,
+    tls: Option<Tls>,
     in_flight: InFlight,
     wake: Arc<Notify>,
     labelling: LabellingService,
@@ -68,6 +70,15 @@ impl Server {
             }
         };
         crate::telemetry::handle();
+        let tls = match settings.tls_files() {
+            Some((cert, key, client_ca)) => {
+                let tls = Tls::load(cert, key, client_ca)?;
+                tracing::info!(cert = %cert.display(), mutual = tls.mutual(),
+                               "TLS on both ports");
+                Some(tls)
+            }
+            None => None,
+        };
         let env = runtime::environment(settings.onnxruntime_library())?;
         let store = Store::open(&settings.db).await?;
         if !settings.data_root.is_dir() {
@@ -139,6 +150,7 @@ impl Server {
             http_listener,
             repository,
             guard,
+            tls,
             in_flight,
             wake,
             labelling,
@@ -215,7 +227,11 @@ impl Server {
         // request wait for a dozen window updates. One scan fits the stream window.
         let limit = settings.max_message_bytes;
         let window = u32::try_from(limit.min(64 << 20)).unwrap_or(u32::MAX);
-        let grpc = tonic::transport::Server::builder()
+        let mut builder = tonic::transport::Server::builder();
+        if let Some(tls) = &self.tls {
+            builder = builder.tls_config(tls.grpc())?;
+        }
+        let grpc = builder
             .initial_stream_window_size(window)
             .initial_connection_window_size(window.saturating_mul(4))
             // Outermost first: every answer is measured, refusals included.
@@ -253,30 +269,41 @@ impl Server {
                     async move { s.wait().await }
                 },
             );
-        let rest = axum::serve(
-            self.http_listener,
-            http::router(
-                self.labelling,
-                self.covariance,
-                self.filter,
-                self.evaluations,
-                self.guard.clone(),
-                settings.request_timeout(),
-                settings.lease(),
-            ),
-        )
-        .with_graceful_shutdown({
+        let router = http::router(
+            self.labelling,
+            self.covariance,
+            self.filter,
+            self.evaluations,
+            self.guard.clone(),
+            settings.request_timeout(),
+            settings.lease(),
+        );
+        let stop = {
             let s = shutdown.clone();
             async move { s.wait().await }
-        });
+        };
+        let rest: std::pin::Pin<Box<dyn Future<Output = std::io::Result<()>> + Send>> =
+            match &self.tls {
+                Some(tls) => Box::pin(
+                    axum::serve(tls.listener(self.http_listener)?, router)
+                        .with_graceful_shutdown(stop)
+                        .into_future(),
+                ),
+                None => Box::pin(
+                    axum::serve(self.http_listener, router)
+                        .with_graceful_shutdown(stop)
+                        .into_future(),
+                ),
+            };
 
-        tracing::info!(%grpc_addr, %http_addr, db = %settings.db.display(),
+        tracing::info!(%grpc_addr, %http_addr, tls = self.tls.is_some(),
+                       db = %settings.db.display(),
                        data_root = %settings.data_root.display(), workers = settings.workers,
                        models = %settings.models.display(),
                        onnxruntime = %runtime::loaded_library().map_or(String::new(), |p| p.display().to_string()),
                        "scancov serving");
         let grpc = tokio::spawn(grpc);
-        let rest = tokio::spawn(async move { rest.await });
+        let rest = tokio::spawn(rest);
         shutdown.wait().await;
         tracing::info!("shutting down: no new work is claimed, running items are handed back");
         workers.join().await;
