@@ -57,6 +57,17 @@ pub struct Settings {
     pub tls_key: PathBuf,
     /// PEM CA certificates: clients must present a certificate signed by one (mutual TLS).
     pub tls_client_ca: PathBuf,
+    /// How log lines are written to stderr.
+    pub log_format: LogFormat,
+}
+
+/// `text`: human-readable `key=value` lines; `json`: one JSON object a line, with the spans
+/// (the request's `request_id`) of each event.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum LogFormat {
+    Text,
+    Json,
 }
 
 impl Default for Settings {
@@ -84,6 +95,7 @@ impl Default for Settings {
             tls_cert: PathBuf::new(),
             tls_key: PathBuf::new(),
             tls_client_ca: PathBuf::new(),
+            log_format: LogFormat::Text,
         }
     }
 }
@@ -147,7 +159,7 @@ const fn setting(
 use TextKind::{Number, Text};
 
 /// Every setting, once, in the order `--help` and the README list them.
-pub const SETTINGS: [Setting; 22] = [
+pub const SETTINGS: [Setting; 23] = [
     setting(
         "grpc_addr",
         "grpc-addr",
@@ -302,6 +314,13 @@ pub const SETTINGS: [Setting; 22] = [
         "FILE",
         Text,
         "PEM CA certificates: clients must present a certificate they signed (mutual TLS)",
+    ),
+    setting(
+        "log_format",
+        "log-format",
+        "text|json",
+        Text,
+        "Log lines on stderr: text, or json (one object a line, with the request_id of each call)",
     ),
 ];
 

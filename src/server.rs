@@ -19,7 +19,7 @@ use crate::api::grpc::pb::evaluation_service_server::EvaluationServiceServer;
 use crate::api::grpc::pb::filter_service_server::FilterServiceServer;
 use crate::api::grpc::pb::labelling_service_server::LabellingServiceServer;
 use crate::api::http;
-use crate::api::metrics::MetricsLayer;
+use crate::api::observe::ObserveLayer;
 use crate::api::tls::Tls;
 use crate::auth::KeySet;
 use crate::config::Settings;
@@ -234,8 +234,8 @@ impl Server {
         let grpc = builder
             .initial_stream_window_size(window)
             .initial_connection_window_size(window.saturating_mul(4))
-            // Outermost first: every answer is measured, refusals included.
-            .layer(MetricsLayer::grpc())
+            // Outermost first: every answer has a request id and is measured, refusals included.
+            .layer(ObserveLayer::grpc())
             .layer(AuthLayer::grpc(self.guard.clone()))
             .add_service(health)
             .add_service(reflection)

@@ -1,5 +1,5 @@
 //! TLS on both transports with certificates made at test time (rcgen): a tonic client and a
-//! reqwest client that trust the CA get answers; plaintext clients and clients trusting another
+//! rustls HTTPS client that trust the CA get answers; plaintext clients and clients trusting another
 //! CA do not; with `tls_client_ca` a client without a certificate signed by that CA is refused.
 
 mod support;
@@ -92,12 +92,12 @@ fn start(dir: &Path, pki: &Pki, mutual: bool) -> Server {
     Server::start(&dir.join(format!("jobs-{mutual}.db")), &root, &flags)
 }
 
+/// A rustls client configuration trusting `trusted_ca`, with a client certificate if given.
 #[allow(deprecated)] // the ring provider, as the server uses (src/api/tls.rs)
-fn rest_client(
-    server: &Server,
+fn client_config(
     trusted_ca: &str,
     identity: Option<&(String, String)>,
-) -> reqwest::Client {
+) -> Arc<rustls::ClientConfig> {
     let provider = Arc::new(rustls::crypto::ring::default_provider());
     let mut roots = rustls::RootCertStore::empty();
     for c in CertificateDer::pem_slice_iter(trusted_ca.as_bytes()) {
@@ -107,7 +107,7 @@ fn rest_client(
         .with_safe_default_protocol_versions()
         .unwrap()
         .with_root_certificates(roots);
-    let config = match identity {
+    Arc::new(match identity {
         Some((cert, key)) => {
             let chain = CertificateDer::pem_slice_iter(cert.as_bytes())
                 .collect::<Result<Vec<_>, _>>()
@@ -116,12 +116,38 @@ fn rest_client(
             builder.with_client_auth_cert(chain, key).unwrap()
         }
         None => builder.with_no_client_auth(),
-    };
-    reqwest::Client::builder()
-        .tls_backend_preconfigured(config)
-        .resolve("localhost", server.http)
-        .build()
-        .unwrap()
+    })
+}
+
+/// `GET /healthz` over HTTPS (HTTP/1.1 on a rustls stream): the status code, or why not.
+/// (reqwest's rustls features would either build aws-lc from C or make every plain client in
+/// the test suite need an installed provider; a bare rustls stream tests the same server.)
+async fn healthz(server: &Server, config: Arc<rustls::ClientConfig>) -> Result<u16, String> {
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    let tcp = tokio::net::TcpStream::connect(server.http)
+        .await
+        .map_err(|e| e.to_string())?;
+    let name = rustls::pki_types::ServerName::try_from("localhost").unwrap();
+    let mut tls = tokio_rustls::TlsConnector::from(config)
+        .connect(name, tcp)
+        .await
+        .map_err(|e| format!("handshake: {e}"))?;
+    tls.write_all(b"GET /healthz HTTP/1.1\r\nhost: localhost\r\nconnection: close\r\n\r\n")
+        .await
+        .map_err(|e| format!("write: {e}"))?;
+    let mut answer = Vec::new();
+    // TLS 1.3 reports a refused client certificate after the handshake: on the first read.
+    tls.read_to_end(&mut answer)
+        .await
+        .map_err(|e| format!("read: {e}"))?;
+    let text = String::from_utf8_lossy(&answer);
+    let status = text
+        .split_whitespace()
+        .nth(1)
+        .ok_or(format!("no status line: {text:?}"))?;
+    status
+        .parse()
+        .map_err(|_| format!("bad status line: {text:?}"))
 }
 
 async fn list_models(
@@ -154,41 +180,36 @@ fn grpc_tls(ca: &str, identity: Option<&(String, String)>) -> ClientTlsConfig {
     }
 }
 
-async fn healthz(client: &reqwest::Client, url: String) -> Result<reqwest::StatusCode, String> {
-    client
-        .get(url)
-        .send()
-        .await
-        .map(|r| r.status())
-        .map_err(|e| format!("{e:?}"))
-}
-
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn both_transports_serve_tls_to_clients_that_trust_the_ca_only() {
     let dir = tempfile::tempdir().unwrap();
     let pki = pki(dir.path());
     let server = start(dir.path(), &pki, false);
-    let https = format!("https://localhost:{}/healthz", server.http.port());
     let http = format!("http://{}/healthz", server.http);
 
     let listed = list_models(&server, Some(grpc_tls(&pki.ca, None)))
         .await
         .unwrap();
     assert_eq!(listed.models.len(), 1);
-    let ok = healthz(&rest_client(&server, &pki.ca, None), https.clone()).await;
-    assert_eq!(ok, Ok(reqwest::StatusCode::OK));
+    assert_eq!(
+        healthz(&server, client_config(&pki.ca, None)).await,
+        Ok(200)
+    );
 
     let plain = list_models(&server, None).await;
     assert!(plain.is_err(), "plaintext gRPC must fail: {plain:?}");
-    let plain = healthz(&reqwest::Client::new(), http).await;
+    let plain = reqwest::Client::new().get(http).send().await;
     assert!(plain.is_err(), "plaintext REST must fail: {plain:?}");
     let wrong = list_models(&server, Some(grpc_tls(&pki.other_ca, None))).await;
     assert!(
         wrong.is_err(),
         "a client trusting another CA must fail: {wrong:?}"
     );
-    let wrong = healthz(&rest_client(&server, &pki.other_ca, None), https).await;
-    assert!(wrong.is_err(), "{wrong:?}");
+    let wrong = healthz(&server, client_config(&pki.other_ca, None)).await;
+    assert!(
+        wrong.as_ref().is_err_and(|e| e.contains("handshake")),
+        "{wrong:?}"
+    );
     server.stop();
 }
 
@@ -197,30 +218,25 @@ async fn mutual_tls_needs_a_client_certificate_from_the_client_ca() {
     let dir = tempfile::tempdir().unwrap();
     let pki = pki(dir.path());
     let server = start(dir.path(), &pki, true);
-    let https = format!("https://localhost:{}/healthz", server.http.port());
 
     let with = list_models(&server, Some(grpc_tls(&pki.ca, Some(&pki.client)))).await;
     assert_eq!(with.unwrap().models.len(), 1);
-    let ok = healthz(
-        &rest_client(&server, &pki.ca, Some(&pki.client)),
-        https.clone(),
-    )
-    .await;
-    assert_eq!(ok, Ok(reqwest::StatusCode::OK));
+    let ok = healthz(&server, client_config(&pki.ca, Some(&pki.client))).await;
+    assert_eq!(ok, Ok(200));
 
     let without = list_models(&server, Some(grpc_tls(&pki.ca, None))).await;
     assert!(
         without.is_err(),
         "no client certificate must fail: {without:?}"
     );
-    let without = healthz(&rest_client(&server, &pki.ca, None), https.clone()).await;
+    let without = healthz(&server, client_config(&pki.ca, None)).await;
     assert!(without.is_err(), "{without:?}");
     // A certificate from a CA the server does not name for clients.
     let (_, stranger_issuer) = ca("not the fleet");
     let stranger = leaf(&stranger_issuer, true);
     let rejected = list_models(&server, Some(grpc_tls(&pki.ca, Some(&stranger)))).await;
     assert!(rejected.is_err(), "{rejected:?}");
-    let rejected = healthz(&rest_client(&server, &pki.ca, Some(&stranger)), https).await;
+    let rejected = healthz(&server, client_config(&pki.ca, Some(&stranger))).await;
     assert!(rejected.is_err(), "{rejected:?}");
     server.stop();
 }

@@ -15,7 +15,7 @@ use tower_http::timeout::TimeoutLayer;
 use tower_http::trace::TraceLayer;
 
 use crate::api::auth::{AuthLayer, Guard};
-use crate::api::metrics::{self, MetricsLayer};
+use crate::api::observe::{self, ObserveLayer};
 use crate::evaluation::Plot;
 use crate::filter::{MeasurementKind, RunMode};
 use crate::geometry::covariance::rows;
@@ -462,7 +462,7 @@ pub fn router(
     lease: Duration,
 ) -> Router {
     let scrape = Router::new()
-        .route("/metrics", get(metrics::scrape))
+        .route("/metrics", get(observe::scrape))
         .with_state((
             service.clone(),
             covariance.clone(),
@@ -503,8 +503,8 @@ pub fn router(
         .merge(scrape)
         .fallback(no_route)
         .layer(AuthLayer::rest(guard))
-        // Outside the key check: refusals are measured too.
-        .layer(MetricsLayer::rest())
+        // Outside the key check: refusals have a request id and are measured too.
+        .layer(ObserveLayer::rest())
         .layer(TimeoutLayer::with_status_code(
             StatusCode::GATEWAY_TIMEOUT,
             timeout,

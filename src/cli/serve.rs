@@ -2,7 +2,7 @@
 
 use std::path::PathBuf;
 
-use scancov::config::{SETTINGS, Settings, default_text};
+use scancov::config::{LogFormat, SETTINGS, Settings, default_text};
 use scancov::server::Server;
 use scancov::shutdown::Shutdown;
 
@@ -63,15 +63,22 @@ impl clap::Args for ServeArgs {
 pub fn run(args: ServeArgs) -> anyhow::Result<()> {
     let settings = Settings::load(args.config.as_deref(), std::env::vars(), &args.flags)
         .map_err(anyhow::Error::msg)?;
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
-        )
-        .with_writer(std::io::stderr)
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    let logs = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr);
+    match settings.log_format {
+        LogFormat::Json => logs
+            .json()
+            .with_span_list(true)
+            .with_current_span(false)
+            .init(),
         // Colour only on a terminal: a log file gets plain `key=value` fields.
-        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
-        .init();
+        LogFormat::Text => logs
+            .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
+            .init(),
+    }
     tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .build()?

@@ -1,7 +1,8 @@
-//! `GET /metrics` on the real server: request counts and latency histograms per route and
-//! status on both transports, auth refusals, prediction stages and batch sizes, model states,
-//! jobs by state, work-item outcomes and the labelling rate — each checked after the traffic
-//! that must have produced it.
+//! What an operator observes on the real server. `GET /metrics`: request counts and latency
+//! histograms per route and status on both transports, auth refusals, prediction stages and
+//! batch sizes, model states, jobs by state, work-item outcomes and the labelling rate — each
+//! checked after the traffic that must have produced it. Request ids on both transports and
+//! `log_format = json` lines that carry them.
 
 mod support;
 
@@ -14,7 +15,7 @@ use scancov::api::grpc::pb;
 use scancov::api::grpc::pb::covariance_service_client::CovarianceServiceClient;
 use scancov::auth::{Role, key_line};
 use support::models::{box_scan, pack, put_model};
-use support::{Endpoint, Server, room_sequence, wait_for};
+use support::{Endpoint, Server, ServerProcess, read, room_sequence, wait_for};
 
 /// The value of the sample `name{labels}` whose labels include every `want` pair.
 fn sample(text: &str, name: &str, want: &[(&str, &str)]) -> Option<f64> {
@@ -222,4 +223,71 @@ async fn metrics_count_what_the_server_did() {
     // Raw paths never become labels: an id in the URL is the route pattern.
     assert!(!text.contains("424242"), "a raw path leaked into a label");
     server.stop();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn request_ids_come_back_and_json_logs_carry_them() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("data");
+    std::fs::create_dir_all(&root).unwrap();
+    let keys = dir.path().join("keys.txt");
+    std::fs::write(&keys, key_line("k", Role::Admin, "ops") + "\n").unwrap();
+    let flags = ["--api-keys", keys.to_str().unwrap(), "--log-format", "json"];
+    let server = ServerProcess::start(&dir.path().join("jobs.db"), &root, &flags);
+    let http = reqwest::Client::new();
+
+    // The client's id is echoed (on a refusal too); a missing or unusable one is replaced.
+    let r = http
+        .get(server.url("/v1/jobs"))
+        .header("x-request-id", "trip-42/frame-7")
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), StatusCode::UNAUTHORIZED);
+    assert_eq!(r.headers()["x-request-id"], "trip-42/frame-7");
+    let mut fresh = Vec::new();
+    for given in [None, Some("has space"), Some(&"x".repeat(65)[..])] {
+        let mut request = http.get(server.url("/healthz"));
+        if let Some(g) = given {
+            request = request.header("x-request-id", g);
+        }
+        let r = request.send().await.unwrap();
+        let id = r.headers()["x-request-id"].to_str().unwrap().to_string();
+        assert!(
+            id.len() == 16 && id.bytes().all(|b| b.is_ascii_hexdigit()),
+            "{given:?} → {id}"
+        );
+        fresh.push(id);
+    }
+    assert!(fresh[0] != fresh[1] && fresh[1] != fresh[2], "{fresh:?}");
+    let mut grpc = CovarianceServiceClient::connect(server.grpc_url())
+        .await
+        .unwrap();
+    let mut request = tonic::Request::new(pb::ListModelsRequest {});
+    request
+        .metadata_mut()
+        .insert("x-request-id", "grpc-call-1".parse().unwrap());
+    let e = grpc.list_models(request).await.unwrap_err();
+    assert_eq!(e.code(), tonic::Code::Unauthenticated);
+    assert_eq!(e.metadata().get("x-request-id").unwrap(), "grpc-call-1");
+
+    // Every line is one JSON object; the refusals name their request ids.
+    let log = wait_for(Duration::from_secs(10), "both refusals in the log", || {
+        let log = read(&server.log);
+        async move { (log.contains("grpc-call-1") && log.contains("trip-42")).then_some(log) }
+    })
+    .await;
+    let mut refusals = 0;
+    for line in log.lines().filter(|l| !l.trim().is_empty()) {
+        let v: serde_json::Value =
+            serde_json::from_str(line).unwrap_or_else(|e| panic!("not JSON ({e}): {line}"));
+        if v["fields"]["message"] == "request refused" {
+            let spans = v["spans"].as_array().expect("the request span");
+            let id = spans.iter().find_map(|s| s["request_id"].as_str()).unwrap();
+            assert!(["trip-42/frame-7", "grpc-call-1"].contains(&id), "{line}");
+            refusals += 1;
+        }
+    }
+    assert_eq!(refusals, 2, "{log}");
+    server.terminate(Duration::from_secs(20));
 }

@@ -1,5 +1,8 @@
-//! Request metrics as one tower layer around each transport ([`MetricsLayer`]: count and
-//! latency per route and status, `crate::telemetry`), and the `GET /metrics` scrape.
+//! One tower layer around each transport that observes every request ([`ObserveLayer`]): a
+//! request id (the client's `x-request-id` when it sent a usable one, else a fresh one) echoed
+//! in the response headers, a `request` span carrying it (so every log line of the call names
+//! it), and the count and latency per route and status (`crate::telemetry`). Also the
+//! `GET /metrics` scrape.
 
 use std::future::Future;
 use std::pin::Pin;
@@ -7,8 +10,9 @@ use std::task::{Context, Poll};
 use std::time::Instant;
 
 use axum::extract::{MatchedPath, State};
-use axum::http::{Request, Response};
+use axum::http::{HeaderMap, HeaderName, HeaderValue, Request, Response};
 use axum::response::IntoResponse;
+use tracing::Instrument;
 
 use super::auth::{Access, grpc_access};
 use crate::jobs::spec::JobKind;
@@ -19,18 +23,18 @@ use crate::service::labelling::LabellingService;
 use crate::store::jobs::JobState;
 use crate::telemetry::{self, ModelGauges, Snapshot};
 
-/// Records every request the wrapped transport answers.
+/// Observes every request the wrapped transport answers.
 #[derive(Clone, Copy)]
-pub struct MetricsLayer {
+pub struct ObserveLayer {
     transport: &'static str,
     /// The route label: bounded (a route pattern or a known method, never a raw path).
     route: fn(&axum::http::Extensions, &str) -> String,
     status: fn(&axum::http::response::Parts) -> String,
 }
 
-impl MetricsLayer {
+impl ObserveLayer {
     pub fn grpc() -> Self {
-        MetricsLayer {
+        ObserveLayer {
             transport: "grpc",
             route: |_, path| match grpc_access(path) {
                 Access::AnyKey => "unknown".into(),
@@ -51,7 +55,7 @@ impl MetricsLayer {
     }
 
     pub fn rest() -> Self {
-        MetricsLayer {
+        ObserveLayer {
             transport: "rest",
             route: |extensions, _| {
                 extensions
@@ -87,7 +91,7 @@ fn code_name(code: tonic::Code) -> &'static str {
     }
 }
 
-impl<S> tower::Layer<S> for MetricsLayer {
+impl<S> tower::Layer<S> for ObserveLayer {
     type Service = Measured<S>;
 
     fn layer(&self, inner: S) -> Self::Service {
@@ -101,7 +105,22 @@ impl<S> tower::Layer<S> for MetricsLayer {
 #[derive(Clone)]
 pub struct Measured<S> {
     inner: S,
-    layer: MetricsLayer,
+    layer: ObserveLayer,
+}
+
+/// The header a request id travels in, both ways.
+pub const REQUEST_ID: HeaderName = HeaderName::from_static("x-request-id");
+
+/// The client's id when it is 1–64 visible ASCII characters, else 16 random hex digits.
+fn request_id(headers: &HeaderMap) -> String {
+    let given = headers
+        .get(&REQUEST_ID)
+        .and_then(|v| v.to_str().ok())
+        .filter(|v| (1..=64).contains(&v.len()) && v.bytes().all(|b| b.is_ascii_graphic()));
+    match given {
+        Some(id) => id.to_string(),
+        None => format!("{:016x}", rand::random::<u64>()),
+    }
 }
 
 type BoxFuture<T> = Pin<Box<dyn Future<Output = T> + Send>>;
@@ -121,18 +140,27 @@ where
         self.inner.poll_ready(cx)
     }
 
-    fn call(&mut self, request: Request<ReqBody>) -> Self::Future {
+    fn call(&mut self, mut request: Request<ReqBody>) -> Self::Future {
         let start = Instant::now();
         let layer = self.layer;
         let route = (layer.route)(request.extensions(), request.uri().path());
-        let answer = self.inner.call(request);
-        Box::pin(async move {
-            let response = answer.await?;
-            let (parts, body) = response.into_parts();
-            let status = (layer.status)(&parts);
-            telemetry::request(layer.transport, route, status, start.elapsed());
-            Ok(Response::from_parts(parts, body))
-        })
+        let id = request_id(request.headers());
+        let header = HeaderValue::from_str(&id).expect("request ids are visible ASCII");
+        request.headers_mut().insert(REQUEST_ID, header.clone());
+        let span = tracing::info_span!("request", request_id = %id, transport = layer.transport,
+                                       route = %route);
+        let answer = span.in_scope(|| self.inner.call(request));
+        Box::pin(
+            async move {
+                let response = answer.await?;
+                let (mut parts, body) = response.into_parts();
+                parts.headers.insert(REQUEST_ID, header);
+                let status = (layer.status)(&parts);
+                telemetry::request(layer.transport, route, status, start.elapsed());
+                Ok(Response::from_parts(parts, body))
+            }
+            .instrument(span),
+        )
     }
 }
 
