@@ -935,6 +935,15 @@ fn bad_poses_are_rejected_with_their_index() {
     let mut m = valid();
     m[2].pose.rotation = Rotation3::from_matrix_unchecked(-Matrix3::identity());
     assert!(matches!(run(&m), FilterError::InvalidPose { index: 2, .. }));
+    // Finite but absurd: 20 000 km from the origin.
+    let mut m = valid();
+    m[5].pose.translation.x = 2e7;
+    let e = run(&m);
+    assert!(
+        matches!(e, FilterError::PoseOutOfRange { index: 5, .. }),
+        "{e}"
+    );
+    assert!(e.to_string().contains("≤ 1e7 m"), "{e}");
 }
 
 #[test]
@@ -971,6 +980,14 @@ fn bad_covariances_are_rejected_with_their_index() {
             source: CovarianceError::NonFinite
         }
     );
+    let mut m = valid();
+    m[9].covariance[(0, 0)] = 1e13;
+    let e = run(&m);
+    assert!(
+        matches!(e, FilterError::CovarianceOutOfRange { index: 9, .. }),
+        "{e}"
+    );
+    assert!(e.to_string().contains("≤ 1e12"), "{e}");
     let mut m = valid();
     m[1].covariance = Cov6::zeros();
     assert!(matches!(

@@ -775,6 +775,18 @@ fn bad_cases(t: &Trajectory) -> Vec<Case> {
             "covariance 5 is invalid: covariance is not positive definite",
         ),
         case(
+            "a pose 20 000 km out",
+            with(&|r| r.poses[8][3] = 2e7),
+            bad,
+            "pose 8 is 2.000e7 m from the origin: translations must be ≤ 1e7 m",
+        ),
+        case(
+            "a covariance entry of 1e13",
+            with(&|r| r.covariances.as_mut().unwrap()[9][0] = 1e13),
+            bad,
+            "covariance 9 has the entry 1e13",
+        ),
+        case(
             "a non-symmetric covariance",
             with(&|r| r.covariances.as_mut().unwrap()[6][1] += 0.01),
             bad,
@@ -1495,7 +1507,17 @@ async fn evaluations_run_end_to_end_with_progress_results_plots_and_idempotency(
         (
             with(json!({"window": 1})),
             StatusCode::BAD_REQUEST,
-            "window must be at least 2",
+            "window must be in 2..=100000 frames, got 1",
+        ),
+        (
+            with(json!({"window": 100_001})),
+            StatusCode::BAD_REQUEST,
+            "window must be in 2..=100000 frames",
+        ),
+        (
+            with(json!({"map_frames": 501})),
+            StatusCode::BAD_REQUEST,
+            "map_frames must be in 1..=500, got 501",
         ),
         (
             with(json!({"modes": ["nope"]})),

@@ -309,6 +309,12 @@ async fn bad_input_gets_a_clear_error_and_writes_nothing() {
     std::fs::create_dir_all(dir.path().join("outside")).unwrap();
     let server = Server::start(&db, &root, &[]);
     let client = reqwest::Client::new();
+    let (status, body) = get(&client, server.url("/v1/jobs?page_size=501")).await;
+    assert_eq!(status, StatusCode::BAD_REQUEST, "{body}");
+    assert!(
+        body.to_string().contains("page_size must be ≤ 500"),
+        "{body}"
+    );
     let cases: Vec<(Value, StatusCode, &str)> = vec![
         (
             labelling(json!({"scenario": "tunnel"})),
@@ -384,6 +390,11 @@ async fn bad_input_gets_a_clear_error_and_writes_nothing() {
             labelling(json!({"scenario": "localization", "start": "odometry"})),
             StatusCode::BAD_REQUEST,
             "start odometry needs the slam window",
+        ),
+        (
+            labelling(json!({"frame_end": 200_001})),
+            StatusCode::BAD_REQUEST,
+            "200001 frames: at most 100000 per job",
         ),
         (
             labelling(json!({"speed": 3})),

@@ -24,6 +24,12 @@ pub struct ModelPin {
     pub root: PathBuf,
 }
 
+/// Largest evaluation window (frames).
+pub const MAX_WINDOW: usize = 100_000;
+
+/// Most scans in the odometry's local map (each adds its points to every registration's map).
+pub const MAX_MAP_FRAMES: usize = 500;
+
 /// Default window (frames), the paper's 200.
 pub const DEFAULT_WINDOW: usize = metrics::DEFAULT_WINDOW;
 
@@ -67,9 +73,9 @@ fn outlier_gate_default() -> f64 {
 
 impl EvaluationJob {
     pub fn validate(&self) -> Result<(), String> {
-        if self.window < 2 {
+        if !(2..=MAX_WINDOW).contains(&self.window) {
             return Err(format!(
-                "window must be at least 2 frames, got {}",
+                "window must be in 2..={MAX_WINDOW} frames, got {}",
                 self.window
             ));
         }
@@ -80,8 +86,11 @@ impl EvaluationJob {
         if distinct.len() != self.modes.len() {
             return Err("modes must not repeat a mode".into());
         }
-        if self.map_frames == 0 {
-            return Err("map_frames must be at least 1".into());
+        if !(1..=MAX_MAP_FRAMES).contains(&self.map_frames) {
+            return Err(format!(
+                "map_frames must be in 1..={MAX_MAP_FRAMES}, got {}",
+                self.map_frames
+            ));
         }
         if !(self.outlier_gate > 0.0 && self.outlier_gate <= 1.0) {
             return Err(format!(

@@ -29,6 +29,16 @@ pub enum FilterError {
     },
     #[error("pose {index} is invalid: {source}")]
     InvalidPose { index: usize, source: Se3Error },
+    #[error(
+        "pose {index} is {distance:.3e} m from the origin: translations must be ≤ 1e7 m \
+         (express the trajectory in a local frame)"
+    )]
+    PoseOutOfRange { index: usize, distance: f64 },
+    #[error(
+        "covariance {index} has the entry {value:e}: entries must be ≤ 1e12 in magnitude \
+         (σ ≤ 10⁶ m or rad)"
+    )]
+    CovarianceOutOfRange { index: usize, value: f64 },
     #[error("covariance {index} is invalid: {source}")]
     InvalidCovariance {
         index: usize,

@@ -172,13 +172,31 @@ fn validate_measurements(
             }
         }
         check_pose(&m.pose).map_err(|source| FilterError::InvalidPose { index, source })?;
+        let distance = m.pose.translation.norm();
+        if distance > MAX_TRANSLATION {
+            return Err(FilterError::PoseOutOfRange { index, distance });
+        }
         if matches!(noise, NoiseModel::PerFrame) {
+            if let Some(&value) = m
+                .covariance
+                .iter()
+                .find(|v| v.is_finite() && v.abs() > MAX_COVARIANCE_ENTRY)
+            {
+                return Err(FilterError::CovarianceOutOfRange { index, value });
+            }
             check_covariance(&m.covariance)
                 .map_err(|source| FilterError::InvalidCovariance { index, source })?;
         }
     }
     Ok(())
 }
+
+/// Largest ‖t‖ of a filtered pose (m): 10 000 km, more than any trajectory in a local frame;
+/// beyond it the input is corrupt (or in a frame whose origin is too far for the filter's f64).
+pub const MAX_TRANSLATION: f64 = 1e7;
+
+/// Largest |entry| of a per-frame covariance (m², rad²): σ of 10⁶ m.
+pub const MAX_COVARIANCE_ENTRY: f64 = 1e12;
 
 fn check_pose(pose: &Se3) -> Result<(), Se3Error> {
     let r = pose.rotation.matrix();

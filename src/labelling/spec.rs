@@ -117,6 +117,12 @@ pub const MAX_SAMPLES: usize = 10_000;
 /// Largest translation σ of the start perturbation (m); rotation σ's are at most π.
 pub const MAX_SIGMA_TRANSLATION: f64 = 100.0;
 
+/// Largest map window on either side (scans): 500 scans of 120k points are ~700 MB of map.
+pub const MAX_WINDOW_SCANS: usize = 500;
+
+/// Most neighbours of a map normal (the PCA is O(k) per point).
+pub const MAX_NORMAL_NEIGHBOURS: usize = 500;
+
 /// Parameters of Monte Carlo labelling. [`LabelSpec::new`] gives DESIGN §4's defaults for a
 /// scenario; the stored JSON always holds every field, so a label can be recomputed from it.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -187,6 +193,14 @@ impl LabelSpec {
                 self.samples
             ));
         }
+        for (name, v) in [
+            ("previous_scans", self.previous_scans),
+            ("next_scans", self.next_scans),
+        ] {
+            if v > MAX_WINDOW_SCANS {
+                return Err(format!("{name} must be ≤ {MAX_WINDOW_SCANS}, got {v}"));
+            }
+        }
         if self.previous_scans + self.next_scans == 0 {
             return Err("the map window is empty: previous_scans + next_scans must be ≥ 1".into());
         }
@@ -223,9 +237,9 @@ impl LabelSpec {
                 self.next_scans, self.scenario
             ));
         }
-        if self.normal_neighbours < 3 {
+        if !(3..=MAX_NORMAL_NEIGHBOURS).contains(&self.normal_neighbours) {
             return Err(format!(
-                "normal_neighbours must be ≥ 3, got {}",
+                "normal_neighbours must be in 3..={MAX_NORMAL_NEIGHBOURS}, got {}",
                 self.normal_neighbours
             ));
         }
@@ -293,6 +307,20 @@ mod tests {
         s.sigma[0] = 1.0;
         s.sigma[5] = 4.0;
         assert!(s.validate().unwrap_err().contains("sigma.yaw must be ≤"));
+        let mut s = LabelSpec::new(Scenario::Localization);
+        s.next_scans = MAX_WINDOW_SCANS + 1;
+        assert!(
+            s.validate()
+                .unwrap_err()
+                .contains("next_scans must be ≤ 500")
+        );
+        let mut s = LabelSpec::new(Scenario::Localization);
+        s.normal_neighbours = 10_000;
+        assert!(
+            s.validate()
+                .unwrap_err()
+                .contains("normal_neighbours must be in 3..=500")
+        );
     }
 
     #[test]

@@ -91,6 +91,8 @@ impl From<FilterError> for ServiceError {
             | FilterError::NonFiniteTime { .. }
             | FilterError::NonIncreasingTime { .. }
             | FilterError::InvalidPose { .. }
+            | FilterError::PoseOutOfRange { .. }
+            | FilterError::CovarianceOutOfRange { .. }
             | FilterError::InvalidCovariance { .. }
             | FilterError::InvalidFixedCovariance { .. }
             | FilterError::InvalidConfig { .. }

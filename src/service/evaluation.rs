@@ -175,7 +175,7 @@ impl EvaluationService {
         page_size_asked: Option<u32>,
         token: Option<&str>,
     ) -> Result<Page<EvaluationView>, ServiceError> {
-        let size = page_size(page_size_asked, JOBS_PAGE);
+        let size = page_size(page_size_asked, JOBS_PAGE)?;
         let jobs = self
             .store
             .list_jobs_of_kind(JobKind::Evaluation.as_str(), page_token(token)?, size)

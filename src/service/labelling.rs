@@ -81,6 +81,13 @@ impl LabellingRequest {
                 "frames {start}..{end} are empty (the range is half-open)"
             )));
         }
+        let frames = (end - start).div_ceil(stride);
+        if frames > MAX_FRAMES_PER_JOB as u64 {
+            return Err(invalid(format!(
+                "frames {start}..{end} with stride {stride} are {frames} frames: at most \
+                 {MAX_FRAMES_PER_JOB} per job (split it, or raise the stride)"
+            )));
+        }
         if end > len {
             return Err(invalid(format!(
                 "frames {start}..{end} run past the sequence's {len} scans"
@@ -219,13 +226,23 @@ pub struct Page<T> {
     pub next_page_token: Option<String>,
 }
 
+/// Most frames one labelling job may ask for.
+pub const MAX_FRAMES_PER_JOB: usize = 100_000;
+
 pub(super) const JOBS_PAGE: (u32, u32) = (50, 500);
 const LABELS_PAGE: (u32, u32) = (100, 1000);
 
-pub(super) fn page_size(asked: Option<u32>, (default, max): (u32, u32)) -> u32 {
+/// The page size asked for (0 or none: the default), refused above the maximum.
+pub(super) fn page_size(
+    asked: Option<u32>,
+    (default, max): (u32, u32),
+) -> Result<u32, ServiceError> {
     match asked {
-        None | Some(0) => default,
-        Some(n) => n.min(max),
+        None | Some(0) => Ok(default),
+        Some(n) if n <= max => Ok(n),
+        Some(n) => Err(ServiceError::InvalidArgument(format!(
+            "page_size must be ≤ {max} (0 = the default {default}), got {n}"
+        ))),
     }
 }
 
@@ -289,7 +306,7 @@ impl LabellingService {
         page_size_asked: Option<u32>,
         token: Option<&str>,
     ) -> Result<Page<JobView>, ServiceError> {
-        let size = page_size(page_size_asked, JOBS_PAGE);
+        let size = page_size(page_size_asked, JOBS_PAGE)?;
         let jobs = self.store.list_jobs(page_token(token)?, size).await?;
         let next = (jobs.len() == size as usize)
             .then(|| jobs.last().map(|j| j.id.to_string()))
@@ -341,7 +358,7 @@ impl LabellingService {
         include_samples: bool,
     ) -> Result<Page<LabelView>, ServiceError> {
         self.get(job_id).await?;
-        let size = page_size(page_size_asked, LABELS_PAGE);
+        let size = page_size(page_size_asked, LABELS_PAGE)?;
         let labels = self
             .store
             .list_labels(job_id, page_token(token)?, size)
