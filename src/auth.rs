@@ -58,6 +58,11 @@ impl FromStr for Role {
     }
 }
 
+/// Who made a call: the name of its key (absent on an open server). The auth layer puts it in
+/// the request's extensions; submissions record it and count it against `max_jobs_per_key`.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Caller(pub String);
+
 /// One admitted key: the hash of the key, its role and a name for logs.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct KeyEntry {

@@ -59,6 +59,8 @@ pub struct Settings {
     pub tls_client_ca: PathBuf,
     /// How log lines are written to stderr.
     pub log_format: LogFormat,
+    /// Jobs one API key may have queued or running at once; 0 = no limit.
+    pub max_jobs_per_key: usize,
 }
 
 /// `text`: human-readable `key=value` lines; `json`: one JSON object a line, with the spans
@@ -96,6 +98,7 @@ impl Default for Settings {
             tls_key: PathBuf::new(),
             tls_client_ca: PathBuf::new(),
             log_format: LogFormat::Text,
+            max_jobs_per_key: 16,
         }
     }
 }
@@ -159,7 +162,7 @@ const fn setting(
 use TextKind::{Number, Text};
 
 /// Every setting, once, in the order `--help` and the README list them.
-pub const SETTINGS: [Setting; 23] = [
+pub const SETTINGS: [Setting; 24] = [
     setting(
         "grpc_addr",
         "grpc-addr",
@@ -321,6 +324,13 @@ pub const SETTINGS: [Setting; 23] = [
         "text|json",
         Text,
         "Log lines on stderr: text, or json (one object a line, with the request_id of each call)",
+    ),
+    setting(
+        "max_jobs_per_key",
+        "max-jobs-per-key",
+        "N",
+        Number,
+        "Jobs one API key may have queued or running; more are answered RESOURCE_EXHAUSTED; 0 = no limit",
     ),
 ];
 

@@ -123,6 +123,7 @@ impl Server {
             data_root: settings.data_root.clone(),
             in_flight: in_flight.clone(),
             wake: wake.clone(),
+            max_jobs_per_key: settings.max_jobs_per_key,
         };
         let covariance = CovarianceService::new(
             repository.clone(),
@@ -142,6 +143,7 @@ impl Server {
             model_root,
             repository: repository.clone(),
             wake: wake.clone(),
+            max_jobs_per_key: settings.max_jobs_per_key,
         };
         Ok(Server {
             settings,

@@ -525,3 +525,64 @@ fn the_server_refuses_to_start_open_on_a_network_address_or_with_a_missing_key_f
     let e = serve(&["--api-keys", bad.to_str().unwrap()]);
     assert!(e.contains("line 1") && e.contains("sha256:"), "{e}");
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn each_key_may_have_max_jobs_per_key_active_jobs() {
+    use reqwest::Method;
+    let mut lines = keys_of_every_role();
+    lines.push(key_line("j2-key", Role::Jobs, "labeller-2"));
+    let s = setup(&lines);
+    let server = Server::start(
+        &s.db,
+        &s.root,
+        &[
+            "--models",
+            s.models.to_str().unwrap(),
+            "--api-keys",
+            s.keys.to_str().unwrap(),
+            "--max-jobs-per-key",
+            "1",
+        ],
+    );
+    // Long enough to stay running while the test submits again.
+    let long = || {
+        json!({ "labelling": { "sequence": "room", "scenario": "slam", "stride": 1,
+                               "samples": 10000 } })
+    };
+    let jobs = server.url("/v1/jobs");
+    let (status, _, first) = call(Method::POST, jobs.clone(), "j-key", Some(long())).await;
+    assert_eq!(status, StatusCode::CREATED, "{first}");
+    let (status, code, body) = call(Method::POST, jobs.clone(), "j-key", Some(long())).await;
+    assert_eq!(
+        (status, code.as_str()),
+        (StatusCode::TOO_MANY_REQUESTS, "RESOURCE_EXHAUSTED")
+    );
+    let message = body["error"]["message"].as_str().unwrap();
+    assert!(
+        message.contains("key `labeller` already has 1 jobs queued or running"),
+        "{message}"
+    );
+    // An evaluation counts too; another key is not held back.
+    let evaluation = json!({ "sequence": "room", "model": "localization" });
+    let (status, _, _) = call(
+        Method::POST,
+        server.url("/v1/evaluations"),
+        "j-key",
+        Some(evaluation),
+    )
+    .await;
+    assert_eq!(status, StatusCode::TOO_MANY_REQUESTS);
+    let (status, _, second) = call(Method::POST, jobs.clone(), "j2-key", Some(long())).await;
+    assert_eq!(status, StatusCode::CREATED, "{second}");
+    // Cancelling frees the slot.
+    for (job, key) in [(&first, "j-key"), (&second, "j2-key")] {
+        let cancel = server.url(&format!("/v1/jobs/{}/cancel", job["id"]));
+        assert_eq!(
+            call(Method::POST, cancel, key, None).await.0,
+            StatusCode::OK
+        );
+    }
+    let (status, _, third) = call(Method::POST, jobs.clone(), "j-key", Some(submission())).await;
+    assert_eq!(status, StatusCode::CREATED, "{third}");
+    server.stop();
+}

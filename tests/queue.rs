@@ -14,6 +14,7 @@ use scancov::jobs::spec::{JobSpec, LabellingJob};
 use scancov::jobs::worker::{Executor, ItemError, WorkerConfig, WorkerPool};
 use scancov::labelling::{LabelSpec, MapWindow, ReferenceStats, Scenario, Timings};
 use scancov::shutdown::Shutdown;
+use scancov::store::jobs::Submitter;
 use scancov::store::labels::LabelStats;
 use scancov::store::{LabelRow, Store};
 
@@ -80,7 +81,7 @@ fn label(job_id: i64, frame: i64) -> LabelRow {
 
 /// Submits a job of `frames` frames (no idempotency key) and returns it.
 async fn queued(store: &Store, frames: usize, seed: u64) -> scancov::store::JobRow {
-    submit(store, &spec(frames, seed), None)
+    submit(store, &spec(frames, seed), None, None)
         .await
         .unwrap()
         .job()
@@ -293,13 +294,13 @@ async fn cancel_and_delete() {
 #[tokio::test]
 async fn idempotent_submission() {
     let (_dir, store) = store().await;
-    let a = submit(&store, &spec(2, 0), Some("k")).await.unwrap();
+    let a = submit(&store, &spec(2, 0), Some("k"), None).await.unwrap();
     let Submitted::Created(job) = a else {
         panic!("not created")
     };
-    let b = submit(&store, &spec(2, 0), Some("k")).await.unwrap();
+    let b = submit(&store, &spec(2, 0), Some("k"), None).await.unwrap();
     assert_eq!(b, Submitted::Existing(job.clone()));
-    match submit(&store, &spec(2, 9), Some("k")).await {
+    match submit(&store, &spec(2, 9), Some("k"), None).await {
         Err(QueueError::KeyConflict { job_id, .. }) => assert_eq!(job_id, job.id),
         other => panic!("expected a key conflict, got {other:?}"),
     }
@@ -310,13 +311,72 @@ async fn idempotent_submission() {
     );
 }
 
+/// The per-key limit on active jobs holds under concurrent submissions (the count and the insert
+/// are one write transaction), counts only queued and running jobs, and only the key's own.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_submitter_gets_at_most_its_limit_of_active_jobs() {
+    let (_dir, store) = store().await;
+    let car = Some(Submitter {
+        name: "car7",
+        max_active: 2,
+    });
+    let tasks: Vec<_> = (0..6)
+        .map(|seed| {
+            let store = store.clone();
+            tokio::spawn(async move { submit(&store, &spec(2, seed), None, car).await })
+        })
+        .collect();
+    let (mut created, mut refused) = (Vec::new(), 0);
+    for t in tasks {
+        match t.await.unwrap() {
+            Ok(Submitted::Created(job)) => created.push(job.id),
+            Err(QueueError::TooManyJobs { key, active, limit }) => {
+                assert_eq!((key.as_str(), active, limit), ("car7", 2, 2));
+                refused += 1;
+            }
+            other => panic!("{other:?}"),
+        }
+    }
+    assert_eq!((created.len(), refused), (2, 4));
+    let e = submit(&store, &spec(2, 99), None, car).await.unwrap_err();
+    assert!(
+        e.to_string()
+            .contains("key `car7` already has 2 jobs queued or running"),
+        "{e}"
+    );
+    // Another key, no key, or no limit: not counted against car7.
+    let other = Some(Submitter {
+        name: "car8",
+        max_active: 2,
+    });
+    assert!(submit(&store, &spec(2, 7), None, other).await.is_ok());
+    assert!(submit(&store, &spec(2, 8), None, None).await.is_ok());
+    let unlimited = Some(Submitter {
+        name: "car7",
+        max_active: 0,
+    });
+    assert!(submit(&store, &spec(2, 9), None, unlimited).await.is_ok());
+    // A cancelled job frees its slot.
+    store.cancel_job(created[0]).await.unwrap();
+    assert!(
+        submit(&store, &spec(2, 10), None, car).await.is_err(),
+        "the unlimited one counts"
+    );
+    store.cancel_job(created[1]).await.unwrap();
+    assert!(submit(&store, &spec(2, 11), None, car).await.is_ok());
+}
+
 #[tokio::test]
 async fn reopening_keeps_everything_and_migrations_are_idempotent() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("q.db");
     let id = {
         let store = Store::open(&path).await.unwrap();
-        let id = submit(&store, &spec(2, 0), None).await.unwrap().job().id;
+        let id = submit(&store, &spec(2, 0), None, None)
+            .await
+            .unwrap()
+            .job()
+            .id;
         store.close().await;
         id
     };

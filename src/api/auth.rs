@@ -18,7 +18,7 @@ use std::time::{Duration, SystemTime};
 use arc_swap::ArcSwapOption;
 use axum::http::{HeaderMap, Method, Request, Response};
 
-use crate::auth::{KeyCheck, KeySet, Role};
+use crate::auth::{Caller, KeyCheck, KeySet, Role};
 use crate::service::ServiceError;
 use crate::shutdown::Shutdown;
 
@@ -99,10 +99,10 @@ impl Guard {
         access: Access,
         headers: &HeaderMap,
         call: &str,
-    ) -> Result<(), ServiceError> {
+    ) -> Result<Option<Caller>, ServiceError> {
         let keys = self.keys.load();
         let (Some(keys), Access::Role(_) | Access::AnyKey) = (keys.as_deref(), access) else {
-            return Ok(());
+            return Ok(None);
         };
         let refuse = |reason: &'static str, key: &str, e: ServiceError| {
             tracing::warn!(reason, key, call, "request refused");
@@ -146,7 +146,7 @@ impl Guard {
                     entry.name, entry.role
                 )),
             ),
-            Access::Role(_) | Access::AnyKey | Access::Open => Ok(()),
+            Access::Role(_) | Access::AnyKey | Access::Open => Ok(Some(Caller(entry.name.clone()))),
         }
     }
 }
@@ -240,11 +240,16 @@ where
         self.inner.poll_ready(cx)
     }
 
-    fn call(&mut self, request: Request<ReqBody>) -> Self::Future {
+    fn call(&mut self, mut request: Request<ReqBody>) -> Self::Future {
         let access = (self.layer.policy)(request.method(), request.uri().path());
         let call = format!("{} {}", request.method(), request.uri().path());
         match self.layer.guard.check(access, request.headers(), &call) {
-            Ok(()) => Box::pin(self.inner.call(request)),
+            Ok(caller) => {
+                if let Some(caller) = caller {
+                    request.extensions_mut().insert(caller);
+                }
+                Box::pin(self.inner.call(request))
+            }
             Err(e) => {
                 let response = (self.layer.refuse)(e);
                 Box::pin(async move { Ok(response) })

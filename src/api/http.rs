@@ -8,7 +8,7 @@ use axum::extract::{Path, Query, State};
 use axum::http::StatusCode;
 use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post};
-use axum::{Json, Router};
+use axum::{Extension, Json, Router};
 use serde::Deserialize;
 use tower_http::limit::RequestBodyLimitLayer;
 use tower_http::timeout::TimeoutLayer;
@@ -16,6 +16,7 @@ use tower_http::trace::TraceLayer;
 
 use crate::api::auth::{AuthLayer, Guard};
 use crate::api::observe::{self, ObserveLayer};
+use crate::auth::Caller;
 use crate::evaluation::Plot;
 use crate::filter::{MeasurementKind, RunMode};
 use crate::geometry::covariance::rows;
@@ -72,11 +73,17 @@ fn job_id(text: &str) -> Result<i64, ServiceError> {
 
 async fn submit(
     State(s): State<LabellingService>,
+    caller: Option<Extension<Caller>>,
     body: Result<Json<SubmitBody>, JsonRejection>,
 ) -> Result<Response, ServiceError> {
     let Json(body) = body.map_err(json_error)?;
+    let caller = caller.map(|Extension(c)| c);
     let (view, created) = s
-        .submit(&body.labelling, body.idempotency_key.as_deref())
+        .submit(
+            &body.labelling,
+            body.idempotency_key.as_deref(),
+            caller.as_ref(),
+        )
         .await?;
     let status = if created {
         StatusCode::CREATED
@@ -348,11 +355,13 @@ impl EvaluationBody {
 
 async fn submit_evaluation(
     State(s): State<EvaluationService>,
+    caller: Option<Extension<Caller>>,
     body: Result<Json<EvaluationBody>, JsonRejection>,
 ) -> Result<Response, ServiceError> {
     let Json(body) = body.map_err(json_error)?;
     let (request, key) = body.request()?;
-    let (view, created) = s.submit(&request, key.as_deref()).await?;
+    let caller = caller.map(|Extension(c)| c);
+    let (view, created) = s.submit(&request, key.as_deref(), caller.as_ref()).await?;
     let status = if created {
         StatusCode::CREATED
     } else {

@@ -103,7 +103,10 @@ pub fn run(args: LabelArgs) -> anyhow::Result<()> {
         .build()?;
     runtime.block_on(async move {
         let store = Store::open(&args.db).await?;
-        let job = queue::submit(&store, &spec, None).await?.job().clone();
+        let job = queue::submit(&store, &spec, None, None)
+            .await?
+            .job()
+            .clone();
         let bar = ProgressBar::new(total);
         bar.set_style(
             ProgressStyle::with_template(

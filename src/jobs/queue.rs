@@ -7,7 +7,7 @@ use std::sync::{Arc, Mutex};
 use serde::Serialize;
 
 use super::spec::JobSpec;
-use crate::store::jobs::Inserted;
+use crate::store::jobs::{Inserted, Submitter};
 use crate::store::{JobRow, Store, StoreError, now_ms};
 
 #[derive(Debug, thiserror::Error)]
@@ -16,6 +16,15 @@ pub enum QueueError {
     KeyConflict { key: String, job_id: i64 },
     #[error("job {job_id} holds an unreadable spec: {reason}")]
     BadStoredSpec { job_id: i64, reason: String },
+    #[error(
+        "key `{key}` already has {active} jobs queued or running (max_jobs_per_key = {limit}): \
+         wait for one to finish or cancel one"
+    )]
+    TooManyJobs {
+        key: String,
+        active: i64,
+        limit: usize,
+    },
     #[error(transparent)]
     Store(#[from] StoreError),
 }
@@ -84,13 +93,28 @@ pub async fn submit(
     store: &Store,
     spec: &JobSpec,
     idempotency_key: Option<&str>,
+    submitter: Option<Submitter<'_>>,
 ) -> Result<Submitted, QueueError> {
     let text = serde_json::to_string(spec).expect("a job spec serialises");
     let items = spec.items();
     match store
-        .insert_job(spec.kind().as_str(), &text, idempotency_key, &items)
+        .insert_job(
+            spec.kind().as_str(),
+            &text,
+            idempotency_key,
+            &items,
+            submitter,
+        )
         .await?
     {
+        Inserted::OverLimit { active } => {
+            let s = submitter.expect("only a submitter has a limit");
+            Err(QueueError::TooManyJobs {
+                key: s.name.to_string(),
+                active,
+                limit: s.max_active,
+            })
+        }
         Inserted::Created(job) => Ok(Submitted::Created(job)),
         Inserted::Existing(job) => {
             if parse_spec(&job)? == *spec {

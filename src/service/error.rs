@@ -77,6 +77,7 @@ impl From<QueueError> for ServiceError {
     fn from(e: QueueError) -> Self {
         match e {
             QueueError::KeyConflict { .. } => ServiceError::AlreadyExists(e.to_string()),
+            QueueError::TooManyJobs { .. } => ServiceError::Busy(e.to_string()),
             QueueError::BadStoredSpec { .. } => ServiceError::Internal(e.to_string()),
             QueueError::Store(s) => s.into(),
         }

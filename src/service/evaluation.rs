@@ -13,6 +13,7 @@ use tokio::sync::Notify;
 use super::data_root;
 use super::error::ServiceError;
 use super::labelling::{JOBS_PAGE, JobView, Page, page_size, page_token};
+use crate::auth::Caller;
 use crate::evaluation::{self, DEFAULT_WINDOW, EvaluationJob, EvaluationResult, ModelPin, Plot};
 use crate::filter::{MeasurementKind, RunMode};
 use crate::jobs::JobKind;
@@ -21,6 +22,7 @@ use crate::jobs::spec::JobSpec;
 use crate::labelling::Scenario;
 use crate::model::repository::Repository;
 use crate::odometry::OdometryConfig;
+use crate::store::jobs::Submitter;
 use crate::store::{JobRow, Store};
 
 /// What a client asks for; absent fields take the documented defaults.
@@ -66,6 +68,8 @@ pub struct EvaluationService {
     pub model_root: PathBuf,
     pub repository: Arc<Repository>,
     pub wake: Arc<Notify>,
+    /// As [`super::labelling::LabellingService::max_jobs_per_key`].
+    pub max_jobs_per_key: usize,
 }
 
 fn not_an_evaluation(id: i64) -> ServiceError {
@@ -124,11 +128,16 @@ impl EvaluationService {
         &self,
         request: &EvaluationRequest,
         idempotency_key: Option<&str>,
+        caller: Option<&Caller>,
     ) -> Result<(EvaluationView, bool), ServiceError> {
         let key = idempotency_key.filter(|k| !k.is_empty());
         let job = self.resolve(request)?;
         let spec = JobSpec::Evaluation(job);
-        let submitted = queue::submit(&self.store, &spec, key).await?;
+        let submitter = caller.map(|c| Submitter {
+            name: &c.0,
+            max_active: self.max_jobs_per_key,
+        });
+        let submitted = queue::submit(&self.store, &spec, key, submitter).await?;
         self.wake.notify_waiters();
         Ok(match submitted {
             Submitted::Created(job) => {

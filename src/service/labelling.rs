@@ -9,11 +9,13 @@ use tokio::sync::Notify;
 
 use super::data_root;
 use super::error::ServiceError;
+use crate::auth::Caller;
 use crate::cloud::io::sequence::Sequence;
 use crate::geometry::covariance::rows;
 use crate::jobs::queue::{self, InFlight, Progress, Submitted};
 use crate::jobs::spec::{DEFAULT_STRIDE, JobKind, JobSpec, JobState, LabellingJob};
 use crate::labelling::{LabelError, LabelSpec, Scenario, map_window};
+use crate::store::jobs::Submitter;
 use crate::store::labels::LabelStats;
 use crate::store::{JobRow, LabelRow, Store};
 
@@ -264,6 +266,9 @@ pub struct LabellingService {
     pub in_flight: InFlight,
     /// Wakes idle workers after a submission.
     pub wake: Arc<Notify>,
+    /// Jobs one API key may have queued or running (labelling and evaluation together); 0 = no
+    /// limit.
+    pub max_jobs_per_key: usize,
 }
 
 impl LabellingService {
@@ -273,6 +278,7 @@ impl LabellingService {
         &self,
         request: &LabellingRequest,
         idempotency_key: Option<&str>,
+        caller: Option<&Caller>,
     ) -> Result<(JobView, bool), ServiceError> {
         let key = idempotency_key.filter(|k| !k.is_empty());
         if key.is_some_and(|k| k.len() > 256) {
@@ -282,7 +288,12 @@ impl LabellingService {
         }
         let dir = data_root::resolve(&self.data_root, &request.sequence)?;
         let job = request.resolve(&dir)?;
-        let submitted = queue::submit(&self.store, &JobSpec::Labelling(job), key).await?;
+        let submitter = caller.map(|c| Submitter {
+            name: &c.0,
+            max_active: self.max_jobs_per_key,
+        });
+        let submitted =
+            queue::submit(&self.store, &JobSpec::Labelling(job), key, submitter).await?;
         self.wake.notify_waiters();
         Ok(match submitted {
             Submitted::Created(job) => {

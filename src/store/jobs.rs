@@ -62,6 +62,19 @@ pub enum Inserted {
     Created(JobRow),
     /// The idempotency key was taken; this is the job that holds it (its spec may differ).
     Existing(JobRow),
+    /// The submitter already has this many jobs queued or running (the limit); nothing written.
+    OverLimit {
+        active: i64,
+    },
+}
+
+/// Who submits a job, and how many active (queued or running) jobs they may have.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Submitter<'a> {
+    /// The API key's name.
+    pub name: &'a str,
+    /// 0: no limit.
+    pub max_active: usize,
 }
 
 impl Store {
@@ -73,7 +86,10 @@ impl Store {
         spec: &str,
         idempotency_key: Option<&str>,
         items: &[i64],
+        submitter: Option<Submitter<'_>>,
     ) -> Result<Inserted, StoreError> {
+        // One write transaction (BEGIN IMMEDIATE): the count and the insert cannot interleave
+        // with another submission's.
         let mut tx = self.begin_write().await?;
         if let Some(key) = idempotency_key {
             let sql = format!("SELECT {COLUMNS} FROM jobs WHERE idempotency_key = ?1");
@@ -81,16 +97,30 @@ impl Store {
                 return Ok(Inserted::Existing(from_row(&row)?));
             }
         }
+        if let Some(s) = submitter.filter(|s| s.max_active > 0) {
+            let active: i64 = sqlx::query(
+                "SELECT COUNT(*) FROM jobs WHERE submitted_by = ?1 \
+                 AND state IN ('queued', 'running')",
+            )
+            .bind(s.name)
+            .fetch_one(&mut *tx)
+            .await?
+            .try_get(0)?;
+            if active >= s.max_active as i64 {
+                return Ok(Inserted::OverLimit { active });
+            }
+        }
         let now = now_ms();
         let id: i64 = sqlx::query(
             "INSERT INTO jobs (kind, spec, state, idempotency_key, total_items, created_at, \
-             updated_at) VALUES (?1, ?2, 'queued', ?3, ?4, ?5, ?5) RETURNING id",
+             updated_at, submitted_by) VALUES (?1, ?2, 'queued', ?3, ?4, ?5, ?5, ?6) RETURNING id",
         )
         .bind(kind)
         .bind(spec)
         .bind(idempotency_key)
         .bind(items.len() as i64)
         .bind(now)
+        .bind(submitter.map(|s| s.name))
         .fetch_one(&mut *tx)
         .await?
         .try_get("id")?;

@@ -1,6 +1,7 @@
 //! gRPC `scancov.v1.EvaluationService` (tonic): converts messages and calls
 //! [`EvaluationService`].
 
+use crate::auth::Caller;
 use tonic::{Request, Response, Status};
 
 use super::labelling::job;
@@ -41,6 +42,7 @@ impl Grpc for EvaluationService {
         &self,
         request: Request<pb::SubmitEvaluationRequest>,
     ) -> Result<Response<pb::Evaluation>, Status> {
+        let caller = request.extensions().get::<Caller>().cloned();
         let r = request.into_inner();
         let invalid = ServiceError::InvalidArgument;
         let scenario = match convert::scenario_from(r.scenario_enum)? {
@@ -83,7 +85,7 @@ impl Grpc for EvaluationService {
             outlier_gate: r.outlier_gate,
         };
         let (view, _) = self
-            .submit(&request, Some(r.idempotency_key.as_str()))
+            .submit(&request, Some(r.idempotency_key.as_str()), caller.as_ref())
             .await?;
         Ok(Response::new(evaluation(view)))
     }

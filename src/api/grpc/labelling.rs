@@ -1,5 +1,6 @@
 //! gRPC `scancov.v1.LabellingService` (tonic): converts messages and calls [`LabellingService`].
 
+use crate::auth::Caller;
 use std::pin::Pin;
 
 use tokio_stream::{Stream, StreamExt};
@@ -88,6 +89,7 @@ impl Grpc for LabellingService {
         &self,
         request: Request<pb::SubmitJobRequest>,
     ) -> Result<Response<pb::Job>, Status> {
+        let caller = request.extensions().get::<Caller>().cloned();
         let r = request.into_inner();
         let spec = match r.spec {
             Some(pb::submit_job_request::Spec::Labelling(s)) => s,
@@ -113,7 +115,7 @@ impl Grpc for LabellingService {
             start: (!spec.start.is_empty()).then_some(spec.start),
         };
         let key = page_token(&r.idempotency_key);
-        let (view, _) = self.submit(&request, key).await?;
+        let (view, _) = self.submit(&request, key, caller.as_ref()).await?;
         Ok(Response::new(job(view)))
     }
 
