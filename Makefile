@@ -7,6 +7,7 @@
 #   make bench-native  the labelling benchmark built for this CPU with kiddo's SIMD kernels
 #   make simulate  a 100-frame mixed-world sequence in out/sim-mixed, with a preview PNG
 #   make loadtest  the covariance service under load (benches/loadtest.sh), figures in the README
+#   make soak   5 minutes of mixed traffic with keys, reloads and jobs (benches/soak.sh)
 #   make fixtures  regenerate tests/fixtures/models with training/'s generator
 #   make default-models  the shipped models/localization/2, models/slam/2 and models/README.md, from
 #               nothing (simulate, label, export, train, evaluate; < 2 h on 2 cores; see models/README.md)
@@ -23,7 +24,7 @@ ORT_VERSION := 1.31.1
 ORT_LIB     := .ort/libonnxruntime.so.$(ORT_VERSION)
 export ORT_DYLIB_PATH ?= $(CURDIR)/$(ORT_LIB)
 
-.PHONY: run test lint bench bench-native demo simulate onnxruntime fixtures loadtest default-models table3 FORCE
+.PHONY: run test lint bench bench-native demo simulate onnxruntime fixtures loadtest soak default-models table3 FORCE
 
 onnxruntime: $(ORT_LIB)
 
@@ -64,6 +65,10 @@ fixtures: $(VENV_STAMP)
 loadtest: $(ORT_LIB) $(VENV_STAMP)
 	$(CARGO) build --release --locked --quiet
 	benches/loadtest.sh
+
+soak: $(ORT_LIB)
+	$(CARGO) build --release --locked --quiet
+	benches/soak.sh
 
 # One release build serves `make run` and `make test` alike (`cargo test --release`), so the
 # second command reuses what the first compiled. The first build takes ~15-20 min on 2 cores;
