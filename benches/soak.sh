@@ -16,7 +16,7 @@ KEY=$("$BIN" keys add --file "$OUT/keys.txt" --role admin --name soak 2> /dev/nu
 "$BIN" serve --db "$OUT/soak.db" --data-root "$OUT/data" --api-keys "$OUT/keys.txt" \
   --grpc-addr 127.0.0.1:0 --http-addr 127.0.0.1:0 > "$OUT/serve.out" 2> "$OUT/serve.log" &
 PID=$!
-trap 'kill $PID 2> /dev/null || true; kill $JOBS 2> /dev/null || true' EXIT
+trap 'kill $PID ${JOBS:-} ${SAMPLER:-} 2> /dev/null || true' EXIT
 for _ in $(seq 200); do grep -q "scancov serving" "$OUT/serve.out" 2> /dev/null && break; sleep 0.1; done
 GRPC=$(sed -n 's/.*grpc=\([^ ]*\).*/\1/p' "$OUT/serve.out")
 HTTP=$(sed -n 's/.*http=\([^ ]*\).*/\1/p' "$OUT/serve.out")
@@ -54,11 +54,20 @@ START=$(sample start)
   done
 ) &
 JOBS=$!
+# RSS every 30 s, to tell a plateau from a leak.
+(
+  while true; do
+    sleep 30
+    awk '/^VmRSS/ {print $2}' "/proc/$PID/status" >> "$OUT/rss.series" 2> /dev/null || exit 0
+  done
+) &
+SAMPLER=$!
 
 "$BIN" loadtest --grpc "http://$GRPC" --scan "$OUT/data/urban/velodyne/000000.bin" \
   --concurrency 16 --seconds "$SOAK_SECONDS" --warmup-seconds 0 \
   --reloads $((SOAK_SECONDS / 10)) --api-key "$KEY" --json > "$OUT/loadtest.json"
 END=$(sample end)
+kill $SAMPLER 2> /dev/null || true
 kill $JOBS 2> /dev/null || true
 wait $JOBS 2> /dev/null || true
 read -r JOBS_OK JOBS_BAD < "$OUT/jobs.count"
@@ -79,5 +88,10 @@ print(f"predictions: {level['ok']} ok, {errors} failed {dict(level['errors'])}, 
 print(f"reloads: {reloads['requested']} requested, {reloads['failed']} failed")
 print(f"job cycles (submit, get, cancel, list): {jobs_ok} ok, {jobs_bad} failed")
 print(sys.argv[4]); print(sys.argv[5])
+try:
+    series = [int(v) // 1024 for v in open(sys.argv[1].replace("loadtest.json", "rss.series"))]
+    print("rss every 30 s (MiB):", " ".join(map(str, series)))
+except FileNotFoundError:
+    pass
 sys.exit(0 if errors == 0 and reloads["failed"] == 0 and jobs_bad == 0 and jobs_ok > 0 else 1)
 PY
