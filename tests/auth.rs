@@ -448,13 +448,17 @@ async fn sighup_reloads_the_key_file() {
         replaced.len() as u64,
         std::fs::metadata(&s.keys).unwrap().len()
     );
-    std::fs::write(&s.keys, &replaced).unwrap();
+    // Written beside it with the old time, then renamed over it: the watch never sees a
+    // moment where the time or the size differ.
+    let staged = s.keys.with_extension("new");
+    std::fs::write(&staged, &replaced).unwrap();
     std::fs::File::options()
         .write(true)
-        .open(&s.keys)
+        .open(&staged)
         .unwrap()
         .set_modified(before)
         .unwrap();
+    std::fs::rename(&staged, &s.keys).unwrap();
     tokio::time::sleep(Duration::from_millis(2500)).await;
     assert_eq!(
         call(reqwest::Method::GET, jobs.clone(), "new-key", None)
