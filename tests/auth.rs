@@ -46,17 +46,20 @@ fn setup(lines: &[String]) -> Setup {
     }
 }
 
+/// The server over `s` with its key file, and `extra` flags.
+fn start_with(s: &Setup, extra: &[&str]) -> Server {
+    let mut flags = vec![
+        "--models",
+        s.models.to_str().unwrap(),
+        "--api-keys",
+        s.keys.to_str().unwrap(),
+    ];
+    flags.extend_from_slice(extra);
+    Server::start(&s.db, &s.root, &flags)
+}
+
 fn start(s: &Setup) -> Server {
-    Server::start(
-        &s.db,
-        &s.root,
-        &[
-            "--models",
-            s.models.to_str().unwrap(),
-            "--api-keys",
-            s.keys.to_str().unwrap(),
-        ],
-    )
+    start_with(s, &[])
 }
 
 /// (status, `error.code` or "", body) of a REST call with `key` ("" for no header).
@@ -536,18 +539,7 @@ async fn each_key_may_have_max_jobs_per_key_active_jobs() {
     let mut lines = keys_of_every_role();
     lines.push(key_line("j2-key", Role::Jobs, "labeller-2"));
     let s = setup(&lines);
-    let server = Server::start(
-        &s.db,
-        &s.root,
-        &[
-            "--models",
-            s.models.to_str().unwrap(),
-            "--api-keys",
-            s.keys.to_str().unwrap(),
-            "--max-jobs-per-key",
-            "1",
-        ],
-    );
+    let server = start_with(&s, &["--max-jobs-per-key", "1"]);
     // Long enough to stay running while the test submits again.
     let long = || {
         json!({ "labelling": { "sequence": "room", "scenario": "slam", "stride": 1,

@@ -15,13 +15,11 @@ use axum::response::IntoResponse;
 use tracing::Instrument;
 
 use super::auth::{Access, grpc_access};
-use crate::jobs::spec::JobKind;
-use crate::model::repository::VersionState;
 use crate::service::ServiceError;
 use crate::service::covariance::CovarianceService;
 use crate::service::labelling::LabellingService;
-use crate::store::jobs::JobState;
-use crate::telemetry::{self, ModelGauges, Snapshot};
+use crate::service::monitoring;
+use crate::telemetry;
 
 /// Observes every request the wrapped transport answers.
 #[derive(Clone, Copy)]
@@ -168,81 +166,7 @@ where
 pub async fn scrape(
     State((labelling, covariance, lease_ms)): State<(LabellingService, CovarianceService, i64)>,
 ) -> Result<axum::response::Response, ServiceError> {
-    let now = crate::time::now_ms();
-    let stats = labelling.store.queue_stats(now - 60_000, lease_ms).await?;
-    let count = |kind: &str, state: &str| {
-        stats
-            .jobs
-            .iter()
-            .find(|(k, s, _)| k == kind && s == state)
-            .map_or(0, |j| j.2)
-    };
-    let kinds = [JobKind::Labelling, JobKind::Evaluation];
-    let states = [
-        JobState::Queued,
-        JobState::Running,
-        JobState::Succeeded,
-        JobState::Failed,
-        JobState::Cancelled,
-    ];
-    let mut jobs = Vec::new();
-    for kind in kinds {
-        for state in states {
-            jobs.push((
-                kind.as_str(),
-                state.as_str(),
-                count(kind.as_str(), state.as_str()),
-            ));
-        }
-    }
-    let done_last_minute = kinds
-        .iter()
-        .map(|k| {
-            let n = stats.done_since.iter().find(|(kind, _)| kind == k.as_str());
-            (k.as_str(), n.map_or(0, |d| d.1))
-        })
-        .collect();
-    let repository = covariance.repository.clone();
-    let statuses = tokio::task::spawn_blocking(move || repository.statuses())
-        .await
-        .map_err(|e| ServiceError::Internal(format!("reading model states: {e}")))?;
-    let all_states = [
-        VersionState::Pending,
-        VersionState::Serving,
-        VersionState::Standby,
-        VersionState::Failed,
-    ];
-    let models = statuses
-        .into_iter()
-        .map(|m| ModelGauges {
-            versions: all_states
-                .iter()
-                .map(|s| {
-                    (
-                        s.as_str(),
-                        m.versions.iter().filter(|v| v.state == *s).count(),
-                    )
-                })
-                .collect(),
-            serving: m
-                .serving_version
-                .zip(m.counters)
-                .map(|(v, c)| (v, [c.requests, c.batches, c.bad_outputs, c.runtime_errors])),
-            ready: m.ready,
-            name: m.name,
-        })
-        .collect();
-    let snapshot = Snapshot {
-        models,
-        queue_depth: covariance.in_flight(),
-        queue_capacity: covariance.capacity(),
-        jobs,
-        leased: stats.leased,
-        heartbeat_age: stats
-            .oldest_heartbeat_ms
-            .map(|t| std::time::Duration::from_millis(now.saturating_sub(t).max(0) as u64)),
-        done_last_minute,
-    };
+    let snapshot = monitoring::snapshot(&labelling, &covariance, lease_ms).await?;
     Ok((
         [(
             axum::http::header::CONTENT_TYPE,
