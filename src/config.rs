@@ -23,7 +23,8 @@ pub struct Settings {
     pub data_root: PathBuf,
     /// Model repository `models/<name>/<version>/model.onnx`, for the covariance service.
     pub models: PathBuf,
-    /// Work items labelled at once (each already uses every core).
+    /// Work items labelled at once (each already uses every core); 0 runs none (an API-only
+    /// server: jobs wait for one with workers).
     pub workers: usize,
     /// A work item whose worker stops heartbeating is taken over after this many seconds.
     pub lease_seconds: f64,
@@ -360,14 +361,28 @@ impl Settings {
         env: impl IntoIterator<Item = (String, String)>,
         flags: &[(&str, String)],
     ) -> Result<Settings, String> {
+        let text = file
+            .map(|path| {
+                std::fs::read_to_string(path)
+                    .map_err(|e| format!("config file {}: {e}", path.display()))
+            })
+            .transpose()?;
+        Settings::load_text(file.zip(text.as_deref()), env, flags)
+    }
+
+    /// [`Settings::load`] with the config file's text in memory: `(path, text)`, the path only
+    /// naming it in errors.
+    pub fn load_text(
+        file: Option<(&Path, &str)>,
+        env: impl IntoIterator<Item = (String, String)>,
+        flags: &[(&str, String)],
+    ) -> Result<Settings, String> {
         let mut merged = toml::Table::new();
         let mut origin: BTreeMap<String, String> = BTreeMap::new();
-        if let Some(path) = file {
+        if let Some((path, text)) = file {
             let shown = path.display();
-            let text =
-                std::fs::read_to_string(path).map_err(|e| format!("config file {shown}: {e}"))?;
             let table: toml::Table =
-                toml::from_str(&text).map_err(|e| format!("config file {shown}: {e}"))?;
+                toml::from_str(text).map_err(|e| format!("config file {shown}: {e}"))?;
             for (key, value) in table {
                 if lookup(&key).is_none() {
                     return Err(format!("config file {shown}: unknown setting `{key}`"));
@@ -407,9 +422,6 @@ impl Settings {
     }
 
     pub fn validate(&self) -> Result<(), String> {
-        if self.workers == 0 {
-            return Err("workers must be ≥ 1".into());
-        }
         if self.max_attempts == 0 {
             return Err("max_attempts must be ≥ 1".into());
         }

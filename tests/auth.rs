@@ -123,10 +123,13 @@ async fn rest_calls_need_a_key_of_their_role() {
     let server = start(&s);
     let url = |p: &str| server.url(p);
 
-    for open in ["/healthz", "/readyz"] {
+    for open in ["/healthz", "/readyz", "/v1/openapi.json"] {
         let r = reqwest::get(url(open)).await.unwrap();
         assert_eq!(r.status(), StatusCode::OK, "{open} must stay open");
     }
+    let served = reqwest::get(url("/v1/openapi.json")).await.unwrap();
+    assert_eq!(served.headers()["content-type"], "application/json");
+    assert_eq!(served.text().await.unwrap(), scancov::api::openapi::json());
     let r = reqwest::get(url("/v1/models")).await.unwrap();
     assert_eq!(r.status(), StatusCode::UNAUTHORIZED);
     assert_eq!(r.headers()["www-authenticate"], "Bearer");

@@ -57,7 +57,7 @@ pub fn grpc_access(path: &str) -> Access {
 pub fn rest_access(method: &Method, path: &str) -> Access {
     let segments: Vec<&str> = path.trim_start_matches('/').split('/').collect();
     match segments[..] {
-        ["healthz"] | ["readyz"] | ["metrics"] => Access::Open,
+        ["healthz"] | ["readyz"] | ["metrics"] | ["v1", "openapi.json"] => Access::Open,
         ["v1", "models", _, "reload"] if method == Method::POST => Access::Role(Role::Admin),
         ["v1", "models", ..] | ["v1", "filter"] => Access::Role(Role::Predict),
         ["v1", "jobs", _] if method == Method::DELETE => Access::Role(Role::Admin),

@@ -9,10 +9,11 @@ use axum::http::StatusCode;
 use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post};
 use axum::{Extension, Json, Router};
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 use tower_http::limit::RequestBodyLimitLayer;
 use tower_http::timeout::TimeoutLayer;
 use tower_http::trace::TraceLayer;
+use utoipa::{IntoParams, ToSchema};
 
 use crate::api::auth::{AuthLayer, Guard};
 use crate::api::observe::{self, ObserveLayer};
@@ -22,14 +23,15 @@ use crate::filter::{MeasurementKind, RunMode};
 use crate::geometry::covariance::rows;
 use crate::geometry::{Cov6, Se3};
 use crate::labelling::Scenario;
+use crate::model::repository::ModelStatus;
 use crate::service::ServiceError;
-use crate::service::covariance::CovarianceService;
-use crate::service::evaluation::{EvaluationRequest, EvaluationService};
+use crate::service::covariance::{CovarianceService, ModelRef};
+use crate::service::evaluation::{EvaluationRequest, EvaluationService, EvaluationView};
 use crate::service::filter::{
     Covariances, FilterInput, FilterOutput, FilterService, FilterSettings, covariance_from_values,
     pose_from_row, pose_row,
 };
-use crate::service::labelling::{LabellingRequest, LabellingService};
+use crate::service::labelling::{JobView, LabelView, LabellingRequest, LabellingService};
 
 /// Largest accepted request body (a job submission is a few hundred bytes).
 pub const MAX_BODY_BYTES: usize = 1 << 20;
@@ -37,19 +39,109 @@ pub const MAX_BODY_BYTES: usize = 1 << 20;
 /// Largest accepted `POST /v1/filter` body: 10 000 poses with covariances are ~10 MB of JSON.
 pub const MAX_FILTER_BODY_BYTES: usize = 64 << 20;
 
-#[derive(Debug, Deserialize)]
+/// `POST /v1/jobs`: a labelling job.
+#[derive(Debug, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
-struct SubmitBody {
+pub(super) struct SubmitBody {
+    /// A resubmission with the same key and request answers the first job (200, not 201); the
+    /// same key with another request is 409.
     idempotency_key: Option<String>,
     labelling: LabellingRequest,
 }
 
-#[derive(Debug, Default, Deserialize)]
+/// One page of a list.
+#[derive(Debug, Default, Deserialize, IntoParams)]
 #[serde(deny_unknown_fields)]
-struct PageQuery {
+#[into_params(parameter_in = Query)]
+pub(super) struct PageQuery {
+    /// Items per page; 0 or absent: the default (50; the most is 500).
     page_size: Option<u32>,
+    /// The previous page's `next_page_token`.
+    #[param(pattern = "^[0-9]*$")]
     page_token: Option<String>,
+}
+
+/// One page of a job's labels.
+#[derive(Debug, Default, Deserialize, IntoParams)]
+#[serde(deny_unknown_fields)]
+#[into_params(parameter_in = Query)]
+pub(super) struct LabelsQuery {
+    /// Labels per page; 0 or absent: the default (100; the most is 1000).
+    page_size: Option<u32>,
+    /// The previous page's `next_page_token`.
+    #[param(pattern = "^[0-9]*$")]
+    page_token: Option<String>,
+    /// Include each label's Monte Carlo samples ξ_i (default false).
     include_samples: Option<bool>,
+}
+
+/// `GET /v1/jobs`.
+#[derive(Debug, Serialize, ToSchema)]
+pub(super) struct JobPage {
+    jobs: Vec<JobView>,
+    /// Absent (null) on the last page.
+    next_page_token: Option<String>,
+}
+
+/// `GET /v1/jobs/{id}/labels`.
+#[derive(Debug, Serialize, ToSchema)]
+pub(super) struct LabelPage {
+    labels: Vec<LabelView>,
+    next_page_token: Option<String>,
+}
+
+/// `GET /v1/evaluations`.
+#[derive(Debug, Serialize, ToSchema)]
+pub(super) struct EvaluationPage {
+    evaluations: Vec<EvaluationView>,
+    next_page_token: Option<String>,
+}
+
+/// `DELETE /v1/jobs/{id}`.
+#[derive(Debug, Serialize, ToSchema)]
+pub(super) struct DeletedJob {
+    id: i64,
+    labels_deleted: u64,
+}
+
+/// `GET /v1/models`.
+#[derive(Debug, Serialize, ToSchema)]
+pub(super) struct ModelList {
+    models: Vec<ModelStatus>,
+}
+
+/// Every error answer: `{"error": {"code", "message"}}`.
+#[derive(Debug, Serialize, ToSchema)]
+pub(super) struct ErrorBody {
+    error: ErrorDetail,
+}
+
+#[derive(Debug, Serialize, ToSchema)]
+pub(super) struct ErrorDetail {
+    /// The gRPC status name of the same error.
+    #[schema(value_type = ErrorCode)]
+    code: String,
+    /// What went wrong, naming the field, id or limit.
+    message: String,
+}
+
+/// The codes an error may carry (gRPC status names).
+#[derive(Debug, Serialize, ToSchema)]
+#[serde(rename_all = "SCREAMING_SNAKE_CASE")]
+#[allow(dead_code)] // a schema: the codes are written by `ServiceError::code`
+pub(super) enum ErrorCode {
+    InvalidArgument,
+    NotFound,
+    AlreadyExists,
+    FailedPrecondition,
+    ResourceExhausted,
+    DeadlineExceeded,
+    Unavailable,
+    Internal,
+    Unauthenticated,
+    PermissionDenied,
+    Unimplemented,
+    Unknown,
 }
 
 fn json_error(e: JsonRejection) -> ServiceError {
@@ -71,7 +163,16 @@ fn job_id(text: &str) -> Result<i64, ServiceError> {
         .map_err(|_| ServiceError::InvalidArgument(format!("job id `{text}` is not an integer")))
 }
 
-async fn submit(
+#[utoipa::path(post, path = "/v1/jobs", tag = "jobs", request_body = SubmitBody,
+    responses(
+        (status = 201, description = "Queued", body = JobView),
+        (status = 200, description = "An idempotent resubmission: the first job", body = JobView),
+        (status = 400, description = "A field out of range, or frames the sequence does not have", body = ErrorBody),
+        (status = 404, description = "No such sequence under the data root", body = ErrorBody),
+        (status = 409, description = "The idempotency key names another request", body = ErrorBody),
+        (status = 429, description = "The key's active-job limit (max_jobs_per_key)", body = ErrorBody),
+    ))]
+pub(super) async fn submit(
     State(s): State<LabellingService>,
     caller: Option<Extension<Caller>>,
     body: Result<Json<SubmitBody>, JsonRejection>,
@@ -93,45 +194,80 @@ async fn submit(
     Ok((status, Json(view)).into_response())
 }
 
-async fn list(
+#[utoipa::path(get, path = "/v1/jobs", tag = "jobs", params(PageQuery),
+    responses(
+        (status = 200, description = "Jobs, newest first", body = JobPage),
+        (status = 400, description = "A malformed page token or page size", body = ErrorBody),
+    ))]
+pub(super) async fn list(
     State(s): State<LabellingService>,
     q: Result<Query<PageQuery>, QueryRejection>,
 ) -> Result<Response, ServiceError> {
     let Query(q) = q.map_err(query_error)?;
     let page = s.list(q.page_size, q.page_token.as_deref()).await?;
-    Ok(
-        Json(serde_json::json!({ "jobs": page.items, "next_page_token": page.next_page_token }))
-            .into_response(),
-    )
+    Ok(Json(JobPage {
+        jobs: page.items,
+        next_page_token: page.next_page_token,
+    })
+    .into_response())
 }
 
-async fn get_job(
+#[utoipa::path(get, path = "/v1/jobs/{id}", tag = "jobs", params(("id" = i64, Path, description = "Job id")),
+    responses(
+        (status = 200, description = "The job", body = JobView),
+        (status = 400, description = "The id is not an integer", body = ErrorBody),
+        (status = 404, description = "No such job", body = ErrorBody),
+    ))]
+pub(super) async fn get_job(
     State(s): State<LabellingService>,
     Path(id): Path<String>,
 ) -> Result<Response, ServiceError> {
     Ok(Json(s.get(job_id(&id)?).await?).into_response())
 }
 
-async fn cancel(
+#[utoipa::path(post, path = "/v1/jobs/{id}/cancel", tag = "jobs", params(("id" = i64, Path, description = "Job id")),
+    responses(
+        (status = 200, description = "The job, cancelled (or already finished)", body = JobView),
+        (status = 400, description = "The id is not an integer", body = ErrorBody),
+        (status = 404, description = "No such job", body = ErrorBody),
+    ))]
+pub(super) async fn cancel(
     State(s): State<LabellingService>,
     Path(id): Path<String>,
 ) -> Result<Response, ServiceError> {
     Ok(Json(s.cancel(job_id(&id)?).await?).into_response())
 }
 
-async fn delete(
+#[utoipa::path(delete, path = "/v1/jobs/{id}", tag = "jobs", params(("id" = i64, Path, description = "Job id")),
+    responses(
+        (status = 200, description = "Deleted with its labels (admin keys)", body = DeletedJob),
+        (status = 400, description = "The id is not an integer", body = ErrorBody),
+        (status = 404, description = "No such job", body = ErrorBody),
+    ))]
+pub(super) async fn delete(
     State(s): State<LabellingService>,
     Path(id): Path<String>,
 ) -> Result<Response, ServiceError> {
     let id = job_id(&id)?;
     let labels = s.delete(id).await?;
-    Ok(Json(serde_json::json!({ "id": id, "labels_deleted": labels })).into_response())
+    Ok(Json(DeletedJob {
+        id,
+        labels_deleted: labels,
+    })
+    .into_response())
 }
 
-async fn labels(
+#[utoipa::path(get, path = "/v1/jobs/{id}/labels", tag = "jobs",
+    params(("id" = i64, Path, description = "Job id"), LabelsQuery),
+    responses(
+        (status = 200, description = "Labels in frame order", body = LabelPage),
+        (status = 400, description = "The id is not an integer, or a malformed page", body = ErrorBody),
+        (status = 404, description = "No such job", body = ErrorBody),
+    ))]
+pub(super) async fn labels(
     State(s): State<LabellingService>,
     Path(id): Path<String>,
-    q: Result<Query<PageQuery>, QueryRejection>,
+    q: Result<Query<LabelsQuery>, QueryRejection>,
 ) -> Result<Response, ServiceError> {
     let Query(q) = q.map_err(query_error)?;
     let page = s
@@ -142,24 +278,40 @@ async fn labels(
             q.include_samples.unwrap_or(false),
         )
         .await?;
-    Ok(
-        Json(serde_json::json!({ "labels": page.items, "next_page_token": page.next_page_token }))
-            .into_response(),
-    )
+    Ok(Json(LabelPage {
+        labels: page.items,
+        next_page_token: page.next_page_token,
+    })
+    .into_response())
 }
 
-async fn list_models(State(s): State<CovarianceService>) -> Response {
-    Json(serde_json::json!({ "models": s.list_models() })).into_response()
+#[utoipa::path(get, path = "/v1/models", tag = "models",
+    responses((status = 200, description = "Every model name in the repository", body = ModelList)))]
+pub(super) async fn list_models(State(s): State<CovarianceService>) -> Response {
+    Json(ModelList {
+        models: s.list_models(),
+    })
+    .into_response()
 }
 
-async fn get_model(
+#[utoipa::path(get, path = "/v1/models/{name}", tag = "models", params(("name" = String, Path, description = "Model name")),
+    responses(
+        (status = 200, description = "The model's versions and their states", body = ModelStatus),
+        (status = 404, description = "No such model", body = ErrorBody),
+    ))]
+pub(super) async fn get_model(
     State(s): State<CovarianceService>,
     Path(name): Path<String>,
 ) -> Result<Response, ServiceError> {
     Ok(Json(s.get_model(&name)?).into_response())
 }
 
-async fn reload_model(
+#[utoipa::path(post, path = "/v1/models/{name}/reload", tag = "models", params(("name" = String, Path, description = "Model name")),
+    responses(
+        (status = 200, description = "Rescanned and reloaded (admin keys): the new state", body = ModelStatus),
+        (status = 404, description = "No such model", body = ErrorBody),
+    ))]
+pub(super) async fn reload_model(
     State(s): State<CovarianceService>,
     Path(name): Path<String>,
 ) -> Result<Response, ServiceError> {
@@ -169,10 +321,34 @@ async fn reload_model(
 /// A matrix in JSON: flat row-major numbers or a list of rows.
 #[derive(Debug, Deserialize)]
 #[serde(untagged)]
-enum MatrixBody {
+pub(super) enum MatrixBody {
     Flat(Vec<f64>),
     Rows(Vec<Vec<f64>>),
 }
+
+/// Written by hand: the flat form holds 12 (a pose) or 36 (a covariance) numbers and the row
+/// form 3 or 6 rows, so that no value matches both (the derive would leave `[]` in both).
+impl utoipa::PartialSchema for MatrixBody {
+    fn schema() -> utoipa::openapi::RefOr<utoipa::openapi::schema::Schema> {
+        use utoipa::openapi::schema::{ArrayBuilder, ObjectBuilder, OneOfBuilder, Type};
+        let number = || ObjectBuilder::new().schema_type(Type::Number);
+        let flat = ArrayBuilder::new()
+            .items(number())
+            .min_items(Some(12))
+            .max_items(Some(36))
+            .description(Some(
+                "Row-major numbers: 12 for a pose, 36 for a covariance",
+            ));
+        let rows = ArrayBuilder::new()
+            .items(ArrayBuilder::new().items(number()).min_items(Some(1)))
+            .min_items(Some(3))
+            .max_items(Some(6))
+            .description(Some("Rows: 3 of 4 for a pose, 6 of 6 for a covariance"));
+        OneOfBuilder::new().item(flat).item(rows).into()
+    }
+}
+
+impl ToSchema for MatrixBody {}
 
 impl MatrixBody {
     /// The numbers row-major; rows must be `rows` × `cols` (flat lists are checked by the
@@ -193,16 +369,18 @@ impl MatrixBody {
     }
 }
 
-#[derive(Debug, Deserialize)]
+/// Predict the covariances from a sequence's scans.
+#[derive(Debug, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
-struct PredictBody {
+pub(super) struct PredictBody {
     model: String,
     sequence: String,
 }
 
-#[derive(Debug, Deserialize)]
+/// `POST /v1/filter`: a trajectory and its covariances (given, or predicted from a sequence).
+#[derive(Debug, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
-struct FilterBody {
+pub(super) struct FilterBody {
     /// Seconds, strictly increasing, one per pose.
     times: Vec<f64>,
     /// world_from_sensor, [R | t]: 12 numbers row-major or 3 rows of 4.
@@ -212,6 +390,7 @@ struct FilterBody {
     /// Predict the covariances from a sequence's scans instead.
     predict: Option<PredictBody>,
     /// per_frame (default), fixed or both.
+    #[schema(pattern = "^(|per_frame|fixed|both)$")]
     mode: Option<String>,
     /// The fixed mode's covariance; default the mean of the per-frame ones.
     fixed_covariance: Option<MatrixBody>,
@@ -266,60 +445,119 @@ fn rows34(p: &Se3) -> [[f64; 4]; 3] {
     std::array::from_fn(|i| std::array::from_fn(|j| v[4 * i + j]))
 }
 
-/// The JSON of a filter answer: poses as 3 rows of 4, covariances as 6 rows of 6.
-pub fn filter_json(out: &FilterOutput) -> serde_json::Value {
-    let runs: Vec<serde_json::Value> = out
-        .runs
-        .iter()
-        .map(|run| {
-            let poses: Vec<serde_json::Value> = run
-                .poses
-                .iter()
-                .map(|p| {
-                    serde_json::json!({
-                        "time": p.time, "pose": rows34(&p.pose),
-                        "covariance": rows(&p.covariance), "nis": p.nis, "gated": p.gated,
-                    })
-                })
-                .collect();
-            serde_json::json!({
-                "mode": run.mode, "mean_nis": run.mean_nis,
-                "gated_frames": run.poses.iter().filter(|p| p.gated).count(),
-                "poses": poses,
-            })
-        })
-        .collect();
-    serde_json::json!({
-        "model": out.model.as_ref().map(|m| serde_json::json!({
-            "name": m.name, "version": m.version, "sha256": m.sha256,
-        })),
-        "fixed_covariance": out.fixed_covariance.as_ref().map(rows),
-        "runs": runs,
-    })
+/// A filter answer: poses as 3 rows of 4, covariances as 6 rows of 6.
+#[derive(Debug, Serialize, ToSchema)]
+pub(super) struct FilterAnswer {
+    /// The model version that predicted the covariances, when the request asked for that.
+    model: Option<ModelRef>,
+    /// The fixed run's covariance, when it ran.
+    fixed_covariance: Option<[[f64; 6]; 6]>,
+    runs: Vec<FilterRunAnswer>,
 }
 
-async fn filter(
+#[derive(Debug, Serialize, ToSchema)]
+pub(super) struct FilterRunAnswer {
+    mode: RunMode,
+    /// Mean NIS over the updated frames (6 when the noise is consistent); null when no frame
+    /// was updated.
+    mean_nis: Option<f64>,
+    gated_frames: usize,
+    poses: Vec<FilteredPoseAnswer>,
+}
+
+#[derive(Debug, Serialize, ToSchema)]
+pub(super) struct FilteredPoseAnswer {
+    time: f64,
+    /// Posterior world_from_sensor, [R | t].
+    pose: [[f64; 4]; 3],
+    /// Over ξ = [ρ; φ] in the pose's own sensor frame.
+    covariance: [[f64; 6]; 6],
+    /// rᵀS⁻¹r of the innovation (0 for the first frame); null when not finite.
+    nis: Option<f64>,
+    /// The measurement was not applied (NIS or outlier gate).
+    gated: bool,
+}
+
+fn finite(x: f64) -> Option<f64> {
+    x.is_finite().then_some(x)
+}
+
+impl FilterAnswer {
+    pub(super) fn new(out: &FilterOutput) -> FilterAnswer {
+        let runs = out
+            .runs
+            .iter()
+            .map(|run| FilterRunAnswer {
+                mode: run.mode,
+                mean_nis: finite(run.mean_nis),
+                gated_frames: run.poses.iter().filter(|p| p.gated).count(),
+                poses: run
+                    .poses
+                    .iter()
+                    .map(|p| FilteredPoseAnswer {
+                        time: p.time,
+                        pose: rows34(&p.pose),
+                        covariance: rows(&p.covariance),
+                        nis: finite(p.nis),
+                        gated: p.gated,
+                    })
+                    .collect(),
+            })
+            .collect();
+        FilterAnswer {
+            model: out.model.clone(),
+            fixed_covariance: out.fixed_covariance.as_ref().map(rows),
+            runs,
+        }
+    }
+}
+
+#[utoipa::path(post, path = "/v1/filter", tag = "filter", request_body = FilterBody,
+    responses(
+        (status = 200, description = "The filtered trajectory of each run", body = FilterAnswer),
+        (status = 400, description = "Malformed poses, covariances, times or settings", body = ErrorBody),
+        (status = 404, description = "The model or sequence to predict with does not exist", body = ErrorBody),
+        (status = 429, description = "The inference queue is full", body = ErrorBody),
+    ))]
+pub(super) async fn filter(
     State(s): State<FilterService>,
     body: Result<Json<FilterBody>, JsonRejection>,
 ) -> Result<Response, ServiceError> {
     let Json(body) = body.map_err(json_error)?;
     let out = s.filter(filter_input(body)?).await?;
-    Ok(Json(filter_json(&out)).into_response())
+    Ok(Json(FilterAnswer::new(&out)).into_response())
 }
 
-/// `POST /v1/evaluations`: the request's fields, as text where the service takes enums.
-#[derive(Debug, Deserialize)]
+/// `POST /v1/evaluations`: the request's fields, as text where the service takes enums (absent
+/// fields take the defaults of the README's evaluation table).
+#[derive(Debug, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
-struct EvaluationBody {
+pub(super) struct EvaluationBody {
+    /// As for jobs: a resubmission with the same key and request answers the first evaluation.
     idempotency_key: Option<String>,
+    /// A sequence directory relative to the data root, with poses.txt as the reference.
     sequence: String,
+    /// `slam` (default; the only one evaluations run).
+    #[schema(value_type = Option<Scenario>)]
     scenario: Option<String>,
+    /// Model name; default the scenario's name.
     model: Option<String>,
+    /// Frames per window, 2..=100 000; default 200.
+    #[schema(minimum = 2, maximum = 100_000)]
     window: Option<u64>,
+    /// Filter runs to compare; default both.
+    #[schema(value_type = Option<Vec<RunMode>>)]
     modes: Option<Vec<String>>,
+    /// Previous scans in the odometry's local map, 1..=500; default 10.
+    #[schema(minimum = 1, maximum = 500)]
     map_frames: Option<u64>,
+    /// Tune the process noise on the fixed baseline; default true.
     tune: Option<bool>,
+    /// `pose` (default) or `increment`.
+    #[schema(value_type = Option<MeasurementKind>)]
     measurement: Option<String>,
+    /// A two-part model's p-gated row skips frames with p ≥ this, in (0, 1]; default 0.5.
+    #[schema(exclusive_minimum = 0.0, maximum = 1.0)]
     outlier_gate: Option<f64>,
 }
 
@@ -353,7 +591,17 @@ impl EvaluationBody {
     }
 }
 
-async fn submit_evaluation(
+#[utoipa::path(post, path = "/v1/evaluations", tag = "evaluations", request_body = EvaluationBody,
+    responses(
+        (status = 201, description = "Queued", body = EvaluationView),
+        (status = 200, description = "An idempotent resubmission: the first evaluation", body = EvaluationView),
+        (status = 400, description = "A field out of range", body = ErrorBody),
+        (status = 404, description = "No such sequence under the data root, or no such model", body = ErrorBody),
+        (status = 409, description = "The idempotency key names another request", body = ErrorBody),
+        (status = 429, description = "The key's active-job limit (max_jobs_per_key)", body = ErrorBody),
+        (status = 503, description = "The model has no serving version", body = ErrorBody),
+    ))]
+pub(super) async fn submit_evaluation(
     State(s): State<EvaluationService>,
     caller: Option<Extension<Caller>>,
     body: Result<Json<EvaluationBody>, JsonRejection>,
@@ -370,26 +618,47 @@ async fn submit_evaluation(
     Ok((status, Json(view)).into_response())
 }
 
-async fn list_evaluations(
+#[utoipa::path(get, path = "/v1/evaluations", tag = "evaluations", params(PageQuery),
+    responses(
+        (status = 200, description = "Evaluations, newest first", body = EvaluationPage),
+        (status = 400, description = "A malformed page token or page size", body = ErrorBody),
+    ))]
+pub(super) async fn list_evaluations(
     State(s): State<EvaluationService>,
     q: Result<Query<PageQuery>, QueryRejection>,
 ) -> Result<Response, ServiceError> {
     let Query(q) = q.map_err(query_error)?;
     let page = s.list(q.page_size, q.page_token.as_deref()).await?;
-    Ok(Json(serde_json::json!({
-        "evaluations": page.items, "next_page_token": page.next_page_token
-    }))
+    Ok(Json(EvaluationPage {
+        evaluations: page.items,
+        next_page_token: page.next_page_token,
+    })
     .into_response())
 }
 
-async fn get_evaluation(
+#[utoipa::path(get, path = "/v1/evaluations/{id}", tag = "evaluations", params(("id" = i64, Path, description = "Evaluation (job) id")),
+    responses(
+        (status = 200, description = "The evaluation; `result` once it succeeded", body = EvaluationView),
+        (status = 400, description = "The id is not an integer", body = ErrorBody),
+        (status = 404, description = "No such evaluation", body = ErrorBody),
+    ))]
+pub(super) async fn get_evaluation(
     State(s): State<EvaluationService>,
     Path(id): Path<String>,
 ) -> Result<Response, ServiceError> {
     Ok(Json(s.get(job_id(&id)?).await?).into_response())
 }
 
-async fn evaluation_plot(
+#[utoipa::path(get, path = "/v1/evaluations/{id}/plots/{file}", tag = "evaluations",
+    params(("id" = i64, Path, description = "Evaluation (job) id"),
+           ("file" = Plot, Path, description = "The plot, as NAME.svg")),
+    responses(
+        (status = 200, description = "The plot", content_type = "image/svg+xml", body = String),
+        (status = 400, description = "The id is not an integer", body = ErrorBody),
+        (status = 404, description = "No such evaluation or plot", body = ErrorBody),
+        (status = 409, description = "The evaluation has no result yet", body = ErrorBody),
+    ))]
+pub(super) async fn evaluation_plot(
     State(s): State<EvaluationService>,
     Path((id, file)): Path<(String, String)>,
 ) -> Result<Response, ServiceError> {
@@ -408,12 +677,21 @@ async fn evaluation_plot(
         .into_response())
 }
 
-async fn healthz() -> &'static str {
+#[utoipa::path(get, path = "/healthz", tag = "health", security(()),
+    responses((status = 200, description = "The process answers", content_type = "text/plain", body = String)))]
+pub(super) async fn healthz() -> &'static str {
     "ok\n"
 }
 
 /// Ready when the database answers.
-async fn readyz(State(s): State<LabellingService>) -> Result<&'static str, ServiceError> {
+#[utoipa::path(get, path = "/readyz", tag = "health", security(()),
+    responses(
+        (status = 200, description = "The database answers", content_type = "text/plain", body = String),
+        (status = 503, description = "The database does not answer", body = ErrorBody),
+    ))]
+pub(super) async fn readyz(
+    State(s): State<LabellingService>,
+) -> Result<&'static str, ServiceError> {
     sqlx::query("SELECT 1")
         .execute(s.store.pool())
         .await
@@ -452,9 +730,13 @@ async fn plain_errors_as_json(response: Response) -> Response {
             "DEADLINE_EXCEEDED",
             "the request took longer than request_timeout_seconds".into(),
         ),
-        other => return (other, error_body("UNKNOWN", other.to_string())).into_response(),
+        other => ("UNKNOWN", other.to_string()),
     };
-    (response.status(), error_body(code, message)).into_response()
+    // The router's headers stay (a 405's `Allow`); the body and its type are replaced.
+    let (mut parts, _) = response.into_parts();
+    parts.headers.remove(axum::http::header::CONTENT_LENGTH);
+    parts.headers.remove(axum::http::header::CONTENT_TYPE);
+    (parts, error_body(code, message)).into_response()
 }
 
 fn error_body(code: &str, message: String) -> Json<serde_json::Value> {
@@ -503,6 +785,7 @@ pub fn router(
         .route("/v1/jobs/{id}/cancel", post(cancel))
         .route("/v1/jobs/{id}/labels", get(labels))
         .route("/healthz", get(healthz))
+        .route("/v1/openapi.json", get(super::openapi::openapi_json))
         .route("/readyz", get(readyz))
         .with_state(service)
         .merge(models)

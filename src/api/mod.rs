@@ -1,10 +1,12 @@
 //! The transports: gRPC ([`grpc`]) and REST ([`http`]) render the results of the use cases in
 //! `service/`; [`error`] maps a `ServiceError` to a gRPC status and an HTTP response, once each;
-//! [`auth`] is the API-key layer around both, [`observe`] request ids, spans and metrics (and `/metrics`), [`tls`] TLS for both.
+//! [`auth`] is the API-key layer around both, [`observe`] request ids, spans and metrics (and `/metrics`), [`tls`] TLS for both;
+//! [`openapi`] the REST contract.
 
 pub mod auth;
 pub mod error;
 pub mod grpc;
 pub mod http;
 pub mod observe;
+pub mod openapi;
 pub mod tls;

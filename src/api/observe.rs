@@ -163,6 +163,13 @@ where
 }
 
 /// `GET /metrics`: Prometheus text, open like the health endpoints.
+#[utoipa::path(get, path = "/metrics", tag = "health", security(()),
+    responses(
+        (status = 200, description = "Prometheus text exposition (README: Running in production)",
+         content_type = "text/plain", body = String),
+        (status = 503, description = "The database does not answer",
+         body = crate::api::http::ErrorBody),
+    ))]
 pub async fn scrape(
     State((labelling, covariance, lease_ms)): State<(LabellingService, CovarianceService, i64)>,
 ) -> Result<axum::response::Response, ServiceError> {

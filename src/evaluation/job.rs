@@ -14,13 +14,14 @@ use crate::model::pinned::PinnedError;
 use crate::odometry::OdometryError;
 
 /// A model version pinned when the evaluation was submitted.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct ModelPin {
     pub name: String,
     pub version: u64,
     pub sha256: String,
     /// The repository root the file is read from.
+    #[schema(value_type = String)]
     pub root: PathBuf,
 }
 
@@ -34,12 +35,13 @@ pub const MAX_MAP_FRAMES: usize = 500;
 pub const DEFAULT_WINDOW: usize = metrics::DEFAULT_WINDOW;
 
 /// Everything an evaluation needs, resolved at submission (stored as the job's spec).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct EvaluationJob {
     /// The sequence as the client named it.
     pub sequence: String,
     /// The directory it resolved to.
+    #[schema(value_type = String)]
     pub sequence_dir: PathBuf,
     pub model: ModelPin,
     /// The model's scenario (`slam` for the odometry regime).

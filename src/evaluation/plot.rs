@@ -5,7 +5,7 @@ use serde::{Deserialize, Serialize};
 use super::result::EvaluationSeries;
 
 /// The plots of an evaluation, named as in `GET /v1/evaluations/{id}/plots/{name}.svg`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum Plot {
     /// The filtered path coloured by the predicted log tr(Σxy), over the map outline.

@@ -6,7 +6,7 @@ use std::str::FromStr;
 
 use serde::{Deserialize, Serialize};
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum RunMode {
     /// The 5-frame average of the per-frame (predicted) covariances.
@@ -65,7 +65,9 @@ impl fmt::Display for RunMode {
 /// `Increment` departs from DESIGN §4 ("measurement = ICP pose"): an odometry's absolute poses
 /// carry its accumulated drift, which no per-frame covariance describes, so a `slam` covariance
 /// (one registration's error) is only honest for the increment it belongs to.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize, utoipa::ToSchema,
+)]
 #[serde(rename_all = "snake_case", try_from = "String")]
 pub enum MeasurementKind {
     /// Each pose is an absolute measurement of the sensor pose (paper §IV-D: scan-to-map

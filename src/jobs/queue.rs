@@ -30,7 +30,7 @@ pub enum QueueError {
 }
 
 /// Frames done out of total, with the rate since the job started and the time left at it.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, utoipa::ToSchema)]
 pub struct Progress {
     pub total: u64,
     pub done: u64,

@@ -13,12 +13,13 @@ pub use crate::store::jobs::JobState;
 pub const DEFAULT_STRIDE: usize = 50;
 
 /// A labelling job over one sequence: frames `frame_start, frame_start + stride, … < frame_end`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct LabellingJob {
     /// The sequence as the client named it (relative to the data root for the server).
     pub sequence: String,
     /// The directory it resolved to.
+    #[schema(value_type = String)]
     pub sequence_dir: PathBuf,
     pub frame_start: usize,
     pub frame_end: usize,
@@ -40,7 +41,7 @@ impl LabellingJob {
 }
 
 /// The spec stored with a job, tagged by kind.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(tag = "kind", rename_all = "lowercase")]
 pub enum JobSpec {
     Labelling(LabellingJob),
@@ -65,7 +66,7 @@ impl JobSpec {
     }
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(rename_all = "lowercase")]
 pub enum JobKind {
     Labelling,

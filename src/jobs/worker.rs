@@ -251,7 +251,7 @@ impl WorkerPool {
         wake: Arc<Notify>,
         shutdown: Shutdown,
     ) -> Self {
-        let handles = (0..config.workers.max(1))
+        let handles = (0..config.workers)
             .map(|i| {
                 let worker = Worker {
                     owner: lease_owner(&format!("w{i}")),

@@ -8,7 +8,7 @@ use serde::{Deserialize, Serialize};
 use crate::icp::IcpConfig;
 
 /// Which scans build the map of frame k (paper §III-B).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(rename_all = "lowercase")]
 pub enum Scenario {
     /// A prior map exists: scans k−10 … k+20 (excluding k).
@@ -54,7 +54,9 @@ impl FromStr for Scenario {
 }
 
 /// Where the runs start and which poses place the map.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[derive(
+    Debug, Clone, Copy, Default, PartialEq, Eq, Hash, Serialize, Deserialize, utoipa::ToSchema,
+)]
 #[serde(rename_all = "lowercase")]
 pub enum Start {
     /// Algorithm 1 as in the paper: the map placed with the reference poses, each run started at
@@ -125,7 +127,7 @@ pub const MAX_NORMAL_NEIGHBOURS: usize = 500;
 
 /// Parameters of Monte Carlo labelling. [`LabelSpec::new`] gives DESIGN §4's defaults for a
 /// scenario; the stored JSON always holds every field, so a label can be recomputed from it.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct LabelSpec {
     pub scenario: Scenario,
@@ -146,6 +148,7 @@ pub struct LabelSpec {
     /// Exp(ξ_o)·T̄, which about a distant world origin would turn a 10° yaw into metres).
     pub sigma: [f64; 6],
     /// Point-to-plane ICP of each run (DESIGN §4 labelling defaults).
+    #[schema(value_type = Object)]
     pub icp: IcpConfig,
     /// A run counts as converged when it ends within this ‖ρ‖ of the reference (m). 0.5.
     pub converged_translation: f64,

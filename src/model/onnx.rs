@@ -49,7 +49,7 @@ pub const KEY_CALIBRATION: &str = "scancov.calibration";
 pub const KEY_PRIOR: &str = "scancov.prior";
 
 /// Λ = diag(floor), added to every L Lᵀ. Models without `scancov.floor` get εI.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, utoipa::ToSchema)]
 pub struct Floor(pub [f64; 6]);
 
 impl Default for Floor {
@@ -75,14 +75,16 @@ impl Floor {
     }
 }
 /// What a model file declares about itself, plus where it came from.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, utoipa::ToSchema)]
 pub struct ModelInfo {
     pub name: String,
     pub version: u64,
+    #[schema(value_type = String)]
     pub path: PathBuf,
     /// Hex sha256 of the file's bytes.
     pub sha256: String,
     pub size_bytes: u64,
+    #[schema(value_type = Object)]
     pub preprocess: Preprocess,
     pub scenario: String,
     pub arch: String,

@@ -65,7 +65,7 @@ pub struct Served {
     pub loaded_at_ms: i64,
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, utoipa::ToSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum VersionState {
     /// Seen, waiting for the file to settle (or for a higher version's outcome).
@@ -90,10 +90,11 @@ impl VersionState {
 }
 
 /// One version as the API reports it.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, utoipa::ToSchema)]
 pub struct VersionStatus {
     pub version: u64,
     pub state: VersionState,
+    #[schema(value_type = String)]
     pub path: PathBuf,
     pub file_present: bool,
     pub sha256: Option<String>,
@@ -103,7 +104,7 @@ pub struct VersionStatus {
 }
 
 /// One model name as the API reports it.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, utoipa::ToSchema)]
 pub struct ModelStatus {
     pub name: String,
     /// A version is serving.

@@ -37,7 +37,7 @@ pub struct PredictInput {
     pub scan_diagnostics: bool,
 }
 
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, utoipa::ToSchema)]
 pub struct ModelRef {
     pub name: String,
     pub version: u64,

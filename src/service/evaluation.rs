@@ -50,11 +50,12 @@ pub struct EvaluationRequest {
 }
 
 /// An evaluation as clients see it: the job, and its result once it succeeded.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, utoipa::ToSchema)]
 pub struct EvaluationView {
     #[serde(flatten)]
     pub job: JobView,
     /// The stored result (per-window tables, summary, improvement %); null until it succeeded.
+    #[schema(value_type = Option<Object>)]
     pub result: Option<EvaluationResult>,
     /// What `GET /v1/evaluations/{id}/plots/{name}.svg` serves, once there is a result.
     pub plots: Vec<Plot>,

@@ -37,7 +37,7 @@ pub enum Covariances {
 }
 
 /// Optional overrides of [`FilterConfig::default`].
-#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct FilterSettings {
     /// White-jerk spectral density (m²/s⁵).

@@ -14,31 +14,36 @@ use crate::cloud::io::sequence::Sequence;
 use crate::geometry::covariance::rows;
 use crate::jobs::queue::{self, InFlight, Progress, Submitted};
 use crate::jobs::spec::{DEFAULT_STRIDE, JobKind, JobSpec, JobState, LabellingJob};
-use crate::labelling::{LabelError, LabelSpec, Scenario, map_window};
+use crate::labelling::{LabelError, LabelSpec, Scenario, Start, map_window};
 use crate::store::jobs::Submitter;
 use crate::store::labels::LabelStats;
 use crate::store::{JobRow, LabelRow, Store};
 
 /// A labelling submission; unset fields take DESIGN §4's defaults. The REST body.
-#[derive(Debug, Clone, Default, PartialEq, Deserialize)]
+#[derive(Debug, Clone, Default, PartialEq, Deserialize, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct LabellingRequest {
     /// Sequence directory (relative to the data root on the server).
     pub sequence: String,
     /// `localization` or `slam`.
+    #[schema(value_type = Scenario)]
     pub scenario: String,
     /// Frames `[frame_start, frame_end)`; default the whole sequence.
     pub frame_start: Option<u64>,
     pub frame_end: Option<u64>,
     /// Every `stride`-th frame; default 50.
+    #[schema(minimum = 1)]
     pub stride: Option<u64>,
     /// 2 ≤ n ≤ 10 000; default 100.
+    #[schema(minimum = 2, maximum = 10_000)]
     pub samples: Option<u64>,
     pub seed: Option<u64>,
     /// Six σ's (m, m, m, rad, rad, rad; translation ≤ 100 m, rotation ≤ π); default (1, 1, 0.2 m,
     /// 5°, 5°, 10°).
+    #[schema(min_items = 6, max_items = 6)]
     pub sigma: Option<Vec<f64>>,
     /// `reference` (default) or `odometry` (slam only; [`crate::labelling::Start`]).
+    #[schema(value_type = Option<Start>)]
     pub start: Option<String>,
 }
 
@@ -131,7 +136,7 @@ impl LabellingRequest {
 }
 
 /// A job as clients see it.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, utoipa::ToSchema)]
 pub struct JobView {
     pub id: i64,
     pub kind: JobKind,
@@ -169,7 +174,7 @@ impl JobView {
 }
 
 /// A label as clients see it: matrices as 6 rows of 6, sensor frame, SI units.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, utoipa::ToSchema)]
 pub struct LabelView {
     pub job_id: i64,
     pub sequence: String,
@@ -184,6 +189,7 @@ pub struct LabelView {
     /// The scan-only H_self⁻¹ (absent for older labels).
     pub self_hessian_covariance: Option<[[f64; 6]; 6]>,
     pub mean: [f64; 6],
+    #[schema(value_type = Object)]
     pub stats: LabelStats,
     pub label_spec: LabelSpec,
     /// The ξ_i, when asked for.

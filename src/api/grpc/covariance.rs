@@ -74,7 +74,12 @@ fn pose(p: &pb::Pose) -> Result<Se3, ServiceError> {
     Ok(Se3::new(rotation, Vector3::new(p.x, p.y, p.z)))
 }
 
-fn input(r: pb::PredictRequest, deadline: Option<Instant>) -> Result<PredictInput, ServiceError> {
+/// A request as the covariance service takes it: every field checked (the fuzz target
+/// `predict_request` runs it on arbitrary bytes).
+pub fn input(
+    r: pb::PredictRequest,
+    deadline: Option<Instant>,
+) -> Result<PredictInput, ServiceError> {
     let invalid = ServiceError::InvalidArgument;
     let s = r
         .scan

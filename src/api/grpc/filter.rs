@@ -12,7 +12,9 @@ use crate::service::filter::{
 
 use pb::filter_service_server::FilterService as Grpc;
 
-fn input(r: pb::FilterRequest) -> Result<FilterInput, ServiceError> {
+/// A request as the filter service takes it (the fuzz target `filter_request` runs it on
+/// arbitrary bytes).
+pub fn input(r: pb::FilterRequest) -> Result<FilterInput, ServiceError> {
     let poses = r
         .poses
         .iter()
