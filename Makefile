@@ -8,6 +8,7 @@
 #   make simulate  a 100-frame mixed-world sequence in out/sim-mixed, with a preview PNG
 #   make loadtest  the covariance service under load (benches/loadtest.sh), figures in the README
 #   make soak   5 minutes of mixed traffic with keys, reloads and jobs (benches/soak.sh)
+#   make fuzz   each cargo-fuzz target for FUZZ_SECONDS (default 60; fuzz/run.sh)
 #   make fixtures  regenerate tests/fixtures/models with training/'s generator
 #   make default-models  the shipped models/localization/2, models/slam/2 and models/README.md, from
 #               nothing (simulate, label, export, train, evaluate; < 2 h on 2 cores; see models/README.md)
@@ -24,7 +25,7 @@ ORT_VERSION := 1.31.1
 ORT_LIB     := .ort/libonnxruntime.so.$(ORT_VERSION)
 export ORT_DYLIB_PATH ?= $(CURDIR)/$(ORT_LIB)
 
-.PHONY: run test lint bench bench-native demo simulate onnxruntime fixtures loadtest soak default-models table3 FORCE
+.PHONY: run test lint bench bench-native demo simulate onnxruntime fixtures loadtest soak fuzz default-models table3 FORCE
 
 onnxruntime: $(ORT_LIB)
 
@@ -69,6 +70,17 @@ loadtest: $(ORT_LIB) $(VENV_STAMP)
 soak: $(ORT_LIB)
 	$(CARGO) build --release --locked --quiet
 	benches/soak.sh
+
+# Fuzzing with cargo-fuzz (installed into .tools/ on first use). cargo-fuzz passes nightly -Z
+# flags to rustc; the machines have one stable toolchain, so fuzz/run.sh sets RUSTC_BOOTSTRAP=1,
+# which lets stable rustc accept them. The instrumented build takes minutes: not in `make test`,
+# which replays the committed corpus and crash artifacts instead (tests/fuzz_corpus.rs).
+CARGO_FUZZ := .tools/bin/cargo-fuzz
+$(CARGO_FUZZ):
+	$(CARGO) install cargo-fuzz --locked --root .tools
+
+fuzz: $(CARGO_FUZZ)
+	fuzz/run.sh
 
 # One release build serves `make run` and `make test` alike (`cargo test --release`), so the
 # second command reuses what the first compiled. The first build takes ~15-20 min on 2 cores;

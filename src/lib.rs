@@ -20,6 +20,7 @@ pub mod config;
 pub mod dataset;
 pub mod evaluation;
 pub mod filter;
+pub mod fuzzing;
 pub mod geometry;
 pub mod icp;
 pub mod jobs;

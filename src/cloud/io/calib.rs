@@ -46,7 +46,11 @@ const KITTI_P: [(&str, &str); 4] = [
 
 /// Reads `cam_from_velo` from the `Tr:` (or `Tr_velo_to_cam:`) line of a `calib.txt`.
 pub fn read_velo_to_cam(path: &Path) -> Result<Se3, FormatError> {
-    let text = read_text(path)?;
+    parse_velo_to_cam(path, &read_text(path)?)
+}
+
+/// [`read_velo_to_cam`] of text in memory; `path` only names the source in errors.
+pub fn parse_velo_to_cam(path: &Path, text: &str) -> Result<Se3, FormatError> {
     let mut keys = Vec::new();
     let mut found: Option<(usize, Se3)> = None;
     for (line_no, line) in (1..).zip(text.lines().map(str::trim)) {

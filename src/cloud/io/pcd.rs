@@ -33,7 +33,8 @@ pub fn read(path: &Path) -> Result<PointCloud, FormatError> {
     parse(path, &bytes)
 }
 
-fn parse(path: &Path, bytes: &[u8]) -> Result<PointCloud, FormatError> {
+/// [`read`] of bytes in memory; `path` only names the source in errors.
+pub fn parse(path: &Path, bytes: &[u8]) -> Result<PointCloud, FormatError> {
     let bad = |line: usize, r: String| FormatError::malformed(path, format!("line {line}: {r}"));
     let mut keys: HashMap<String, (usize, Vec<&str>)> = HashMap::new();
     let mut data_line = None;

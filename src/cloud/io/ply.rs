@@ -31,7 +31,8 @@ pub fn read(path: &Path) -> Result<PointCloud, FormatError> {
     parse(path, &bytes)
 }
 
-fn parse(path: &Path, bytes: &[u8]) -> Result<PointCloud, FormatError> {
+/// [`read`] of bytes in memory; `path` only names the source in errors.
+pub fn parse(path: &Path, bytes: &[u8]) -> Result<PointCloud, FormatError> {
     let bad = |line: usize, r: String| FormatError::malformed(path, format!("line {line}: {r}"));
     let unsupported = |what: String| FormatError::unsupported(path, what);
     let mut lines = header_lines(bytes);

@@ -15,9 +15,13 @@ use crate::geometry::Se3;
 
 /// Reads `poses.txt`: 12 numbers per line, the rows of `[R | t]` (rotation re-orthonormalised).
 pub fn read_poses(path: &Path) -> Result<Vec<Se3>, FormatError> {
-    let text = read_text(path)?;
+    parse_poses(path, &read_text(path)?)
+}
+
+/// [`read_poses`] of text in memory; `path` only names the source in errors.
+pub fn parse_poses(path: &Path, text: &str) -> Result<Vec<Se3>, FormatError> {
     let mut poses = Vec::new();
-    for (line_no, line) in data_lines(path, &text)? {
+    for (line_no, line) in data_lines(path, text)? {
         let v = numbers(path, line_no, line, 12)?;
         poses.push(se3_from_row_major(path, line_no, &v)?);
     }
@@ -39,9 +43,13 @@ pub fn write_poses(path: &Path, poses: &[Se3]) -> Result<(), FormatError> {
 
 /// Reads `times.txt`: one finite timestamp per line, non-decreasing.
 pub fn read_times(path: &Path) -> Result<Vec<f64>, FormatError> {
-    let text = read_text(path)?;
+    parse_times(path, &read_text(path)?)
+}
+
+/// [`read_times`] of text in memory; `path` only names the source in errors.
+pub fn parse_times(path: &Path, text: &str) -> Result<Vec<f64>, FormatError> {
     let mut times: Vec<f64> = Vec::new();
-    for (line_no, line) in data_lines(path, &text)? {
+    for (line_no, line) in data_lines(path, text)? {
         for t in numbers(path, line_no, line, 1)? {
             if let Some(&prev) = times.last().filter(|&&prev| t < prev) {
                 let r =
