@@ -7,6 +7,7 @@ use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
+use crate::service::limits::Limits;
 use serde::{Deserialize, Serialize};
 
 /// Everything `scancov serve` can be told. See the README's configuration table.
@@ -62,6 +63,12 @@ pub struct Settings {
     pub log_format: LogFormat,
     /// Jobs one API key may have queued or running at once; 0 = no limit.
     pub max_jobs_per_key: usize,
+    /// What one request may ask for ([`Limits`]): Monte Carlo samples per label, frames per
+    /// labelling job, translation σ (m), evaluation map frames.
+    pub max_samples: usize,
+    pub max_frames_per_job: usize,
+    pub max_sigma_translation: f64,
+    pub max_map_frames: usize,
 }
 
 /// `text`: human-readable `key=value` lines; `json`: one JSON object a line, with the spans
@@ -100,6 +107,10 @@ impl Default for Settings {
             tls_client_ca: PathBuf::new(),
             log_format: LogFormat::Text,
             max_jobs_per_key: 16,
+            max_samples: Limits::default().samples,
+            max_frames_per_job: Limits::default().frames_per_job,
+            max_sigma_translation: Limits::default().sigma_translation,
+            max_map_frames: Limits::default().map_frames,
         }
     }
 }
@@ -163,7 +174,7 @@ const fn setting(
 use TextKind::{Number, Text};
 
 /// Every setting, once, in the order `--help` and the README list them.
-pub const SETTINGS: [Setting; 24] = [
+pub const SETTINGS: [Setting; 28] = [
     setting(
         "grpc_addr",
         "grpc-addr",
@@ -333,6 +344,34 @@ pub const SETTINGS: [Setting; 24] = [
         Number,
         "Jobs one API key may have queued or running; more are answered RESOURCE_EXHAUSTED; 0 = no limit",
     ),
+    setting(
+        "max_samples",
+        "max-samples",
+        "N",
+        Number,
+        "Monte Carlo samples a labelling job may ask for per frame (at most 1000000)",
+    ),
+    setting(
+        "max_frames_per_job",
+        "max-frames-per-job",
+        "N",
+        Number,
+        "Frames one labelling job may cover after its stride (at most 10000000)",
+    ),
+    setting(
+        "max_sigma_translation",
+        "max-sigma-translation",
+        "M",
+        Number,
+        "Largest translation sigma (m) a labelling job may ask for (at most 10000)",
+    ),
+    setting(
+        "max_map_frames",
+        "max-map-frames",
+        "N",
+        Number,
+        "Previous scans an evaluation's odometry map may hold (at most 500)",
+    ),
 ];
 
 /// The setting named `key`.
@@ -421,7 +460,18 @@ impl Settings {
         Ok(settings)
     }
 
+    /// The request limits these settings set.
+    pub fn limits(&self) -> Limits {
+        Limits {
+            samples: self.max_samples,
+            frames_per_job: self.max_frames_per_job,
+            sigma_translation: self.max_sigma_translation,
+            map_frames: self.max_map_frames,
+        }
+    }
+
     pub fn validate(&self) -> Result<(), String> {
+        self.limits().validate()?;
         if self.max_attempts == 0 {
             return Err("max_attempts must be ≥ 1".into());
         }

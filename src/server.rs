@@ -124,6 +124,7 @@ impl Server {
             in_flight: in_flight.clone(),
             wake: wake.clone(),
             max_jobs_per_key: settings.max_jobs_per_key,
+            limits: settings.limits(),
         };
         let covariance = CovarianceService::new(
             repository.clone(),
@@ -144,6 +145,7 @@ impl Server {
             repository: repository.clone(),
             wake: wake.clone(),
             max_jobs_per_key: settings.max_jobs_per_key,
+            limits: settings.limits(),
         };
         Ok(Server {
             settings,

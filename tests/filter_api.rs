@@ -1520,6 +1520,11 @@ async fn evaluations_run_end_to_end_with_progress_results_plots_and_idempotency(
             "map_frames must be in 1..=500, got 501",
         ),
         (
+            with(json!({"map_frames": 101})),
+            StatusCode::BAD_REQUEST,
+            "map_frames must be ≤ 100, got 101 (this server's max_map_frames",
+        ),
+        (
             with(json!({"modes": ["nope"]})),
             StatusCode::BAD_REQUEST,
             "unknown mode `nope`",

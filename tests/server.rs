@@ -372,14 +372,24 @@ async fn bad_input_gets_a_clear_error_and_writes_nothing() {
             "stride",
         ),
         (
+            labelling(json!({"samples": 20_000})),
+            StatusCode::BAD_REQUEST,
+            "samples must be ≤ 10000, got 20000 (this server's max_samples",
+        ),
+        (
             labelling(json!({"samples": 100_000_000})),
             StatusCode::BAD_REQUEST,
-            "samples must be ≤ 10000",
+            "samples must be ≤ 1000000",
+        ),
+        (
+            labelling(json!({"sigma": [150, 1, 0.2, 0.1, 0.1, 0.1]})),
+            StatusCode::BAD_REQUEST,
+            "sigma.x must be ≤ 100 m, got 150 (this server's max_sigma_translation",
         ),
         (
             labelling(json!({"sigma": [1e300, 1, 0.2, 0.1, 0.1, 0.1]})),
             StatusCode::BAD_REQUEST,
-            "sigma.x must be ≤ 100 m",
+            "sigma.x must be ≤ 10000 m",
         ),
         (
             labelling(json!({"start": "truth"})),
@@ -394,7 +404,8 @@ async fn bad_input_gets_a_clear_error_and_writes_nothing() {
         (
             labelling(json!({"frame_end": 200_001})),
             StatusCode::BAD_REQUEST,
-            "200001 frames: at most 100000 per job",
+            "200001 frames: at most 100000 per job (split it, or raise the stride) (this \
+             server's max_frames_per_job",
         ),
         (
             labelling(json!({"speed": 3})),
@@ -584,6 +595,78 @@ async fn bad_input_gets_a_clear_error_and_writes_nothing() {
     // Nothing was written.
     let (_, jobs) = get(&client, server.url("/v1/jobs")).await;
     assert_eq!(jobs["jobs"].as_array().unwrap().len(), 0, "{jobs}");
+}
+
+/// The bounds are settings: a server started with wider ones accepts what the defaults refuse,
+/// and still refuses beyond them (no workers: the accepted job is only queued).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn operators_can_widen_the_bounds() {
+    let (_dir, root, db) = setup();
+    let server = Server::start(
+        &db,
+        &root,
+        &[
+            "--workers",
+            "0",
+            "--max-samples",
+            "20000",
+            "--max-sigma-translation",
+            "200",
+            "--max-frames-per-job",
+            "5",
+        ],
+    );
+    let client = reqwest::Client::new();
+    let wide = labelling(
+        json!({"samples": 20_000, "sigma": [150, 1, 0.2, 0.1, 0.1, 0.1],
+                                "frame_end": 5}),
+    );
+    let (status, job) = post(
+        &client,
+        server.url("/v1/jobs"),
+        json!({ "labelling": wide }),
+    )
+    .await;
+    assert_eq!(status, StatusCode::CREATED, "{job}");
+    assert_eq!(job["spec"]["label"]["samples"], 20_000, "{job}");
+    assert_eq!(job["state"], "queued", "{job}");
+    for (extra, needle) in [
+        (
+            json!({"samples": 20_001, "frame_end": 5}),
+            "samples must be ≤ 20000",
+        ),
+        (
+            json!({"sigma": [201, 1, 0.2, 0.1, 0.1, 0.1], "frame_end": 5}),
+            "sigma.x must be ≤ 200 m",
+        ),
+        // Narrowed too: 6 frames are over this server's 5.
+        (json!({"frame_end": 6}), "at most 5 per job"),
+    ] {
+        let (status, answer) = post(
+            &client,
+            server.url("/v1/jobs"),
+            json!({ "labelling": labelling(extra) }),
+        )
+        .await;
+        assert_eq!(status, StatusCode::BAD_REQUEST, "{answer}");
+        let message = answer["error"]["message"].as_str().unwrap();
+        assert!(message.contains(needle), "`{message}` lacks `{needle}`");
+    }
+    // A limit above the core's ceiling is refused at start, naming the setting.
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_scancov"))
+        .args(["serve", "--db"])
+        .arg(&db)
+        .arg("--data-root")
+        .arg(&root)
+        .args(["--max-samples", "2000000"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains("max_samples must be in 2..=1000000"),
+        "{stderr}"
+    );
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -548,7 +548,8 @@ pub(super) struct EvaluationBody {
     /// Filter runs to compare; default both.
     #[schema(value_type = Option<Vec<RunMode>>)]
     modes: Option<Vec<String>>,
-    /// Previous scans in the odometry's local map, 1..=500; default 10.
+    /// Previous scans in the odometry's local map, at least 1 and at most the server's
+    /// `max_map_frames` (default 100); default 10.
     #[schema(minimum = 1, maximum = 500)]
     map_frames: Option<u64>,
     /// Tune the process noise on the fixed baseline; default true.

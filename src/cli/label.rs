@@ -14,6 +14,7 @@ use scancov::jobs::queue::{self, InFlight};
 use scancov::jobs::spec::JobSpec;
 use scancov::jobs::worker::{ItemOutput, WorkerConfig, lease_owner, run_claim};
 use scancov::service::labelling::LabellingRequest;
+use scancov::service::limits::Limits;
 use scancov::shutdown::Shutdown;
 use scancov::store::Store;
 
@@ -91,7 +92,10 @@ pub fn run(args: LabelArgs) -> anyhow::Result<()> {
         sigma: args.sigma.clone(),
         start: Some(args.start.clone()),
     };
-    let job = request.resolve(&dir).map_err(anyhow::Error::msg)?;
+    // A local run: only the core's ceilings apply, no server's settings.
+    let job = request
+        .resolve(&dir, &Limits::ceilings())
+        .map_err(anyhow::Error::msg)?;
     let spec = JobSpec::Labelling(job);
     let total = spec.items().len() as u64;
     let pool = rayon::ThreadPoolBuilder::new()

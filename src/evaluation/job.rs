@@ -28,7 +28,9 @@ pub struct ModelPin {
 /// Largest evaluation window (frames).
 pub const MAX_WINDOW: usize = 100_000;
 
-/// Most scans in the odometry's local map (each adds its points to every registration's map).
+/// Most scans in the odometry's local map any evaluation may ask for (each adds its points to
+/// every registration's map: 500 scans of 120k points are ~700 MB); a server's `max_map_frames`
+/// (default 100, [`crate::service::limits::Limits`]) is what its clients get.
 pub const MAX_MAP_FRAMES: usize = 500;
 
 /// Default window (frames), the paper's 200.

@@ -21,7 +21,7 @@ mod result;
 mod run;
 mod tune;
 
-pub use job::{DEFAULT_WINDOW, EvaluationError, EvaluationJob, ModelPin};
+pub use job::{DEFAULT_WINDOW, EvaluationError, EvaluationJob, MAX_MAP_FRAMES, ModelPin};
 pub use plot::{Plot, plot};
 pub use result::{
     EvaluationOutput, EvaluationResult, EvaluationSeries, Improvement, ProcessNoiseUsed, RunResult,

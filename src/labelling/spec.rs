@@ -113,11 +113,13 @@ pub const DEFAULT_SIGMA: [f64; 6] = [
     10.0 * std::f64::consts::PI / 180.0,
 ];
 
-/// Most runs per frame a spec may ask for (the paper: 100).
-pub const MAX_SAMPLES: usize = 10_000;
+/// Most runs per frame any spec may ask for (the paper: 100); a server's `max_samples` (default
+/// 10 000, [`crate::service::limits::Limits`]) is what its clients get.
+pub const MAX_SAMPLES: usize = 1_000_000;
 
-/// Largest translation σ of the start perturbation (m); rotation σ's are at most π.
-pub const MAX_SIGMA_TRANSLATION: f64 = 100.0;
+/// Largest translation σ of the start perturbation (m) any spec may ask for (a server's
+/// `max_sigma_translation`, default 100 m, is what its clients get); rotation σ's are at most π.
+pub const MAX_SIGMA_TRANSLATION: f64 = 10_000.0;
 
 /// Largest map window on either side (scans): 500 scans of 120k points are ~700 MB of map.
 pub const MAX_WINDOW_SCANS: usize = 500;
@@ -297,7 +299,7 @@ mod tests {
         assert!(
             s.validate()
                 .unwrap_err()
-                .contains("samples must be ≤ 10000")
+                .contains("samples must be ≤ 1000000")
         );
         s.samples = MAX_SAMPLES;
         s.validate().unwrap();
@@ -305,7 +307,7 @@ mod tests {
         assert!(
             s.validate()
                 .unwrap_err()
-                .contains("sigma.x must be ≤ 100 m")
+                .contains("sigma.x must be ≤ 10000 m")
         );
         s.sigma[0] = 1.0;
         s.sigma[5] = 4.0;

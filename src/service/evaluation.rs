@@ -13,6 +13,7 @@ use tokio::sync::Notify;
 use super::data_root;
 use super::error::ServiceError;
 use super::labelling::{JOBS_PAGE, JobView, Page, page_size, page_token};
+use super::limits::Limits;
 use crate::auth::Caller;
 use crate::evaluation::{self, DEFAULT_WINDOW, EvaluationJob, EvaluationResult, ModelPin, Plot};
 use crate::filter::{MeasurementKind, RunMode};
@@ -71,6 +72,8 @@ pub struct EvaluationService {
     pub wake: Arc<Notify>,
     /// As [`super::labelling::LabellingService::max_jobs_per_key`].
     pub max_jobs_per_key: usize,
+    /// As [`super::labelling::LabellingService::limits`].
+    pub limits: Limits,
 }
 
 fn not_an_evaluation(id: i64) -> ServiceError {
@@ -121,6 +124,9 @@ impl EvaluationService {
             measurement: request.measurement.unwrap_or_default(),
         };
         job.validate().map_err(invalid)?;
+        self.limits
+            .check_map_frames(job.map_frames)
+            .map_err(invalid)?;
         Ok(job)
     }
 

@@ -9,6 +9,7 @@ use tokio::sync::Notify;
 
 use super::data_root;
 use super::error::ServiceError;
+use super::limits::Limits;
 use crate::auth::Caller;
 use crate::cloud::io::sequence::Sequence;
 use crate::geometry::covariance::rows;
@@ -34,11 +35,12 @@ pub struct LabellingRequest {
     /// Every `stride`-th frame; default 50.
     #[schema(minimum = 1)]
     pub stride: Option<u64>,
-    /// 2 ≤ n ≤ 10 000; default 100.
-    #[schema(minimum = 2, maximum = 10_000)]
+    /// n ≥ 2, at most the server's `max_samples` (default 10 000); default 100.
+    #[schema(minimum = 2, maximum = 1_000_000)]
     pub samples: Option<u64>,
     pub seed: Option<u64>,
-    /// Six σ's (m, m, m, rad, rad, rad; translation ≤ 100 m, rotation ≤ π); default (1, 1, 0.2 m,
+    /// Six σ's (m, m, m, rad, rad, rad; translation ≤ the server's `max_sigma_translation`,
+    /// default 100 m; rotation ≤ π); default (1, 1, 0.2 m,
     /// 5°, 5°, 10°).
     #[schema(min_items = 6, max_items = 6)]
     pub sigma: Option<Vec<f64>>,
@@ -50,7 +52,7 @@ pub struct LabellingRequest {
 impl LabellingRequest {
     /// Checks the request against the sequence at `dir` and fills in every default. Nothing is
     /// written; every failure is INVALID_ARGUMENT with a message naming the field or file.
-    pub fn resolve(&self, dir: &Path) -> Result<LabellingJob, ServiceError> {
+    pub fn resolve(&self, dir: &Path, limits: &Limits) -> Result<LabellingJob, ServiceError> {
         let invalid = ServiceError::InvalidArgument;
         let scenario: Scenario = self.scenario.parse().map_err(invalid)?;
         let mut label = LabelSpec::new(scenario);
@@ -74,6 +76,9 @@ impl LabellingRequest {
         label
             .validate()
             .map_err(|e| invalid(format!("label spec: {e}")))?;
+        limits
+            .check_label(&label)
+            .map_err(|e| invalid(format!("label spec: {e}")))?;
         let stride = self.stride.unwrap_or(DEFAULT_STRIDE as u64);
         if stride == 0 {
             return Err(invalid("stride must be ≥ 1".into()));
@@ -89,12 +94,12 @@ impl LabellingRequest {
             )));
         }
         let frames = (end - start).div_ceil(stride);
-        if frames > MAX_FRAMES_PER_JOB as u64 {
-            return Err(invalid(format!(
-                "frames {start}..{end} with stride {stride} are {frames} frames: at most \
-                 {MAX_FRAMES_PER_JOB} per job (split it, or raise the stride)"
-            )));
-        }
+        limits
+            .check_frames(
+                frames,
+                &format!("frames {start}..{end} with stride {stride}"),
+            )
+            .map_err(invalid)?;
         if end > len {
             return Err(invalid(format!(
                 "frames {start}..{end} run past the sequence's {len} scans"
@@ -234,9 +239,6 @@ pub struct Page<T> {
     pub next_page_token: Option<String>,
 }
 
-/// Most frames one labelling job may ask for.
-pub const MAX_FRAMES_PER_JOB: usize = 100_000;
-
 pub(super) const JOBS_PAGE: (u32, u32) = (50, 500);
 const LABELS_PAGE: (u32, u32) = (100, 1000);
 
@@ -275,6 +277,8 @@ pub struct LabellingService {
     /// Jobs one API key may have queued or running (labelling and evaluation together); 0 = no
     /// limit.
     pub max_jobs_per_key: usize,
+    /// What a submission may ask for (the `max_samples`, … settings).
+    pub limits: Limits,
 }
 
 impl LabellingService {
@@ -293,7 +297,7 @@ impl LabellingService {
             ));
         }
         let dir = data_root::resolve(&self.data_root, &request.sequence)?;
-        let job = request.resolve(&dir)?;
+        let job = request.resolve(&dir, &self.limits)?;
         let submitter = caller.map(|c| Submitter {
             name: &c.0,
             max_active: self.max_jobs_per_key,
