@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # `make soak` (not in `make test`): SOAK_SECONDS (default 300) of mixed traffic against one
-# server on loopback, with API keys: Predict at concurrency 16 (`scancov loadtest`, the shipped
+# server on loopback, with API keys: 16 PredictStreams (`scancov loadtest --stream`, the shipped
 # localization model, a simulated 125k-point scan) with a ReloadModel every 10 s, and beside it a
 # loop that submits a labelling job, reads it, cancels it and lists jobs, every 2 s. Passes when
 # no request that should succeed failed; prints the server's RSS, open descriptors and threads at
@@ -64,7 +64,7 @@ JOBS=$!
 SAMPLER=$!
 
 "$BIN" loadtest --grpc "http://$GRPC" --scan "$OUT/data/urban/velodyne/000000.bin" \
-  --concurrency 16 --seconds "$SOAK_SECONDS" --warmup-seconds 0 \
+  --concurrency 16 --seconds "$SOAK_SECONDS" --warmup-seconds 0 --stream \
   --reloads $((SOAK_SECONDS / 10)) --api-key "$KEY" --json > "$OUT/loadtest.json"
 END=$(sample end)
 kill $SAMPLER 2> /dev/null || true

@@ -612,8 +612,11 @@ mod tests {
         let env = vec![("SCANCOV_GRPC_ADDR".to_string(), "nowhere".to_string())];
         let e = Settings::load(None, env, &[]).unwrap_err();
         assert!(e.contains("SCANCOV_GRPC_ADDR"), "{e}");
-        let e = Settings::load(None, vec![], &[("workers", "0".into())]).unwrap_err();
-        assert!(e.contains("workers"), "{e}");
+        let e = Settings::load(None, vec![], &[("max_attempts", "0".into())]).unwrap_err();
+        assert!(e.contains("max_attempts"), "{e}");
+        // No workers is an API-only server.
+        let s = Settings::load(None, vec![], &[("workers", "0".into())]).unwrap();
+        assert_eq!(s.workers, 0);
 
         // No keys: loopback only (IPv4 and IPv6); any other address needs a key file.
         let e = Settings::load(None, vec![], &[("http_addr", "0.0.0.0:8080".into())]).unwrap_err();

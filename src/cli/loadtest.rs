@@ -56,6 +56,10 @@ pub struct LoadtestArgs {
     /// Batch sizes for --direct.
     #[arg(long, value_delimiter = ',', default_value = "1,8")]
     direct_batch: Vec<usize>,
+    /// Send each worker's requests on one PredictStream (a vehicle's stream: a request, its
+    /// answer, the next) instead of unary Predict calls.
+    #[arg(long)]
+    stream: bool,
     /// Print the results as JSON.
     #[arg(long)]
     json: bool,
@@ -199,12 +203,106 @@ fn direct(args: &LoadtestArgs, file: &PathBuf) -> anyhow::Result<Vec<Direct>> {
 
 struct Sample {
     latency_ms: f64,
-    result: Result<pb::PredictResponse, tonic::Code>,
+    /// The error: the gRPC code (`{:?}` of tonic's, e.g. `Unavailable`) of a failed call or
+    /// stream, or a stream's error answer as the server names it (`INVALID_ARGUMENT`).
+    result: Result<pb::PredictResponse, String>,
 }
 
+/// Shared by a level's workers: requests left (with `--requests`) and requests done.
+struct Budget {
+    until: Option<Instant>,
+    remaining: std::sync::Arc<std::sync::atomic::AtomicIsize>,
+    done: std::sync::Arc<std::sync::atomic::AtomicUsize>,
+}
+
+impl Budget {
+    fn another(&self) -> bool {
+        !self.until.is_some_and(|u| Instant::now() >= u)
+            && self
+                .remaining
+                .fetch_sub(1, std::sync::atomic::Ordering::Relaxed)
+                > 0
+    }
+
+    /// One request's outcome, `t` its start.
+    fn record(
+        &self,
+        samples: &mut Vec<Sample>,
+        t: Instant,
+        result: Result<pb::PredictResponse, String>,
+    ) {
+        samples.push(Sample {
+            latency_ms: t.elapsed().as_secs_f64() * 1e3,
+            result,
+        });
+        self.done.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    }
+}
+
+/// One worker's requests as unary calls.
+async fn unary(mut c: Client, r: pb::PredictRequest, budget: Budget) -> Vec<Sample> {
+    let mut samples = Vec::new();
+    while budget.another() {
+        let t = Instant::now();
+        let result = c
+            .predict(r.clone())
+            .await
+            .map(tonic::Response::into_inner)
+            .map_err(|s| format!("{:?}", s.code()));
+        budget.record(&mut samples, t, result);
+    }
+    samples
+}
+
+/// One worker's requests on one PredictStream, each sent when the previous one's answer came;
+/// a stream that breaks counts its error and a new one opens.
+async fn streamed(mut c: Client, r: pb::PredictRequest, budget: Budget) -> Vec<Sample> {
+    let mut samples = Vec::new();
+    'streams: while budget.another() {
+        let (tx, rx) = tokio::sync::mpsc::channel(1);
+        let t = Instant::now();
+        let mut answers = match c
+            .predict_stream(tokio_stream::wrappers::ReceiverStream::new(rx))
+            .await
+        {
+            Ok(r) => r.into_inner(),
+            Err(s) => {
+                budget.record(&mut samples, t, Err(format!("{:?}", s.code())));
+                continue;
+            }
+        };
+        let mut first = true;
+        loop {
+            if !first && !budget.another() {
+                break 'streams;
+            }
+            first = false;
+            let t = Instant::now();
+            let sent = tx.send(r.clone()).await.is_ok();
+            // An error answer leaves the stream open; its end or a failed stream does not.
+            let (result, ended) = match answers.message().await {
+                Ok(Some(answer)) => match answer.result {
+                    Some(pb::predict_stream_response::Result::Prediction(p)) => (Ok(p), false),
+                    Some(pb::predict_stream_response::Result::Error(e)) => (Err(e.code), false),
+                    None => (Err("EMPTY_ANSWER".into()), false),
+                },
+                Ok(None) => (Err("STREAM_ENDED".into()), true),
+                Err(s) => (Err(format!("{:?}", s.code())), true),
+            };
+            budget.record(&mut samples, t, result);
+            if ended || !sent {
+                continue 'streams;
+            }
+        }
+    }
+    samples
+}
+
+#[allow(clippy::too_many_arguments)]
 async fn level(
     client: &Client,
     request: &pb::PredictRequest,
+    stream: bool,
     concurrency: usize,
     until: Option<Instant>,
     requests: Option<usize>,
@@ -216,33 +314,17 @@ async fn level(
     let start = Instant::now();
     let tasks: Vec<_> = (0..concurrency)
         .map(|_| {
-            let mut c = client.clone();
-            let r = request.clone();
-            let remaining = remaining.clone();
-            let done = done.clone();
-            tokio::spawn(async move {
-                let mut samples = Vec::new();
-                loop {
-                    if until.is_some_and(|u| Instant::now() >= u) {
-                        break;
-                    }
-                    if remaining.fetch_sub(1, std::sync::atomic::Ordering::Relaxed) <= 0 {
-                        break;
-                    }
-                    let t = Instant::now();
-                    let result = c
-                        .predict(r.clone())
-                        .await
-                        .map(tonic::Response::into_inner)
-                        .map_err(|s| s.code());
-                    samples.push(Sample {
-                        latency_ms: t.elapsed().as_secs_f64() * 1e3,
-                        result,
-                    });
-                    done.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                }
-                samples
-            })
+            let budget = Budget {
+                until,
+                remaining: remaining.clone(),
+                done: done.clone(),
+            };
+            let (c, r) = (client.clone(), request.clone());
+            if stream {
+                tokio::spawn(streamed(c, r, budget))
+            } else {
+                tokio::spawn(unary(c, r, budget))
+            }
         })
         .collect();
     let mut all = Vec::new();
@@ -336,13 +418,31 @@ pub fn run(args: LoadtestArgs) -> anyhow::Result<()> {
             let c = c.max(1);
             let warm = Instant::now() + Duration::from_secs_f64(args.warmup_seconds);
             let unmeasured = std::sync::Arc::new(std::sync::atomic::AtomicUsize::new(0));
-            level(&client, &request, c, Some(warm), None, &unmeasured).await;
+            level(
+                &client,
+                &request,
+                args.stream,
+                c,
+                Some(warm),
+                None,
+                &unmeasured,
+            )
+            .await;
             let rss_kib_before = args.server_pid.and_then(rss_kib);
             let until = args
                 .requests
                 .is_none()
                 .then(|| Instant::now() + Duration::from_secs_f64(args.seconds));
-            let (samples, seconds) = level(&client, &request, c, until, args.requests, &done).await;
+            let (samples, seconds) = level(
+                &client,
+                &request,
+                args.stream,
+                c,
+                until,
+                args.requests,
+                &done,
+            )
+            .await;
             let mut out = Level {
                 concurrency: c,
                 seconds,
@@ -362,7 +462,7 @@ pub fn run(args: LoadtestArgs) -> anyhow::Result<()> {
                         inf += t.inference_ms;
                         batch += r.batch_size as f64;
                     }
-                    Err(code) => *out.errors.entry(format!("{code:?}")).or_default() += 1,
+                    Err(code) => *out.errors.entry(code).or_default() += 1,
                 }
             }
             out.ok = latencies.len();
