@@ -183,6 +183,19 @@ fn log_of_rotation_matrix_read_from_text_near_pi() {
     assert!((phi.norm() - std::f64::consts::PI).abs() < 2e-3 && phi.z.abs() > 3.1);
 }
 
+/// Finite entries so large that RᵀR overflows to ∞ − ∞ = NaN: the rigidity check must refuse
+/// them (it let them through as NaN rotations until the filter_request fuzz target found it).
+#[test]
+fn a_block_whose_check_overflows_is_not_a_rotation() {
+    let m: Matrix3<f64> = Matrix3::new(1e200, 1e200, 0.0, 1e200, -1e200, 0.0, 0.0, 0.0, 1.0);
+    assert!((m.transpose() * m - Matrix3::identity()).norm().is_nan());
+    let e = Se3::from_rotation_translation(&m, &Vector3::zeros()).unwrap_err();
+    assert!(
+        matches!(e, scancov::geometry::se3::Se3Error::NotARotation { .. }),
+        "{e:?}"
+    );
+}
+
 #[test]
 fn exp_at_zero_and_tiny_angles_is_exact_to_first_order() {
     assert_eq!(Se3::exp(&Tangent::zeros()), Se3::identity());

@@ -79,7 +79,9 @@ impl Se3 {
             return Err(Se3Error::NonFinite);
         }
         let deviation = (r.transpose() * r - Matrix3::identity()).norm();
-        if deviation > ROTATION_TOLERANCE || r.determinant() <= 0.0 {
+        // Written so that NaN fails: entries near f64::MAX overflow RᵀR to ∞ − ∞ (found by the
+        // filter_request fuzz target, fuzz/artifacts/filter_request/).
+        if !(deviation <= ROTATION_TOLERANCE && r.determinant() > 0.0) {
             return Err(Se3Error::NotARotation { deviation });
         }
         let rotation = if deviation < 1e-12 {
