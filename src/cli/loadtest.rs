@@ -217,7 +217,7 @@ struct Budget {
 
 impl Budget {
     fn another(&self) -> bool {
-        !self.until.is_some_and(|u| Instant::now() >= u)
+        self.until.is_none_or(|u| Instant::now() < u)
             && self
                 .remaining
                 .fetch_sub(1, std::sync::atomic::Ordering::Relaxed)
