@@ -39,6 +39,7 @@ fn trajectory(n: usize) -> Vec<Measurement> {
             pose: pose * Se3::exp(&noise),
             covariance: (sigma + sigma.transpose()) * 0.5,
             outlier_probability: None,
+            wheel_speed: None,
         });
     }
     out

@@ -15,7 +15,8 @@ use rand::{RngExt, SeedableRng};
 use rand_distr::{Distribution, StandardNormal};
 use scancov::filter::{
     CHI2_6_P999, Ekf, FilterConfig, FilterError, FilteredPose, InitialUncertainty, Measurement,
-    MeasurementKind, MovingAverage, NoiseModel, ProcessNoise, filter, mean_covariance,
+    MeasurementKind, MovingAverage, NoiseModel, ProcessNoise, WheelSpeedNoise, filter,
+    mean_covariance,
 };
 use scancov::geometry::covariance::{
     CovarianceError, body_to_world_origin, check_spd, rotation_blockdiag, transform,
@@ -233,6 +234,7 @@ fn simulate(s: &Scenario, run: usize) -> Run {
             pose,
             covariance: (s.covariance_map)(&pose, &sigma),
             outlier_probability: None,
+            wheel_speed: None,
         });
     }
     let output = filter(&measurements, &NoiseModel::PerFrame, &s.config).expect("filter");
@@ -461,6 +463,7 @@ fn increments_with_honest_covariance_bridge_an_odometry_that_loses_motion() {
                     normal
                 },
                 outlier_probability: None,
+                wheel_speed: None,
             })
             .collect();
         let config = FilterConfig {
@@ -484,6 +487,82 @@ fn increments_with_honest_covariance_bridge_an_odometry_that_loses_motion() {
     assert!(honest < 0.5, "{honest}");
     assert!(as_poses > 15.0, "{as_poses}");
     assert!(dishonest > 15.0, "{dishonest}");
+}
+
+/// What the wheel speed is for: in a tunnel where the odometry's registrations lose the
+/// along-axis motion (frames 20–89) the vehicle brakes from 10 m/s to a stop (2 m/s², frames
+/// 20–70) and waits. The motion model
+/// cannot bridge a speed change, the odometer can: with a per-frame Σ that says where LiDAR is
+/// blind (σ_x = 1 km in the tunnel) and the wheel speed (0.5 % scale error, 0.05 m/s noise) the
+/// filter ends within 0.5 m; without the wheel speed it overshoots by metres, and with a Σ that
+/// does not say so (the normal Σ on every frame) the zero increments pull against the odometer
+/// and it loses metres too.
+#[test]
+fn wheel_speed_bridges_a_tunnel_where_the_vehicle_brakes() {
+    const N: usize = 100;
+    let rotation = so3::exp(&Vector3::new(0.0, 0.0, -0.7));
+    let speed = |k: usize| match k {
+        0..20 => 10.0,
+        20..70 => 10.0 - 2.0 * 0.1 * (k - 20) as f64,
+        _ => 0.0,
+    };
+    // Distance along the route at frame k (the speed changes at the frame times).
+    let mut distance = vec![0.0];
+    for k in 1..N {
+        distance.push(distance[k - 1] + 0.05 * (speed(k - 1) + speed(k)));
+    }
+    let truth = |k: usize| {
+        Se3::new(
+            rotation,
+            Vector3::new(-200.0, 40.0, 0.0) + rotation * Vector3::x() * distance[k],
+        )
+    };
+    let normal = Cov6::from_diagonal(&Vector6::new(4e-4, 4e-4, 4e-4, 1e-6, 1e-6, 1e-6));
+    let mut blind = normal;
+    blind[(0, 0)] = 1e6;
+    let tunnel = |k: usize| (20..90).contains(&k);
+    let mut rng = Rng::seed_from_u64(9);
+    let mut poses = vec![truth(0)];
+    let mut speeds = vec![speed(0) * 1.005 + 0.05 * gauss(&mut rng)];
+    for k in 1..N {
+        let mut step = truth(k - 1).inverse() * truth(k);
+        if tunnel(k) {
+            step.translation.x = 0.0;
+        }
+        let n = sample_tangent(&normal, &mut rng);
+        poses.push(poses[k - 1] * step * Se3::exp(&n));
+        speeds.push(speed(k) * 1.005 + 0.05 * gauss(&mut rng));
+    }
+    let run = |wheel: bool, honest: bool| {
+        let measurements: Vec<Measurement> = (0..N)
+            .map(|k| Measurement {
+                time: k as f64 * 0.1,
+                pose: poses[k],
+                covariance: if honest && tunnel(k) { blind } else { normal },
+                outlier_probability: None,
+                wheel_speed: wheel.then_some(speeds[k]),
+            })
+            .collect();
+        let config = FilterConfig {
+            average_window: 1,
+            measurement: MeasurementKind::Increment,
+            ..FilterConfig::default()
+        };
+        let out = filter(&measurements, &NoiseModel::PerFrame, &config).unwrap();
+        (truth(N - 1).inverse() * out[N - 1].pose)
+            .translation
+            .norm()
+    };
+    let odometry = (truth(N - 1).inverse() * poses[N - 1]).translation.norm();
+    let (with_wheel, without, dishonest) = (run(true, true), run(false, true), run(true, false));
+    eprintln!(
+        "final error: odometry {odometry:.2} m, honest Σ + wheel {with_wheel:.3} m, honest Σ \
+         alone {without:.2} m, normal Σ + wheel {dishonest:.2} m"
+    );
+    assert!(odometry > 15.0, "{odometry}");
+    assert!(with_wheel < 0.5, "{with_wheel}");
+    assert!(without > 3.0, "{without}");
+    assert!(dishonest > 3.0, "{dishonest}");
 }
 
 /// Filtering helps: the output is closer to the truth than the raw ICP poses.
@@ -575,6 +654,7 @@ fn a_sliding_icp_with_honest_covariance_does_not_pull_the_track() {
                     pose: truth(t) * Se3::exp(&n) * slid,
                     covariance: if during { *sigma_during_slide } else { normal },
                     outlier_probability: None,
+                    wheel_speed: None,
                 }
             })
             .collect();
@@ -720,6 +800,7 @@ fn per_frame_beats_fixed_when_the_noise_varies() {
                 pose,
                 covariance: sigma,
                 outlier_probability: None,
+                wheel_speed: None,
             });
         }
         let config = FilterConfig {
@@ -871,6 +952,37 @@ fn parallel_arrays_of_different_lengths_are_rejected() {
         "input lengths differ: 20 timestamps, 19 poses, 20 covariances"
     );
     assert!(Measurement::zip(&times, &poses, &covs[..3]).is_err());
+}
+
+#[test]
+fn bad_wheel_speeds_and_wheel_noise_are_rejected() {
+    for bad in [f64::NAN, f64::INFINITY, 100.5, -250.0] {
+        let mut m = valid();
+        m[4].wheel_speed = Some(bad);
+        let e = run(&m);
+        assert!(
+            matches!(e, FilterError::InvalidWheelSpeed { index: 4, .. }),
+            "{bad}: {e:?}"
+        );
+        assert!(e.to_string().contains("m/s"), "{e}");
+    }
+    let mut m = valid();
+    m[4].wheel_speed = Some(-3.0);
+    assert!(filter(&m, &NoiseModel::PerFrame, &FilterConfig::default()).is_ok());
+    for (forward, lateral, field) in [
+        (0.0, 0.1, "wheel.forward"),
+        (0.1, f64::NAN, "wheel.lateral"),
+    ] {
+        let config = FilterConfig {
+            wheel: WheelSpeedNoise { forward, lateral },
+            ..FilterConfig::default()
+        };
+        let e = filter(&valid(), &NoiseModel::PerFrame, &config).unwrap_err();
+        assert!(
+            matches!(e, FilterError::InvalidConfig { field: f, .. } if f == field),
+            "{e:?}"
+        );
+    }
 }
 
 #[test]

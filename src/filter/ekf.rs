@@ -346,6 +346,50 @@ impl Ekf {
         Ok(Update { nis, gated: false })
     }
 
+    /// Applies a body-frame velocity `z` (sensor axes, m/s) with covariance `noise`: a wheel
+    /// odometer's speed along the sensor's x axis with the non-holonomic constraint of a road
+    /// vehicle, z = [v_odo, 0, 0] ([`super::WheelSpeedNoise`]). With R = R̂·Exp(δθ), v = v̂ + δv,
+    /// ```text
+    ///   h(x) = Rᵀv ≈ u + R̂ᵀδv + [u]×δθ,    u = R̂ᵀv̂,    r = z − u
+    /// ```
+    /// then the same gain, Joseph form, injection and reset as [`Ekf::update`]; never gated.
+    /// It counts as no frame, and the clone becomes the corrected pose (call it after this
+    /// frame's pose or increment update, whose clone it replaces).
+    pub fn update_body_velocity(
+        &mut self,
+        z: &Vector3<f64>,
+        noise: &Matrix3<f64>,
+    ) -> Result<f64, FilterError> {
+        type Gain3 = SMatrix<f64, 18, 3>;
+        let r_hat = *self.state.rotation.matrix();
+        let u = r_hat.transpose() * self.state.velocity;
+        let u_hat = so3::hat(&u);
+        let p = self.covariance;
+        // X Hᵀ = X[:, δv]·R̂ + X[:, δθ]·[u]×ᵀ.
+        let times_ht = |x: &ErrorMatrix| -> Gain3 {
+            x.fixed_columns::<3>(VELOCITY) * r_hat
+                + x.fixed_columns::<3>(ROTATION) * u_hat.transpose()
+        };
+        let pht = times_ht(&p);
+        let h_times = |y: &Gain3| -> Matrix3<f64> {
+            r_hat.transpose() * y.fixed_rows::<3>(VELOCITY) + u_hat * y.fixed_rows::<3>(ROTATION)
+        };
+        let s = h_times(&pht) + noise;
+        let s = 0.5 * (s + s.transpose());
+        let chol = Cholesky::new(s).ok_or(FilterError::InnovationNotPositiveDefinite {
+            index: self.frames.saturating_sub(1),
+        })?;
+        let residual = z - u;
+        let gain: Gain3 = pht * chol.inverse();
+        let nis = residual.dot(&chol.solve(&residual));
+        let dx: ErrorVector = gain * residual;
+        // Joseph form: Z = (I − KH)P = P − K(PHᵀ)ᵀ, then Z − (ZHᵀ − KN)Kᵀ.
+        let z_p: ErrorMatrix = p - gain * pht.transpose();
+        let p_new = z_p - (times_ht(&z_p) - gain * noise) * gain.transpose();
+        self.correct(&dx, p_new);
+        Ok(nis)
+    }
+
     /// The NIS rᵀS⁻¹r of innovation covariance `s` (symmetrised here) and S's lower Cholesky
     /// factor — `None` when the NIS gate rejects the frame, which then stays predicted and
     /// becomes the next clone.
@@ -485,6 +529,17 @@ mod tests {
     use crate::filter::motion::{process_covariance, transition_jacobian};
     use crate::geometry::Tangent;
 
+    /// The ESKF reset's Jacobian after injecting `dx`: I, with J_r(δθ̂) at δθ.
+    fn reset_jacobian(dx: &ErrorVector) -> ErrorMatrix {
+        let mut reset = ErrorMatrix::identity();
+        reset
+            .fixed_view_mut::<3, 3>(ROTATION, ROTATION)
+            .copy_from(&so3::right_jacobian(
+                &dx.fixed_rows::<3>(ROTATION).into_owned(),
+            ));
+        reset
+    }
+
     fn ekf() -> Ekf {
         let pose = Se3::exp(&Tangent::new(1000.0, -3.0, 2.0, 0.4, -0.2, 2.5));
         let a = Cov6::from_fn(|i, j| ((i * 7 + j * 3) % 5) as f64 * 1e-3);
@@ -546,12 +601,7 @@ mod tests {
         let a = ErrorMatrix::identity() - k * h;
         let mut want = a * p * a.transpose() + k * n * k.transpose();
         let dx = k * r;
-        let mut reset = ErrorMatrix::identity();
-        reset
-            .fixed_view_mut::<3, 3>(ROTATION, ROTATION)
-            .copy_from(&so3::right_jacobian(
-                &dx.fixed_rows::<3>(ROTATION).into_owned(),
-            ));
+        let reset = reset_jacobian(&dx);
         want = reset * want * reset.transpose();
 
         assert!((u.nis - r.dot(&(s.try_inverse().unwrap() * r))).abs() < 1e-9 * u.nis);
@@ -653,12 +703,7 @@ mod tests {
         let dx_aug = k * r;
         let p_aug = aug - k * s * k.transpose();
         let dx: ErrorVector = dx_aug.fixed_rows::<18>(0).into_owned();
-        let mut reset = ErrorMatrix::identity();
-        reset
-            .fixed_view_mut::<3, 3>(ROTATION, ROTATION)
-            .copy_from(&so3::right_jacobian(
-                &dx.fixed_rows::<3>(ROTATION).into_owned(),
-            ));
+        let reset = reset_jacobian(&dx);
         let want = reset * p_aug.fixed_view::<18, 18>(0, 0) * reset.transpose();
 
         let u = e.update_increment(&z, &sigma, None).unwrap();
@@ -670,6 +715,47 @@ mod tests {
         );
         assert!(e.state.difference(&x.inject(&dx)).amax() < 1e-7);
         // The new clone is the updated pose.
+        assert_eq!(e.clone.position, e.state.position);
+    }
+
+    /// update_body_velocity = the textbook dense EKF with H by central finite differences of
+    /// h(x) = Rᵀv in the error state, K by inverse, Joseph form, reset.
+    #[test]
+    fn body_velocity_update_matches_the_dense_form() {
+        let mut e = ekf();
+        e.predict(0.2).unwrap();
+        let (x, p) = (e.state, e.covariance);
+        let h_of = |s: &NominalState| s.rotation.inverse() * s.velocity;
+        let mut h = SMatrix::<f64, 3, 18>::zeros();
+        let eps = 1e-6;
+        for i in 0..18 {
+            let mut d = ErrorVector::zeros();
+            d[i] = eps;
+            let plus = h_of(&x.inject(&d));
+            d[i] = -eps;
+            let minus = h_of(&x.inject(&d));
+            h.set_column(i, &((plus - minus) / (2.0 * eps)));
+        }
+        let z = Vector3::new(9.0, 0.0, 0.0);
+        let n = Matrix3::from_diagonal(&Vector3::new(0.01, 0.0025, 0.0025));
+        let r = z - h_of(&x);
+        let s = h * p * h.transpose() + n;
+        let k = p * h.transpose() * s.try_inverse().unwrap();
+        let a = ErrorMatrix::identity() - k * h;
+        let mut want = a * p * a.transpose() + k * n * k.transpose();
+        let dx = k * r;
+        let reset = reset_jacobian(&dx);
+        want = reset * want * reset.transpose();
+
+        let nis = e.update_body_velocity(&z, &n).unwrap();
+        assert!((nis - r.dot(&(s.try_inverse().unwrap() * r))).abs() < 1e-6 * nis);
+        assert!(
+            (e.covariance - want).amax() < 1e-6 * want.amax(),
+            "{:e}",
+            (e.covariance - want).amax()
+        );
+        let off = e.state.difference(&x.inject(&dx)).amax();
+        assert!(off < 1e-6 * dx.amax(), "{off:e} of {:e}", dx.amax());
         assert_eq!(e.clone.position, e.state.position);
     }
 

@@ -44,6 +44,11 @@ pub enum FilterError {
         index: usize,
         source: CovarianceError,
     },
+    #[error(
+        "wheel speed {index} is {value} m/s: speeds must be finite and within ±100 m/s \
+         (speeds are in m/s)"
+    )]
+    InvalidWheelSpeed { index: usize, value: f64 },
     #[error("the fixed covariance is invalid: {source}")]
     InvalidFixedCovariance { source: CovarianceError },
     #[error("invalid filter config: {field} = {value} ({requirement})")]

@@ -11,6 +11,13 @@
 //!   and the fixed baseline [`mean_covariance`].
 //! - [`filter`]: checks a whole trajectory and runs it, one [`FilteredPose`] per input.
 //!
+//! **Wheel speed** (a departure from DESIGN §4, whose filter fuses ICP alone): a measurement
+//! may carry the vehicle's odometer speed, fused after its pose or increment as a body-frame
+//! velocity [speed, 0, 0] (the non-holonomic constraint: no sideways or vertical motion) with
+//! [`FilterConfig::wheel`]'s noise ([`Ekf::update_body_velocity`]). Along a tunnel or a
+//! featureless road LiDAR does not see the motion; a vehicle's odometer does. That is the
+//! filter a per-frame covariance is for: it says which of the two to trust, frame by frame.
+//!
 //! Conventions are DESIGN §3: poses `world_from_sensor`, covariances over ξ = [ρ; φ]
 //! (translation first) of a right (body-frame) perturbation, in the sensor frame of their pose.
 //! The paper maps the covariances to the world frame with the SE(3) adjoint; with the body-frame
@@ -61,6 +68,41 @@ pub struct FilterConfig {
     /// Whether each pose is fused as an absolute pose (default) or the poses as an odometry,
     /// one increment per frame ([`MeasurementKind`]).
     pub measurement: MeasurementKind,
+    /// The noise of [`Measurement::wheel_speed`] (used only by measurements that carry one).
+    pub wheel: WheelSpeedNoise,
+}
+
+/// σ of a wheel speed fused as the body-frame velocity [speed, 0, 0]. Defaults: 0.1 m/s
+/// along x (an odometer's white noise plus a 0.5 % scale error at 15–20 m/s; the simulator's
+/// is [`crate::sim::WheelOdometer::default`]), 0.1 m/s sideways and vertically (the slip and
+/// pitch of a car on a road; 0 in the simulator).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize, utoipa::ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct WheelSpeedNoise {
+    /// σ along the sensor's x axis (m/s).
+    pub forward: f64,
+    /// σ along its y and z axes (m/s).
+    pub lateral: f64,
+}
+
+impl Default for WheelSpeedNoise {
+    fn default() -> Self {
+        Self {
+            forward: 0.1,
+            lateral: 0.1,
+        }
+    }
+}
+
+impl WheelSpeedNoise {
+    /// The 3×3 body-velocity covariance.
+    pub fn covariance(&self) -> nalgebra::Matrix3<f64> {
+        nalgebra::Matrix3::from_diagonal(&nalgebra::Vector3::new(
+            self.forward * self.forward,
+            self.lateral * self.lateral,
+            self.lateral * self.lateral,
+        ))
+    }
 }
 
 impl Default for FilterConfig {
@@ -72,6 +114,7 @@ impl Default for FilterConfig {
             gate_chi2: None,
             outlier_gate: None,
             measurement: MeasurementKind::Pose,
+            wheel: WheelSpeedNoise::default(),
         }
     }
 }
@@ -89,6 +132,9 @@ pub struct Measurement {
     /// The model's probability that this registration is an outlier (a two-part model), read
     /// by [`FilterConfig::outlier_gate`].
     pub outlier_probability: Option<f64>,
+    /// The vehicle's odometer speed at this frame (m/s along the sensor's x axis), fused with
+    /// [`FilterConfig::wheel`] when present.
+    pub wheel_speed: Option<f64>,
 }
 
 impl Measurement {
@@ -114,6 +160,7 @@ impl Measurement {
                 pose,
                 covariance,
                 outlier_probability: None,
+                wheel_speed: None,
             })
             .collect())
     }

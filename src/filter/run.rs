@@ -2,10 +2,13 @@
 
 use std::num::NonZeroUsize;
 
+use nalgebra::Vector3;
+
 use super::ekf::Ekf;
 use super::error::FilterError;
 use super::noise::MovingAverage;
 use super::{FilterConfig, FilteredPose, Measurement, MeasurementKind, NoiseModel};
+use crate::cloud::io::poses::MAX_WHEEL_SPEED;
 use crate::geometry::covariance::check_spd;
 use crate::geometry::se3::ROTATION_TOLERANCE;
 use crate::geometry::{Cov6, Se3, Se3Error};
@@ -20,7 +23,9 @@ use crate::geometry::{Cov6, Se3, Se3Error};
 /// [`NoiseModel::PerFrame`], the mean of the last `config.average_window` covariances rotated
 /// into frame k ([`MovingAverage`], using the measured ICP rotations), and for
 /// [`NoiseModel::Fixed`] the fixed matrix. Gated frames still enter the moving average: their
-/// covariance predicts that scan's ICP noise whatever its pose turned out to be.
+/// covariance predicts that scan's ICP noise whatever its pose turned out to be. A frame's wheel
+/// speed, when it has one, is fused after its pose or increment (gated or not), frame 0's after
+/// the initialisation.
 ///
 /// All inputs are checked before any filtering; the first problem found is returned.
 pub fn filter(
@@ -37,9 +42,18 @@ pub fn filter(
         NoiseModel::Fixed(sigma) => *sigma,
     };
 
+    let wheel_noise = config.wheel.covariance();
+    let fuse_wheel = |ekf: &mut Ekf, m: &Measurement| -> Result<(), FilterError> {
+        if let Some(v) = m.wheel_speed {
+            ekf.update_body_velocity(&Vector3::new(v, 0.0, 0.0), &wheel_noise)?;
+        }
+        Ok(())
+    };
+
     let first = &measurements[0];
     let first_noise = noise_at(first);
     let mut ekf = Ekf::new(&first.pose, &first_noise, &config.initial, config.process);
+    fuse_wheel(&mut ekf, first)?;
     let mut out = Vec::with_capacity(measurements.len());
     out.push(FilteredPose {
         time: first.time,
@@ -72,6 +86,7 @@ pub fn filter(
                 ekf.update_increment(&increment, &measurement_noise, gate)?
             }
         };
+        fuse_wheel(&mut ekf, m)?;
         out.push(FilteredPose {
             time: m.time,
             pose: ekf.pose(),
@@ -103,6 +118,8 @@ fn validate_config(config: &FilterConfig) -> Result<(), FilterError> {
             false,
         ),
         ("initial.velocity", config.initial.velocity, true),
+        ("wheel.forward", config.wheel.forward, true),
+        ("wheel.lateral", config.wheel.lateral, true),
         ("initial.acceleration", config.initial.acceleration, true),
         (
             "initial.angular_velocity",
@@ -172,6 +189,11 @@ fn validate_measurements(
             }
         }
         check_pose(&m.pose).map_err(|source| FilterError::InvalidPose { index, source })?;
+        if let Some(value) = m.wheel_speed
+            && (!value.is_finite() || value.abs() > MAX_WHEEL_SPEED)
+        {
+            return Err(FilterError::InvalidWheelSpeed { index, value });
+        }
         let distance = m.pose.translation.norm();
         if distance > MAX_TRANSLATION {
             return Err(FilterError::PoseOutOfRange { index, distance });

@@ -96,6 +96,7 @@ impl From<FilterError> for ServiceError {
             | FilterError::CovarianceOutOfRange { .. }
             | FilterError::InvalidCovariance { .. }
             | FilterError::InvalidFixedCovariance { .. }
+            | FilterError::InvalidWheelSpeed { .. }
             | FilterError::InvalidConfig { .. }
             | FilterError::InvalidTimeStep { .. } => ServiceError::InvalidArgument(e.to_string()),
             FilterError::InnovationNotPositiveDefinite { .. } => {

@@ -1,5 +1,6 @@
 //! KITTI trajectory text files: `poses.txt` (one row-major 3×4 `[R | t]` per line, the pose of
-//! scan i) and `times.txt` (one timestamp in seconds per line).
+//! scan i), `times.txt` (one timestamp in seconds per line) and `wheel_speed.txt` (one
+//! odometer speed in m/s per line).
 //!
 //! Blank lines are allowed only at the end. Numbers are written in Rust's shortest round-trip
 //! form, so that writing and reading back gives the same `f64`s.
@@ -72,6 +73,43 @@ pub fn write_times(path: &Path, times: &[f64]) -> Result<(), FormatError> {
         let _ = writeln!(text, "{t}");
     }
     fs::write(path, text).map_err(|e| FormatError::io(path, e))
+}
+
+/// Largest |speed| `wheel_speed.txt` may hold (m/s): 100 m/s is 360 km/h, beyond any road
+/// vehicle; a larger value is a unit mix-up (km/h, mm/s) or corruption.
+pub const MAX_WHEEL_SPEED: f64 = 100.0;
+
+/// Reads `wheel_speed.txt`: one finite speed (m/s) per line, |v| ≤ [`MAX_WHEEL_SPEED`]; the
+/// vehicle's odometer reading at the scan of the same line, along the sensor's x axis
+/// (negative when reversing).
+pub fn read_wheel_speeds(path: &Path) -> Result<Vec<f64>, FormatError> {
+    parse_wheel_speeds(path, &read_text(path)?)
+}
+
+/// [`read_wheel_speeds`] of text in memory; `path` only names the source in errors.
+pub fn parse_wheel_speeds(path: &Path, text: &str) -> Result<Vec<f64>, FormatError> {
+    let mut speeds = Vec::new();
+    for (line_no, line) in data_lines(path, text)? {
+        for v in numbers(path, line_no, line, 1)? {
+            if v.abs() > MAX_WHEEL_SPEED {
+                let r = format!(
+                    "line {line_no}: speed {v} m/s is beyond ±{MAX_WHEEL_SPEED} m/s \
+                     (speeds are in m/s)"
+                );
+                return Err(FormatError::malformed(path, r));
+            }
+            speeds.push(v);
+        }
+    }
+    if speeds.is_empty() {
+        return Err(FormatError::malformed(path, "no speeds (empty file)"));
+    }
+    Ok(speeds)
+}
+
+/// Writes one speed (m/s) per line, round-trip exact.
+pub fn write_wheel_speeds(path: &Path, speeds: &[f64]) -> Result<(), FormatError> {
+    write_times(path, speeds)
 }
 
 /// The whole file as UTF-8 text.

@@ -6,6 +6,7 @@
 //!   scans/*.pcd | *.ply     one format per sequence
 //!   poses.txt               required, one pose per scan (KITTI 3×4 rows)
 //!   times.txt               optional, one timestamp per scan
+//!   wheel_speed.txt         optional, one odometer speed (m/s, along the sensor's x) per scan
 //!   calib.txt               optional; when present poses.txt holds KITTI camera poses
 //! ```
 //!
@@ -16,7 +17,7 @@ use std::fs;
 use std::path::{Path, PathBuf};
 
 use super::calib::{read_velo_to_cam, sensor_poses_from_camera};
-use super::poses::{read_poses, read_times};
+use super::poses::{read_poses, read_times, read_wheel_speeds};
 use super::{FormatError, read_cloud};
 use crate::cloud::PointCloud;
 use crate::geometry::Se3;
@@ -36,6 +37,10 @@ pub struct Sequence {
     pub times: Option<Vec<f64>>,
     /// `cam_from_velo` from `calib.txt` when present.
     pub calib: Option<Se3>,
+    /// The vehicle's odometer speed at each scan (m/s along the sensor's x axis), from
+    /// `wheel_speed.txt` when present (the simulator writes one; see
+    /// [`crate::sim::WheelOdometer`]).
+    pub wheel_speeds: Option<Vec<f64>>,
 }
 
 /// Frame period assumed for a sequence without times.txt (s): 10 Hz, as KITTI.
@@ -89,9 +94,19 @@ impl Sequence {
             None
         };
 
+        let speeds_path = dir.join("wheel_speed.txt");
+        let wheel_speeds = if speeds_path.is_file() {
+            Some(read_wheel_speeds(&speeds_path)?)
+        } else {
+            None
+        };
+
         let counts = [
             Some(("poses.txt", "poses", poses.len())),
             times.as_ref().map(|t| ("times.txt", "times", t.len())),
+            wheel_speeds
+                .as_ref()
+                .map(|v| ("wheel_speed.txt", "speeds", v.len())),
         ];
         for (file, what, count) in counts.into_iter().flatten() {
             if count != scans.len() {
@@ -108,6 +123,7 @@ impl Sequence {
             poses,
             times,
             calib,
+            wheel_speeds,
         })
     }
 
@@ -280,6 +296,19 @@ mod tests {
             msg.contains("times.txt has 4 times but velodyne/ has 3 scans"),
             "{msg}"
         );
+        let dir = kitti_dir(3, 3);
+        poses::write_wheel_speeds(&dir.path().join("wheel_speed.txt"), &[9.5, 10.0]).unwrap();
+        let msg = malformed_message(Sequence::open(dir.path()));
+        assert!(
+            msg.contains("wheel_speed.txt has 2 speeds but velodyne/ has 3 scans"),
+            "{msg}"
+        );
+        fs::write(dir.path().join("wheel_speed.txt"), "9.5\nNaN\n10\n").unwrap();
+        let msg = malformed_message(Sequence::open(dir.path()));
+        assert!(msg.contains("line 2: 'NaN' is not finite"), "{msg}");
+        poses::write_wheel_speeds(&dir.path().join("wheel_speed.txt"), &[9.5, -1.0, 10.0]).unwrap();
+        let seq = Sequence::open(dir.path()).unwrap();
+        assert_eq!(seq.wheel_speeds, Some(vec![9.5, -1.0, 10.0]));
     }
 
     #[test]
