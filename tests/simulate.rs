@@ -179,6 +179,7 @@ fn library_output_is_byte_identical_for_one_seed_and_any_thread_count() {
             "velodyne/000001.bin",
             "velodyne/000002.bin",
             "velodyne/000003.bin",
+            "wheel_speed.txt",
             "world.json"
         ]
     );
@@ -219,7 +220,7 @@ fn cli_output_is_byte_identical_for_one_seed_and_any_thread_count() {
     };
     let (a, b) = (run("a", "1"), run("b", "4"));
     assert_same_tree(&a, &b);
-    assert_eq!(tree(&a).len(), 3 + 4);
+    assert_eq!(tree(&a).len(), 3 + 5);
 }
 
 #[test]
@@ -249,6 +250,17 @@ fn sequence_reads_back_with_world_poses_times_and_scans() {
     );
     let mut total = 0;
     assert_eq!(times.len(), frames);
+    // The odometer: the route's speed, off by its 0.5 % scale and 0.05 m/s noise, recorded in
+    // world.json with the scale error it drew.
+    let speeds = seq.wheel_speeds.as_ref().expect("wheel_speed.txt");
+    let manifest: serde_json::Value =
+        serde_json::from_str(&fs::read_to_string(out.join("world.json")).unwrap()).unwrap();
+    let scale = manifest["odometer"]["scale_error"].as_f64().unwrap();
+    assert!(scale.abs() < 0.03, "{scale}");
+    for (k, &v) in speeds.iter().enumerate() {
+        let truth = world.route.speed_at_time(times[k]) * (1.0 + scale);
+        assert!((v - truth).abs() < 0.25, "frame {k}: {v} m/s vs {truth}");
+    }
     for (k, &time) in times.iter().enumerate() {
         let t = k as f64 / 10.0;
         assert_eq!(time, t);

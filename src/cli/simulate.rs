@@ -48,7 +48,11 @@ const SPEED_HELP: &str = "Speed: by default each world's route is driven by a sp
     4–10 m/s with a few stops. Frames stay 1/rate_hz s apart, so a waiting vehicle gives \
     identical consecutive poses. world.json's world.route.profile records the plan and its \
     segments of constant acceleration. --constant-speed drives at the world's fixed speed \
-    instead (urban 10, tunnel 12, highway 15, open 8, mixed 12 m/s), as before profiles existed.";
+    instead (urban 10, tunnel 12, highway 15, open 8, mixed 12 m/s), as before profiles existed.\n\n\
+    Wheel speed: beside the scans, wheel_speed.txt holds the vehicle odometer's speed at each \
+    frame (m/s along the sensor's x axis): the true speed times (1 + a scale error drawn from the \
+    seed, σ 0.5 %) plus white noise (σ 0.05 m/s), recorded in world.json's odometer. `scancov \
+    evaluate --wheel-speed` fuses it.";
 
 fn parse_world(s: &str) -> Result<WorldKind, String> {
     s.parse::<WorldKind>().map_err(|e| e.to_string())

@@ -2,10 +2,11 @@
 //! against them (parry3d), and sequences written in the KITTI odometry layout.
 //!
 //! [`world`] (primitives, scene), [`route`] (the vehicle's path), [`speed`] (how fast it drives
-//! along it), [`sensor`] (the beams), [`output`] (KITTI sequence writer), [`preview`] (top-down
+//! along it), [`odometer`] (the wheel speed beside the scans), [`sensor`] (the beams), [`output`] (KITTI sequence writer), [`preview`] (top-down
 //! PNG), [`error`].
 
 pub mod error;
+pub mod odometer;
 pub mod output;
 pub mod preview;
 mod raster;
@@ -16,3 +17,4 @@ pub mod world;
 pub mod worlds;
 
 pub use error::SimError;
+pub use odometer::WheelOdometer;

@@ -5,6 +5,7 @@
 //!   velodyne/NNNNNN.bin   one scan per frame, sensor frame, x y z intensity (f32)
 //!   calib.txt             KITTI sequence 00 P0..P3 and Tr (cam_from_velo)
 //!   times.txt             k / rate_hz
+//!   wheel_speed.txt       the odometer's speed at each frame (m/s, [`super::odometer`])
 //!   world.json            the whole world, seed, sensor, frames, rate, scancov version
 //!   poses.txt             camera poses T_cam,k = Tr · world_from_sensor_k · Tr⁻¹
 //! ```
@@ -30,6 +31,7 @@ use nalgebra::Matrix4;
 use serde::Serialize;
 
 use super::error::SimError;
+use super::odometer::{OdometerReadings, WheelOdometer};
 use super::sensor::{SensorConfig, scan};
 use super::world::{Scene, World};
 use crate::cloud::PointCloud;
@@ -181,6 +183,8 @@ struct Manifest<'a> {
     /// `cam_from_velo`, row-major 3×4, as in calib.txt.
     calib_tr: Vec<[f64; 4]>,
     sensor: &'a SensorConfig,
+    /// How wheel_speed.txt was drawn.
+    odometer: &'a OdometerReadings,
     world: &'a World,
 }
 
@@ -189,7 +193,9 @@ const NOTE: &str = "Synthetic LiDAR sequence in the KITTI odometry layout. \
     poses.txt: CAMERA-frame poses T_cam,k = Tr * world_from_sensor_k * Tr^-1 with Tr = \
     cam_from_velo from calib.txt (calib_tr here), expressed in this file's world frame (x east, \
     y north, z up; the first pose is not the identity); world_from_sensor_k = Tr^-1 * T_cam,k * \
-    Tr. times.txt: k / rate_hz. Frame k is at t = k / rate_hz along the route, scanning the \
+    Tr. times.txt: k / rate_hz. wheel_speed.txt: the odometer's speed at frame k (m/s along \
+    the sensor's x axis), true speed * (1 + odometer.scale_error) plus white noise of \
+    odometer.noise_sigma. Frame k is at t = k / rate_hz along the route, scanning the \
     world with movers moved to t.";
 
 /// Added to [`NOTE`] for a route with a speed profile (a constant-speed world.json is as it was).
@@ -243,6 +249,10 @@ pub fn write_sequence(
     atomically(&out.join("times.txt"), |tmp| {
         poses::write_times(tmp, &times)
     })?;
+    let odometer = WheelOdometer::default().read(&world.route, &times, seed);
+    atomically(&out.join("wheel_speed.txt"), |tmp| {
+        poses::write_wheel_speeds(tmp, &odometer.speeds)
+    })?;
     let m = tr.to_matrix();
     let manifest = Manifest {
         scancov_version: env!("CARGO_PKG_VERSION"),
@@ -258,6 +268,7 @@ pub fn write_sequence(
             .map(|r| [m[(r, 0)], m[(r, 1)], m[(r, 2)], m[(r, 3)]])
             .collect(),
         sensor,
+        odometer: &odometer,
         world,
     };
     let world_json = out.join("world.json");
@@ -452,10 +463,16 @@ mod tests {
                 "poses.txt",
                 "times.txt",
                 "velodyne",
+                "wheel_speed.txt",
                 "world.json"
             ]
         );
         let scans: Vec<_> = fs::read_dir(out.join("velodyne")).unwrap().collect();
         assert_eq!(scans.len(), 3);
+        let sequence = crate::cloud::io::sequence::Sequence::open(&out).unwrap();
+        let speeds = sequence.wheel_speeds.expect("wheel_speed.txt is read back");
+        assert_eq!(speeds.len(), 3);
+        // The route's 10 m/s, within the odometer's error (0.5 % scale, 0.05 m/s noise).
+        assert!(speeds.iter().all(|v| (v - 10.0).abs() < 0.5), "{speeds:?}");
     }
 }
