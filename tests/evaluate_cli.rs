@@ -5,13 +5,20 @@ mod support;
 
 use std::process::Command;
 
-use scancov::cloud::io::poses::{read_poses, write_poses};
+use scancov::cloud::io::poses::{read_poses, write_poses, write_wheel_speeds};
 
 fn scancov(args: &[&str]) -> std::process::Output {
     Command::new(env!("CARGO_BIN_EXE_scancov"))
         .args(args)
         .output()
         .expect("scancov runs")
+}
+
+/// `scancov evaluate --sequence SEQ --models MODELS` with `extra` arguments.
+fn evaluate(seq: &str, models: &str, extra: &[&str]) -> std::process::Output {
+    let mut args = vec!["evaluate", "--sequence", seq, "--models", models];
+    args.extend_from_slice(extra);
+    scancov(&args)
 }
 
 fn stderr(out: &std::process::Output) -> String {
@@ -129,19 +136,18 @@ fn filter_and_evaluate_run_on_a_room_sequence_with_the_fixture_model() {
     // --measurement increment: every filter row fuses the odometry's increments instead (other
     // numbers, the same odometry row), and says so; an unknown kind is refused by name.
     let increments = dir.path().join("increments.json");
-    let run = scancov(&[
-        "evaluate",
-        "--sequence",
+    let run = evaluate(
         seq_s,
-        "--models",
         models_s,
-        "--window",
-        "8",
-        "--measurement",
-        "increment",
-        "--out",
-        increments.to_str().unwrap(),
-    ]);
+        &[
+            "--window",
+            "8",
+            "--measurement",
+            "increment",
+            "--out",
+            increments.to_str().unwrap(),
+        ],
+    );
     assert!(run.status.success(), "{}", stderr(&run));
     let table = String::from_utf8_lossy(&run.stdout);
     assert!(table.contains("odometry fused as increments"), "{table}");
@@ -155,18 +161,136 @@ fn filter_and_evaluate_run_on_a_room_sequence_with_the_fixture_model() {
     };
     assert_eq!(ape(&inc, 0), ape(&json, 0));
     assert_ne!(ape(&inc, 1), ape(&json, 1));
-    let run = scancov(&[
-        "evaluate",
-        "--sequence",
-        seq_s,
-        "--models",
-        models_s,
-        "--measurement",
-        "delta",
-    ]);
+    let run = evaluate(seq_s, models_s, &["--measurement", "delta"]);
     assert!(!run.status.success());
     assert!(
         stderr(&run).contains("unknown measurement `delta`"),
+        "{}",
+        stderr(&run)
+    );
+}
+
+/// The odometer: `evaluate --wheel-speed` and `filter --wheel-speeds FILE` /
+/// `--wheel-speed-from-sequence` fuse one speed per scan (other numbers, and the table says so);
+/// a sequence without wheel_speed.txt, a file of the wrong count or a speed in km/h is refused
+/// with a message naming it.
+#[test]
+fn the_wheel_speed_is_fused_when_asked_and_refused_when_missing_or_wrong() {
+    let dir = tempfile::tempdir().unwrap();
+    let seq = dir.path().join("room");
+    support::room_sequence(&seq, 24);
+    let models = dir.path().join("models");
+    support::models::put_model(&models, "slam", 1, "linear.onnx");
+    let (seq_s, models_s) = (seq.to_str().unwrap(), models.to_str().unwrap());
+    let evaluate = |extra: &[&str], out: &std::path::Path| {
+        let mut args = vec![
+            "--window",
+            "8",
+            "--measurement",
+            "increment",
+            "--out",
+            out.to_str().unwrap(),
+        ];
+        args.extend_from_slice(extra);
+        evaluate(seq_s, models_s, &args)
+    };
+    let run = evaluate(&["--wheel-speed"], &dir.path().join("x.json"));
+    assert!(!run.status.success());
+    assert!(
+        stderr(&run).contains("has no wheel_speed.txt"),
+        "{}",
+        stderr(&run)
+    );
+
+    // The reference's own body-x speed, one per scan.
+    let poses = read_poses(&seq.join("poses.txt")).unwrap();
+    let calib = scancov::cloud::io::sequence::Sequence::open(&seq).unwrap();
+    let speeds: Vec<f64> = (0..24)
+        .map(|k| {
+            let (a, b) = if k < 23 { (k, k + 1) } else { (22, 23) };
+            (calib.poses[a].inverse() * calib.poses[b]).translation.x / 0.1
+        })
+        .collect();
+    write_wheel_speeds(&seq.join("wheel_speed.txt"), &speeds).unwrap();
+    let (plain, wheel) = (dir.path().join("plain.json"), dir.path().join("wheel.json"));
+    assert!(evaluate(&[], &plain).status.success());
+    let run = evaluate(&["--wheel-speed"], &wheel);
+    assert!(run.status.success(), "{}", stderr(&run));
+    let table = String::from_utf8_lossy(&run.stdout);
+    assert!(
+        table.contains("odometry fused as increments, with the wheel speed"),
+        "{table}"
+    );
+    let read = |p: &std::path::Path| -> serde_json::Value {
+        serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap()
+    };
+    let (plain, wheel) = (read(&plain), read(&wheel));
+    assert_eq!(plain["wheel_speed"], false);
+    assert_eq!(wheel["wheel_speed"], true);
+    let ape = |j: &serde_json::Value, run: usize| {
+        j["runs"][run]["windows"]["mean_ape_translation_rmse"]
+            .as_f64()
+            .unwrap()
+    };
+    assert_eq!(
+        ape(&plain, 0),
+        ape(&wheel, 0),
+        "the odometry row is the same"
+    );
+    assert_ne!(ape(&plain, 1), ape(&wheel, 1));
+
+    // filter: from a file, from the sequence, refused when the count or the unit is wrong.
+    let filter = |extra: &[&str], out: &str| {
+        let mut args: Vec<String> = vec![
+            "filter".into(),
+            "--poses".into(),
+            seq.join("poses.txt").to_str().unwrap().to_owned(),
+            "--model".into(),
+            "slam".into(),
+            "--sequence".into(),
+            seq_s.into(),
+            "--models".into(),
+            models_s.into(),
+            "--out".into(),
+            dir.path().join(out).to_str().unwrap().to_owned(),
+        ];
+        args.extend(extra.iter().map(|s| s.to_string()));
+        let args: Vec<&str> = args.iter().map(String::as_str).collect();
+        scancov(&args)
+    };
+    assert!(filter(&[], "none.txt").status.success());
+    let file = seq.join("wheel_speed.txt");
+    let file_s = file.to_str().unwrap();
+    assert!(
+        filter(&["--wheel-speeds", file_s], "file.txt")
+            .status
+            .success()
+    );
+    assert!(
+        filter(&["--wheel-speed-from-sequence"], "seq.txt")
+            .status
+            .success()
+    );
+    let read_out = |name: &str| read_poses(&dir.path().join(name)).unwrap();
+    assert_eq!(read_out("file.txt"), read_out("seq.txt"));
+    assert_ne!(read_out("file.txt"), read_out("none.txt"));
+    assert_eq!(poses.len(), 24);
+
+    let short = dir.path().join("short.txt");
+    write_wheel_speeds(&short, &speeds[..5]).unwrap();
+    let run = filter(&["--wheel-speeds", short.to_str().unwrap()], "bad.txt");
+    assert!(!run.status.success());
+    assert!(
+        stderr(&run).contains("5 wheel speeds for 24 poses"),
+        "{}",
+        stderr(&run)
+    );
+    let kmh = dir.path().join("kmh.txt");
+    std::fs::write(&kmh, "36\n".repeat(23) + "360\n").unwrap();
+    let run = filter(&["--wheel-speeds", kmh.to_str().unwrap()], "bad.txt");
+    assert!(!run.status.success());
+    assert!(
+        stderr(&run).contains("line 24: speed 360 m/s is beyond ±100 m/s"),
         "{}",
         stderr(&run)
     );

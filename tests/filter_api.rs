@@ -197,6 +197,7 @@ struct Req {
     predict: Option<(String, String)>,
     mode: Option<String>,
     fixed: Option<Vec<f64>>,
+    wheel_speeds: Option<Vec<f64>>,
     settings: Option<Settings>,
 }
 
@@ -208,6 +209,7 @@ struct Settings {
     average_window: Option<u64>,
     gate_chi2: Option<f64>,
     measurement: Option<&'static str>,
+    wheel_speed_sigma: Option<f64>,
 }
 
 impl Req {
@@ -235,6 +237,9 @@ impl Req {
         if let Some(f) = &self.fixed {
             body["fixed_covariance"] = json!(f);
         }
+        if let Some(w) = &self.wheel_speeds {
+            body["wheel_speeds"] = json!(w);
+        }
         if let Some(s) = &self.settings {
             let mut settings = json!({});
             let fields = [
@@ -243,6 +248,7 @@ impl Req {
                 ("average_window", s.average_window.map(Value::from)),
                 ("gate_chi2", s.gate_chi2.map(Value::from)),
                 ("measurement", s.measurement.map(Value::from)),
+                ("wheel_speed_sigma", s.wheel_speed_sigma.map(Value::from)),
             ];
             for (key, value) in fields {
                 if let Some(v) = value {
@@ -281,7 +287,10 @@ impl Req {
                 average_window: s.average_window,
                 gate_chi2: s.gate_chi2,
                 measurement: s.measurement.map(String::from),
+                wheel_speed_sigma: s.wheel_speed_sigma,
+                wheel_lateral_sigma: None,
             }),
+            wheel_speeds: self.wheel_speeds.clone().unwrap_or_default(),
             ..Default::default()
         }
     }
@@ -598,6 +607,7 @@ async fn rest_filters_a_noisy_trajectory_and_grpc_gives_the_same_numbers() {
             average_window: Some(1),
             gate_chi2: Some(GATE),
             measurement: None,
+            wheel_speed_sigma: None,
         }),
         ..Req::given(&t, "both")
     };
@@ -635,6 +645,45 @@ async fn rest_filters_a_noisy_trajectory_and_grpc_gives_the_same_numbers() {
     let (status, body) = f.post("/v1/filter", &fused_as("pose").json()).await;
     assert_eq!(status, StatusCode::OK, "{body}");
     assert_eq!(from_json(&body), answers[2]);
+    // Wheel speeds (the true body-x speed here: the trajectory moves at 10 m/s along world x
+    // while yawing) reach every run, the same over both transports; their σ setting too.
+    let mut grpc = f.filter_client().await;
+    let speeds: Vec<f64> = t
+        .truth
+        .iter()
+        .map(|p| (p.rotation.inverse() * Vector3::new(10.0, 0.0, 0.0)).x)
+        .collect();
+    let wheeled = |sigma: Option<f64>| Req {
+        wheel_speeds: Some(speeds.clone()),
+        settings: Some(Settings {
+            wheel_speed_sigma: sigma,
+            ..Settings::default()
+        }),
+        ..Req::given(&t, "both")
+    };
+    let mut with_wheel = Vec::new();
+    for sigma in [None, Some(0.01)] {
+        let req = wheeled(sigma);
+        let (status, body) = f.post("/v1/filter", &req.json()).await;
+        assert_eq!(status, StatusCode::OK, "{body}");
+        let rest = from_json(&body);
+        let over_grpc = from_grpc(
+            grpc.filter_trajectory(req.grpc())
+                .await
+                .unwrap()
+                .into_inner(),
+        );
+        assert_same_answer(&rest, &over_grpc, 1e-9);
+        for (run, without) in rest.runs.iter().zip(&answers[2].runs) {
+            assert_ne!(
+                run.poses, without.poses,
+                "{}: the wheel speeds were fused",
+                run.mode
+            );
+        }
+        with_wheel.push(rest);
+    }
+    assert_ne!(with_wheel[0].runs[0].poses, with_wheel[1].runs[0].poses);
     let unknown = {
         let mut body = Req::given(&t, "both").json();
         body["settings"] = json!({ "jerk": 1.0 });
@@ -729,6 +778,34 @@ fn bad_cases(t: &Trajectory) -> Vec<Case> {
     let mut indefinite = t.covariances[5];
     indefinite[(1, 1)] = -indefinite[(1, 1)];
     let mut cases = vec![
+        case(
+            "wheel speeds of the wrong count",
+            with(&|r| r.wheel_speeds = Some(vec![10.0; 3])),
+            bad,
+            "3 wheel speeds for 50 poses: give one per pose, or none",
+        ),
+        case(
+            "a wheel speed in km/h",
+            with(&|r| {
+                let mut v = vec![10.0; 50];
+                v[7] = 250.0;
+                r.wheel_speeds = Some(v);
+            }),
+            bad,
+            "wheel speed 7 is 250 m/s",
+        ),
+        case(
+            "a zero wheel-speed σ",
+            with(&|r| {
+                r.wheel_speeds = Some(vec![10.0; 50]);
+                r.settings = Some(Settings {
+                    wheel_speed_sigma: Some(0.0),
+                    ..Settings::default()
+                });
+            }),
+            bad,
+            "wheel.forward = 0",
+        ),
         case(
             "1 pose",
             take(1),
@@ -1589,6 +1666,11 @@ async fn evaluations_run_end_to_end_with_progress_results_plots_and_idempotency(
             StatusCode::NOT_FOUND,
             "unknown model `nope`",
         ),
+        (
+            with(json!({"wheel_speed": true})),
+            StatusCode::BAD_REQUEST,
+            "wheel_speed: sequence `room` has no wheel_speed.txt",
+        ),
     ];
     for (body, status, needle) in &cases {
         let (got, answer) = f.post("/v1/evaluations", body).await;
@@ -1638,6 +1720,15 @@ async fn evaluations_run_end_to_end_with_progress_results_plots_and_idempotency(
         ),
         (
             pb::SubmitEvaluationRequest {
+                sequence: "room".into(),
+                model: MODEL.into(),
+                wheel_speed: Some(true),
+                ..Default::default()
+            },
+            Code::InvalidArgument,
+        ),
+        (
+            pb::SubmitEvaluationRequest {
                 sequence: "missing".into(),
                 model: MODEL.into(),
                 ..Default::default()
@@ -1659,13 +1750,29 @@ async fn evaluations_run_end_to_end_with_progress_results_plots_and_idempotency(
     let (_, list) = f.get("/v1/evaluations").await;
     assert_eq!(list["evaluations"].as_array().unwrap().len(), 1, "{list}");
 
-    // One mode, no tuning, increments: no improvement, the filter's default process noise.
+    // One mode, no tuning, increments, with the wheel speed (the reference's body-x speed):
+    // no improvement, the filter's default process noise.
+    let room = Sequence::open(&f.root().join("room")).unwrap();
+    let times = room.frame_times();
+    let speeds: Vec<f64> = (0..room.len())
+        .map(|k| {
+            let (a, b) = if k + 1 < room.len() {
+                (k, k + 1)
+            } else {
+                (k - 1, k)
+            };
+            let step = room.poses[a].inverse() * room.poses[b];
+            step.translation.x / (times[b] - times[a])
+        })
+        .collect();
+    scancov::cloud::io::poses::write_wheel_speeds(&f.root().join("room/wheel_speed.txt"), &speeds)
+        .unwrap();
     let (status, job) = f
         .post(
             "/v1/evaluations",
             &json!({ "sequence": "room", "model": MODEL, "window": 20, "modes": ["per_frame"],
                      "tune": false, "map_frames": 5, "measurement": "increment",
-                     "outlier_gate": 0.7 }),
+                     "outlier_gate": 0.7, "wheel_speed": true }),
         )
         .await;
     assert_eq!(status, StatusCode::CREATED, "{job}");
@@ -1691,7 +1798,9 @@ async fn evaluations_run_end_to_end_with_progress_results_plots_and_idempotency(
         json!({ "jerk_psd": 1.0, "angular_jerk_psd": 0.1, "tuned": false })
     );
     assert_eq!(result["measurement"], "increment");
+    assert_eq!(result["wheel_speed"], true);
     assert_eq!(job["spec"]["measurement"], "increment", "{job}");
+    assert_eq!(job["spec"]["wheel_speed"], true, "{job}");
     assert_eq!(job["spec"]["outlier_gate"], 0.7, "{job}");
 }
 

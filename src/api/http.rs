@@ -394,6 +394,9 @@ pub(super) struct FilterBody {
     mode: Option<String>,
     /// The fixed mode's covariance; default the mean of the per-frame ones.
     fixed_covariance: Option<MatrixBody>,
+    /// The vehicle's odometer speed at each pose (m/s along the sensor's x axis, within ±100),
+    /// fused in every run; one per pose, or none.
+    wheel_speeds: Option<Vec<f64>>,
     settings: Option<FilterSettings>,
 }
 
@@ -436,6 +439,7 @@ fn filter_input(body: FilterBody) -> Result<FilterInput, ServiceError> {
         modes: RunMode::parse_selection(body.mode.as_deref().unwrap_or(""))
             .map_err(ServiceError::InvalidArgument)?,
         fixed_covariance,
+        wheel_speeds: body.wheel_speeds.unwrap_or_default(),
         config: body.settings.unwrap_or_default().config(),
     })
 }
@@ -560,6 +564,9 @@ pub(super) struct EvaluationBody {
     /// A two-part model's p-gated row skips frames with p ≥ this, in (0, 1]; default 0.5.
     #[schema(exclusive_minimum = 0.0, maximum = 1.0)]
     outlier_gate: Option<f64>,
+    /// Every filter row also fuses the sequence's wheel_speed.txt (the vehicle's odometer);
+    /// default false. A sequence without one is a 400.
+    wheel_speed: Option<bool>,
 }
 
 impl EvaluationBody {
@@ -587,6 +594,7 @@ impl EvaluationBody {
                 .transpose()
                 .map_err(invalid)?,
             outlier_gate: self.outlier_gate,
+            wheel_speed: self.wheel_speed,
         };
         Ok((request, self.idempotency_key))
     }

@@ -41,6 +41,10 @@ pub struct EvaluateArgs {
     /// or `increment` (each registration's motion, the error a `slam` covariance describes)
     #[arg(long, value_name = "KIND", default_value = "pose")]
     measurement: MeasurementKind,
+    /// Every filter row also fuses the sequence's wheel_speed.txt (the vehicle's odometer, as
+    /// the simulator writes it) as a body-frame velocity
+    #[arg(long)]
+    wheel_speed: bool,
     /// Write the full result (JSON) here
     #[arg(long, value_name = "FILE")]
     out: Option<PathBuf>,
@@ -82,6 +86,7 @@ pub fn run(args: EvaluateArgs) -> anyhow::Result<()> {
         tune: !args.no_tune,
         outlier_gate: args.outlier_gate,
         measurement: args.measurement,
+        wheel_speed: args.wheel_speed,
     };
     let bar = ProgressBar::new_spinner();
     bar.set_style(ProgressStyle::with_template(
@@ -128,11 +133,16 @@ pub fn run(args: EvaluateArgs) -> anyhow::Result<()> {
     );
     let p = result.process_noise;
     println!(
-        "process noise: jerk {:.0e} m²/s⁵, angular jerk {:.0e} rad²/s⁵{}; odometry fused as {}s",
+        "process noise: jerk {:.0e} m²/s⁵, angular jerk {:.0e} rad²/s⁵{}; odometry fused as {}s{}",
         p.jerk_psd,
         p.angular_jerk_psd,
         if p.tuned { " (tuned on fixed)" } else { "" },
-        result.measurement
+        result.measurement,
+        if result.wheel_speed {
+            ", with the wheel speed"
+        } else {
+            ""
+        }
     );
     println!(
         "{:<18} {:>14} {:>14} {:>10} {:>7} {:>24}",

@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use anyhow::Context;
 use clap::Args;
 
-use scancov::cloud::io::poses::{read_poses, read_times, write_poses};
+use scancov::cloud::io::poses::{read_poses, read_times, read_wheel_speeds, write_poses};
 use scancov::cloud::io::sequence::DEFAULT_FRAME_PERIOD;
 use scancov::cloud::io::sequence::Sequence;
 use scancov::filter::{MeasurementKind, RunMode};
@@ -61,6 +61,16 @@ pub struct FilterArgs {
     /// (what a `slam` model predicts)
     #[arg(long, value_name = "KIND", default_value = "pose")]
     measurement: MeasurementKind,
+    /// Also fuse the vehicle's odometer: one speed (m/s along the sensor's x axis) per pose
+    /// [default: the sequence's wheel_speed.txt with --wheel-speed-from-sequence, else none]
+    #[arg(long, value_name = "FILE")]
+    wheel_speeds: Option<PathBuf>,
+    /// Fuse the wheel_speed.txt of --sequence
+    #[arg(long, requires = "sequence", conflicts_with = "wheel_speeds")]
+    wheel_speed_from_sequence: bool,
+    /// σ of the wheel speed along x (m/s) [default: the filter's, 0.1]
+    #[arg(long)]
+    wheel_speed_sigma: Option<f64>,
 }
 
 fn read_covariances(path: &Path) -> anyhow::Result<Vec<Cov6>> {
@@ -141,18 +151,31 @@ pub fn run(args: FilterArgs) -> anyhow::Result<()> {
         }
         _ => anyhow::bail!("give --covariances FILE, or --model NAME with --sequence DIR"),
     };
+    let wheel_speeds = match (&args.wheel_speeds, &sequence) {
+        (Some(path), _) => {
+            read_wheel_speeds(path).with_context(|| format!("wheel speeds {}", path.display()))?
+        }
+        (None, Some(seq)) if args.wheel_speed_from_sequence => seq
+            .wheel_speeds
+            .clone()
+            .with_context(|| format!("sequence {} has no wheel_speed.txt", seq.root.display()))?,
+        _ => Vec::new(),
+    };
     let input = FilterInput {
         times,
         poses,
         covariances: Covariances::Absent,
         modes,
         fixed_covariance: None,
+        wheel_speeds,
         config: FilterSettings {
             jerk_psd: args.jerk_psd,
             angular_jerk_psd: args.angular_jerk_psd,
             average_window: None,
             gate_chi2: args.gate_chi2,
             measurement: Some(args.measurement),
+            wheel_speed_sigma: args.wheel_speed_sigma,
+            wheel_lateral_sigma: None,
         }
         .config(),
     };

@@ -65,6 +65,10 @@ pub struct EvaluationJob {
     /// protocol) or as increments ([`MeasurementKind`]).
     #[serde(default)]
     pub measurement: MeasurementKind,
+    /// Every filter row also fuses the sequence's `wheel_speed.txt` (the vehicle's odometer:
+    /// [`crate::filter::WheelSpeedNoise`]); default false, the paper's LiDAR-only filter.
+    #[serde(default)]
+    pub wheel_speed: bool,
 }
 
 fn tune_default() -> bool {

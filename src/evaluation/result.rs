@@ -85,6 +85,10 @@ pub struct EvaluationResult {
     /// How the filter rows fused the odometry (results stored before this field: `pose`).
     #[serde(default)]
     pub measurement: MeasurementKind,
+    /// Every filter row also fused the sequence's wheel speeds (results stored before this
+    /// field: false).
+    #[serde(default)]
+    pub wheel_speed: bool,
     pub runs: Vec<RunResult>,
     /// Present when both modes ran.
     pub improvement: Option<Improvement>,

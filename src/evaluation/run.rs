@@ -124,6 +124,18 @@ pub fn run(
     for (m, a) in measurements.iter_mut().zip(&answers) {
         m.outlier_probability = a.outlier_probability;
     }
+    if job.wheel_speed {
+        let speeds = sequence.wheel_speeds.as_ref().ok_or_else(|| {
+            EvaluationError::Invalid(format!(
+                "wheel_speed was asked for but {} has no wheel_speed.txt (one odometer speed in \
+                 m/s per scan)",
+                job.sequence_dir.display()
+            ))
+        })?;
+        for (m, &v) in measurements.iter_mut().zip(speeds) {
+            m.wheel_speed = Some(v);
+        }
+    }
     let two_part = answers.iter().any(|a| a.outlier_probability.is_some());
     let fixed = NoiseModel::fixed_mean(&measurements);
     let NoiseModel::Fixed(fixed_covariance) = fixed else {
@@ -242,6 +254,7 @@ pub fn run(
             fixed_covariance: rows(&fixed_covariance),
             process_noise,
             measurement: job.measurement,
+            wheel_speed: job.wheel_speed,
             runs,
             improvement,
             improvement_p_gated,
@@ -396,6 +409,7 @@ mod tests {
                 pose: Se3::identity(),
                 covariance: Cov6::identity(),
                 outlier_probability: Some(0.9),
+                wheel_speed: None,
             })
             .collect();
         let scaled = scaled_hessian_measurements(&measurements, &frames, 4.0);

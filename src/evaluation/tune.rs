@@ -108,6 +108,7 @@ mod tests {
                 pose: truth * Se3::exp(&noise),
                 covariance: Cov6::zeros(),
                 outlier_probability: None,
+                wheel_speed: None,
             });
         }
         let mut broad = Cov6::zeros();

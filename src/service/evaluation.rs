@@ -48,6 +48,8 @@ pub struct EvaluationRequest {
     pub measurement: Option<MeasurementKind>,
     /// A two-part model's p-gated row skips frames with p ≥ this, in (0, 1]; default 0.5.
     pub outlier_gate: Option<f64>,
+    /// Every filter row also fuses the sequence's wheel_speed.txt; default false.
+    pub wheel_speed: Option<bool>,
 }
 
 /// An evaluation as clients see it: the job, and its result once it succeeded.
@@ -122,7 +124,15 @@ impl EvaluationService {
                 .outlier_gate
                 .unwrap_or(crate::evaluation::OUTLIER_GATE),
             measurement: request.measurement.unwrap_or_default(),
+            wheel_speed: request.wheel_speed.unwrap_or(false),
         };
+        if job.wheel_speed && !job.sequence_dir.join("wheel_speed.txt").is_file() {
+            return Err(invalid(format!(
+                "wheel_speed: sequence `{}` has no wheel_speed.txt (one odometer speed in m/s \
+                 per scan)",
+                request.sequence
+            )));
+        }
         job.validate().map_err(invalid)?;
         self.limits
             .check_map_frames(job.map_frames)

@@ -15,7 +15,7 @@ use super::error::ServiceError;
 use crate::cloud::io::sequence::Sequence;
 use crate::filter::{
     self, FilterConfig, FilteredPose, Measurement, MeasurementKind, NoiseModel, ProcessNoise,
-    RunMode,
+    RunMode, WheelSpeedNoise,
 };
 use crate::geometry::{Cov6, Se3};
 use crate::model::pinned::PinnedModel;
@@ -51,6 +51,10 @@ pub struct FilterSettings {
     /// `pose` (default: each pose absolute) or `increment` (the poses are an odometry, each
     /// frame's covariance over its registration's motion).
     pub measurement: Option<MeasurementKind>,
+    /// σ of the wheel speeds along the sensor's x axis (m/s); default 0.1.
+    pub wheel_speed_sigma: Option<f64>,
+    /// σ of the non-holonomic constraint (no sideways or vertical speed, m/s); default 0.1.
+    pub wheel_lateral_sigma: Option<f64>,
 }
 
 impl FilterSettings {
@@ -64,6 +68,10 @@ impl FilterSettings {
             average_window: self.average_window.unwrap_or(d.average_window),
             gate_chi2: self.gate_chi2.or(d.gate_chi2),
             measurement: self.measurement.unwrap_or(d.measurement),
+            wheel: WheelSpeedNoise {
+                forward: self.wheel_speed_sigma.unwrap_or(d.wheel.forward),
+                lateral: self.wheel_lateral_sigma.unwrap_or(d.wheel.lateral),
+            },
             ..d
         }
     }
@@ -79,6 +87,9 @@ pub struct FilterInput {
     pub modes: Vec<RunMode>,
     /// The fixed mode's covariance; default: the mean of the per-frame ones.
     pub fixed_covariance: Option<Cov6>,
+    /// The vehicle's odometer speed at each pose (m/s along the sensor's x axis), fused in
+    /// every run ([`crate::filter::WheelSpeedNoise`]); empty: none.
+    pub wheel_speeds: Vec<f64>,
     pub config: FilterConfig,
 }
 
@@ -234,6 +245,12 @@ fn check(input: &FilterInput, covariances: Option<usize>) -> Result<(), ServiceE
             input.times.len()
         )));
     }
+    let speeds = input.wheel_speeds.len();
+    if speeds != 0 && speeds != n {
+        return Err(ServiceError::InvalidArgument(format!(
+            "{speeds} wheel speeds for {n} poses: give one per pose, or none"
+        )));
+    }
     match covariances {
         Some(c) if c != n => Err(ServiceError::InvalidArgument(format!(
             "{c} covariances for {n} poses: give one covariance per pose"
@@ -264,7 +281,10 @@ pub fn filter_blocking(
     };
     // Fixed mode never reads the per-frame covariances; identity fills their place.
     let covariances = covariances.unwrap_or_else(|| vec![Cov6::identity(); n]);
-    let measurements = Measurement::zip(&input.times, &input.poses, &covariances)?;
+    let mut measurements = Measurement::zip(&input.times, &input.poses, &covariances)?;
+    for (m, &v) in measurements.iter_mut().zip(&input.wheel_speeds) {
+        m.wheel_speed = Some(v);
+    }
     let mut runs = Vec::new();
     for &mode in &input.modes {
         let noise = match mode {

@@ -166,6 +166,7 @@ fn evaluation_job(j: &EvaluationJob) -> pb::EvaluationJobSpec {
         tune: j.tune,
         measurement: j.measurement.as_str().into(),
         outlier_gate: j.outlier_gate,
+        wheel_speed: j.wheel_speed,
     }
 }
 
@@ -336,6 +337,7 @@ pub fn evaluation_result(r: &EvaluationResult) -> pb::EvaluationResult {
         improvement: r.improvement.as_ref().map(improvement),
         improvement_p_gated: r.improvement_p_gated.as_ref().map(improvement),
         measurement: r.measurement.as_str().into(),
+        wheel_speed: r.wheel_speed,
         seconds: Some(pb::StageSeconds {
             odometry: r.seconds.odometry,
             prediction: r.seconds.prediction,

@@ -83,6 +83,7 @@ impl Grpc for EvaluationService {
                 .transpose()
                 .map_err(invalid)?,
             outlier_gate: r.outlier_gate,
+            wheel_speed: r.wheel_speed,
         };
         let (view, _) = self
             .submit(&request, Some(r.idempotency_key.as_str()), caller.as_ref())

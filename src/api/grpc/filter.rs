@@ -51,6 +51,8 @@ pub fn input(r: pb::FilterRequest) -> Result<FilterInput, ServiceError> {
                 .map(|m| m.parse::<MeasurementKind>())
                 .transpose()
                 .map_err(ServiceError::InvalidArgument)?,
+            wheel_speed_sigma: s.wheel_speed_sigma,
+            wheel_lateral_sigma: s.wheel_lateral_sigma,
         },
     };
     Ok(FilterInput {
@@ -66,6 +68,7 @@ pub fn input(r: pb::FilterRequest) -> Result<FilterInput, ServiceError> {
                 .collect::<Result<_, _>>()?
         },
         fixed_covariance,
+        wheel_speeds: r.wheel_speeds,
         config: settings.config(),
     })
 }
