@@ -14,6 +14,8 @@
 #               nothing (simulate, label, export, train, evaluate; < 2 h on 2 cores; see models/README.md)
 #   make table3  Table III of the shipped slam model (held-out simulated and real sequences) in
 #               models/TABLE3.md
+#   make table3-wheel  the same filters with the vehicle's wheel speed, on the whole simulated
+#               routes of seed 3 (mixed, tunnel, highway, urban), in models/TABLE3_WHEEL.md
 
 CARGO ?= cargo
 DEMO  ?= out/demo
@@ -25,7 +27,7 @@ ORT_VERSION := 1.31.1
 ORT_LIB     := .ort/libonnxruntime.so.$(ORT_VERSION)
 export ORT_DYLIB_PATH ?= $(CURDIR)/$(ORT_LIB)
 
-.PHONY: run test lint bench bench-native demo simulate onnxruntime fixtures loadtest soak fuzz default-models table3 FORCE
+.PHONY: run test lint bench bench-native demo simulate onnxruntime fixtures loadtest soak fuzz default-models table3 table3-wheel FORCE
 
 onnxruntime: $(ORT_LIB)
 
@@ -59,6 +61,16 @@ default-models: $(ORT_LIB) $(VENV_STAMP)
 table3: $(ORT_LIB) $(VENV_STAMP)
 	$(CARGO) build --release --locked --quiet
 	training/table3.sh
+
+# Table III with the wheel speed (out/table3-wheel/): odometry increments and the odometer in every
+# filter row, each world's whole route at seed 3 (the frame counts are those routes' lengths).
+# WORK, OUT and MODELS may be set in the environment (another model: a WORK and OUT of its own).
+table3-wheel: $(ORT_LIB) $(VENV_STAMP)
+	$(CARGO) build --release --locked --quiet
+	WORK=$${WORK:-out/table3-wheel} MEASUREMENT=increment WHEEL=1 \
+	WORLDS="mixed tunnel highway urban" \
+	FRAMES_mixed=3643 FRAMES_tunnel=1377 FRAMES_highway=1502 FRAMES_urban=2709 \
+	OUT=$${OUT:-models/TABLE3_WHEEL.md} training/table3.sh
 
 fixtures: $(VENV_STAMP)
 	$(VENV)/bin/python -m scancov_train.fixtures fixtures

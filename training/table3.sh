@@ -10,6 +10,10 @@
 # (χ²₆ 0.999) on every filter row, the process noise tuned once on the fixed baseline.
 # MEASUREMENT=increment fuses the odometry's increments instead of its poses (`scancov evaluate
 # --measurement`): its results get their own names in $WORK, and OUT should be another file.
+# WHEEL=1 also fuses each simulated sequence's wheel speed in every filter row (`scancov evaluate
+# --wheel-speed`; the real sequences have no odometer and are left out); its results get their
+# own names too. FRAMES_<world> overrides FRAMES for one world (FRAMES_mixed=2400 drives the
+# whole urban → highway → tunnel → open route).
 set -euo pipefail
 
 cd "$(dirname "$0")/.."
@@ -25,9 +29,17 @@ FRAMES=${FRAMES:-1000}
 WINDOW=${WINDOW:-200}
 REAL_DATA=${REAL_DATA:-${SCANCOV_REAL_DATA:-}}
 MEASUREMENT=${MEASUREMENT:-pose}
+WHEEL=${WHEEL:-0}
 OUT=${OUT:-models/TABLE3.md}
 suffix=""
 [ "$MEASUREMENT" = pose ] || suffix="-$MEASUREMENT"
+wheel_args=()
+fused="odometry fused as ${MEASUREMENT}s"
+if [ "$WHEEL" = 1 ]; then
+    suffix="$suffix-wheel"
+    wheel_args=(--wheel-speed)
+    fused="$fused, with the wheel speed"
+fi
 
 mkdir -p "$WORK"
 stage() { echo "== $(date -u +%H:%M:%S) $*" >&2; }
@@ -37,28 +49,35 @@ evaluate() {
     local name=$1 dir=$2 window=$3
     local out="$WORK/$name$suffix.json"
     if [ ! -s "$out" ]; then
-        stage "evaluate $name (window $window, odometry fused as ${MEASUREMENT}s)"
+        stage "evaluate $name (window $window, $fused)"
         "$SCANCOV" evaluate --sequence "$dir" --models "$MODELS" --model "$MODEL" \
-            --window "$window" --measurement "$MEASUREMENT" --out "$out.partial" \
-            >"$WORK/$name$suffix.txt"
+            --window "$window" --measurement "$MEASUREMENT" "${wheel_args[@]}" \
+            --out "$out.partial" >"$WORK/$name$suffix.txt"
         mv "$out.partial" "$out"
     fi
     results+=(--result "$name=$out")
 }
 
 for world in $WORLDS; do
-    dir="$WORK/data/$world-$SEED"
-    if [ ! -f "$dir/poses.txt" ]; then
+    frames_var="FRAMES_$world"
+    frames=${!frames_var:-$FRAMES}
+    name="$world-$SEED"
+    [ "$frames" = 1000 ] || name="$world-$SEED-$frames"
+    dir="$WORK/data/$name"
+    if [ ! -f "$dir/poses.txt" ] || [ ! -f "$dir/wheel_speed.txt" ]; then
+        # Sequences simulated before the odometer existed are remade.
         rm -rf "$dir"
-        stage "simulate $world seed $SEED ($FRAMES frames)"
-        "$SCANCOV" simulate --world "$world" --frames "$FRAMES" --seed "$SEED" --out "$dir"
+        stage "simulate $world seed $SEED ($frames frames)"
+        "$SCANCOV" simulate --world "$world" --frames "$frames" --seed "$SEED" --out "$dir"
     fi
-    evaluate "$world-$SEED" "$dir" "$WINDOW"
+    evaluate "$name" "$dir" "$WINDOW"
 done
 
 # riverside02's poses are valid for keyframes 0–165 only, and 0–110 may be trained on: keyframes
 # 125–165 as a sequence of their own (links to the scans, the matching lines of poses and times).
-if [ -n "$REAL_DATA" ] && [ -d "$REAL_DATA/riverside02" ]; then
+if [ "$WHEEL" = 1 ]; then
+    echo "WHEEL=1: the real sequences have no wheel speed and are left out" >&2
+elif [ -n "$REAL_DATA" ] && [ -d "$REAL_DATA/riverside02" ]; then
     sub="$WORK/data/riverside02-125-165"
     if [ ! -f "$sub/poses.txt" ]; then
         rm -rf "$sub" && mkdir -p "$sub/scans"
@@ -78,4 +97,4 @@ else
 fi
 
 "$PYTHON" -m scancov_train.table3 "${results[@]}" --out "$OUT" \
-    --header "## Table III: model \`$MODEL\` of \`$MODELS\`, odometry fused as ${MEASUREMENT}s (written by \`make table3\`, training/table3.sh)"
+    --header "## Table III: model \`$MODEL\` of \`$MODELS\`, $fused (written by \`make table3\`, training/table3.sh)"
