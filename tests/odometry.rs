@@ -103,3 +103,63 @@ fn odometry_refuses_a_missing_sequence_and_bad_parameters() {
     assert!(err.contains("map_frames must be at least 1"), "{err}");
     assert!(!out.exists());
 }
+
+/// The simulator's exact planes: on a featureless highway the rings of ground returns move with
+/// the sensor and pull scan-to-map ICP toward zero motion (the odometry ends metres behind);
+/// `--surface-roughness` textures every surface in the world frame and the pull goes. world.json
+/// records the texture, and a negative one is refused.
+#[test]
+fn surface_texture_removes_the_ring_pull_on_a_featureless_highway() {
+    let dir = tempfile::tempdir().unwrap();
+    let end_error = |roughness: &str| {
+        let seq = dir.path().join(format!("highway-{roughness}"));
+        let out = dir.path().join(format!("odometry-{roughness}.txt"));
+        let seq_s = seq.to_str().unwrap();
+        ok(&scancov(&[
+            "simulate",
+            "--world",
+            "highway",
+            "--frames",
+            "60",
+            "--seed",
+            "5",
+            "--surface-roughness",
+            roughness,
+            "--out",
+            seq_s,
+        ]));
+        let world: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(seq.join("world.json")).unwrap())
+                .unwrap();
+        assert_eq!(
+            world["sensor"]["surface_roughness"].as_f64(),
+            Some(roughness.parse().unwrap())
+        );
+        ok(&scancov(&["odometry", "--sequence", seq_s, "--out", out.to_str().unwrap()]));
+        let reference = read_poses(&seq.join("poses.txt")).unwrap();
+        let estimate = read_poses(&out).unwrap();
+        let travelled = (reference[0].inverse() * reference[59]).translation.norm();
+        assert!(travelled > 50.0, "{travelled} m");
+        (reference[59].inverse() * estimate[59]).translation.norm()
+    };
+    let (flat, textured) = (end_error("0"), end_error("0.02"));
+    assert!(flat > 5.0, "exact planes: the odometry ends {flat} m off");
+    assert!(
+        textured < 0.4 * flat,
+        "textured: {textured} m off, exact planes {flat} m"
+    );
+
+    let bad = scancov(&[
+        "simulate",
+        "--world",
+        "highway",
+        "--frames",
+        "2",
+        "--surface-roughness=-0.1",
+        "--out",
+        dir.path().join("bad").to_str().unwrap(),
+    ]);
+    assert!(!bad.status.success());
+    let err = String::from_utf8_lossy(&bad.stderr);
+    assert!(err.contains("surface_roughness must be in [0, 1] m"), "{err}");
+}

@@ -26,8 +26,9 @@ fn sensor_defaults_help() -> String {
     format!(
         "sensor defaults: {} beams, {}°..{}°, {} steps, {} Hz, {} m, σ {} cm, {}% dropout \
          (min range {} m).\n--sensor FILE.json may set any of: beams, fov_up_deg, fov_down_deg, \
-         azimuth_steps, rate_hz, max_range, min_range, range_noise (m), dropout (0..1); \
-         missing fields keep the defaults, unknown fields are errors.\n\n{SPEED_HELP}",
+         azimuth_steps, rate_hz, max_range, min_range, range_noise (m), dropout (0..1), \
+         surface_roughness (m); missing fields keep the defaults, unknown fields are \
+         errors.\n\n{TEXTURE_HELP}\n\n{SPEED_HELP}",
         d.beams,
         signed(d.fov_up_deg),
         signed(d.fov_down_deg),
@@ -39,6 +40,14 @@ fn sensor_defaults_help() -> String {
         d.min_range,
     )
 }
+
+/// The `--help` paragraph on the surface texture.
+const TEXTURE_HELP: &str = "Surface texture: by default every surface is an exact plane, so the \
+    rings of returns on the ground and the walls move with the sensor and scan-to-map ICP is \
+    pulled toward zero motion on a featureless highway or in a tunnel. --surface-roughness M \
+    (or surface_roughness in --sensor) raises every surface along its normal by a height field \
+    fixed in the world, RMS M metres (32 plane waves, wavelengths 0.3–3 m); 0.02 is asphalt- or \
+    concrete-like. Off by default: the shipped models were trained on exact planes.";
 
 /// The `--help` paragraph on how the route is driven.
 const SPEED_HELP: &str = "Speed: by default each world's route is driven by a speed profile \
@@ -77,6 +86,9 @@ pub struct SimulateArgs {
     /// Sensor model as JSON (fields of SensorConfig; see below for the defaults).
     #[arg(long)]
     sensor: Option<PathBuf>,
+    /// RMS height of the surface texture (m; see below). Overrides the sensor file's.
+    #[arg(long, value_name = "M")]
+    surface_roughness: Option<f64>,
     /// Add moving objects (cars driving) to the world.
     #[arg(long)]
     moving_objects: bool,
@@ -107,10 +119,16 @@ pub fn read_sensor(path: &Path) -> anyhow::Result<SensorConfig> {
 }
 
 pub fn run(args: SimulateArgs) -> anyhow::Result<()> {
-    let sensor = match &args.sensor {
+    let mut sensor = match &args.sensor {
         Some(path) => read_sensor(path)?,
         None => SensorConfig::default(),
     };
+    if let Some(rms) = args.surface_roughness {
+        sensor.surface_roughness = rms;
+        sensor
+            .validate()
+            .map_err(|e| anyhow::anyhow!("--surface-roughness: {e}"))?;
+    }
     let options = WorldOptions {
         moving_objects: args.moving_objects,
         constant_speed: args.constant_speed,

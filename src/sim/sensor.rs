@@ -3,6 +3,13 @@
 //!
 //! Each turn is a snapshot at one pose (no motion distortion within the turn). Randomness comes
 //! from one stream per (seed, beam), so a scan is the same for any thread count.
+//!
+//! `surface_roughness` (off by default) gives every surface a texture fixed in the world: a
+//! height field h(p) of [`TEXTURE_WAVES`] plane waves (wavelengths 0.3–3 m, one fixed draw for
+//! every world) raises the surface by h along its normal, so a ray meets it h / cos(incidence)
+//! earlier (the cosine floored at [`MIN_TEXTURE_COS`]). Without it the simulated ground and walls
+//! are exact planes whose rings of returns move with the sensor, and scan-to-map ICP is pulled
+//! toward zero motion (README "Simulator").
 
 use nalgebra::{Point3, Vector3};
 use parry3d::math::Vec3;
@@ -40,6 +47,61 @@ pub struct SensorConfig {
     pub range_noise: f64,
     /// Probability that a return is dropped. 0.02.
     pub dropout: f64,
+    /// RMS height of the surface texture (m; 0: exact planes). 0.
+    pub surface_roughness: f64,
+}
+
+/// Plane waves in the surface texture.
+pub const TEXTURE_WAVES: usize = 32;
+/// Wavelengths of the texture's waves, drawn log-uniformly in this range (m).
+const TEXTURE_WAVELENGTHS: (f64, f64) = (0.3, 3.0);
+/// The incidence cosine a texture shift is divided by is at least this (a shift of at most
+/// 50 h, where a grazing ray would otherwise slide arbitrarily far).
+pub const MIN_TEXTURE_COS: f64 = 0.02;
+/// The seed of the one texture every world has (its pattern is positional, not per scan).
+const TEXTURE_SEED: u64 = 0x7E47_0E55;
+
+/// The surface texture: h(p) = a Σ_j sin(k_j · p + φ_j) with a = rms·√(2/J), so that its RMS
+/// over space is `rms`.
+#[derive(Debug, Clone)]
+pub struct Texture {
+    waves: Vec<(Vector3<f64>, f64)>,
+    amplitude: f64,
+}
+
+impl Texture {
+    pub fn new(rms: f64) -> Self {
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(TEXTURE_SEED);
+        let (lo, hi) = (TEXTURE_WAVELENGTHS.0.ln(), TEXTURE_WAVELENGTHS.1.ln());
+        let normal = Normal::new(0.0, 1.0).expect("σ = 1");
+        let waves = (0..TEXTURE_WAVES)
+            .map(|_| {
+                let wavelength = (lo + (hi - lo) * rng.random::<f64>()).exp();
+                let direction = loop {
+                    let v = Vector3::from_fn(|_, _| normal.sample(&mut rng));
+                    if v.norm() > 1e-6 {
+                        break v.normalize();
+                    }
+                };
+                let phase = std::f64::consts::TAU * rng.random::<f64>();
+                (direction * (std::f64::consts::TAU / wavelength), phase)
+            })
+            .collect();
+        Self {
+            waves,
+            amplitude: rms * (2.0 / TEXTURE_WAVES as f64).sqrt(),
+        }
+    }
+
+    /// Height of the texture at world point `p` (m).
+    pub fn height(&self, p: &Vector3<f64>) -> f64 {
+        self.amplitude
+            * self
+                .waves
+                .iter()
+                .map(|(k, phase)| (k.dot(p) + phase).sin())
+                .sum::<f64>()
+    }
 }
 
 impl Default for SensorConfig {
@@ -54,6 +116,7 @@ impl Default for SensorConfig {
             min_range: 1.0,
             range_noise: 0.02,
             dropout: 0.02,
+            surface_roughness: 0.0,
         }
     }
 }
@@ -101,6 +164,12 @@ impl SensorConfig {
         if !(0.0..1.0).contains(&self.dropout) {
             return Err(format!("dropout must be in [0, 1), got {}", self.dropout));
         }
+        if !(self.surface_roughness.is_finite() && (0.0..=1.0).contains(&self.surface_roughness)) {
+            return Err(format!(
+                "surface_roughness must be in [0, 1] m, got {}",
+                self.surface_roughness
+            ));
+        }
         Ok(())
     }
 
@@ -133,6 +202,7 @@ pub fn scan(
     let r = world_from_sensor.rotation.matrix();
     let o = world_from_sensor.translation;
     let origin = Vec3::new(o.x as f32, o.y as f32, o.z as f32);
+    let texture = (config.surface_roughness > 0.0).then(|| Texture::new(config.surface_roughness));
     let rings: Vec<Vec<(Point3<f32>, f32)>> = (0..config.beams)
         .into_par_iter()
         .map(|beam| {
@@ -154,12 +224,16 @@ pub fn scan(
                 // Draw both numbers for every ray so the streams do not depend on the scene.
                 let (e, drop): (f64, f64) = (noise.sample(&mut rng), rng.random());
                 let Some(hit) = hit else { continue };
-                let range = hit.time_of_impact as f64 + e;
+                let n = hit.normal;
+                let cos = (n.x as f64 * w.x + n.y as f64 * w.y + n.z as f64 * w.z).abs();
+                let toi = hit.time_of_impact as f64;
+                let raised = texture
+                    .as_ref()
+                    .map_or(0.0, |t| t.height(&(o + w * toi)) / cos.max(MIN_TEXTURE_COS));
+                let range = toi - raised + e;
                 if drop < config.dropout || range < config.min_range || range > config.max_range {
                     continue;
                 }
-                let n = hit.normal;
-                let cos = (n.x as f64 * w.x + n.y as f64 * w.y + n.z as f64 * w.z).abs();
                 let reflectivity = scene.reflectivity.get(hit.subshape as usize).copied();
                 let intensity = reflectivity.unwrap_or(0.5) * cos as f32;
                 ring.push((Point3::from((d * range).cast::<f32>()), intensity));
@@ -272,6 +346,49 @@ mod tests {
             assert!(outward.dot(&p.coords) < 0.0, "point {p} is on the far side");
         }
         assert!(worst < 3e-3, "worst distance from the surface {worst} m");
+    }
+
+    /// On the wall x = 10 a ray at any incidence meets the textured surface at
+    /// x = 10 − h(hit on the plane), the same world point from any pose (the texture is fixed in
+    /// the world), with the configured RMS; a negative or NaN roughness is refused.
+    #[test]
+    fn the_texture_raises_the_wall_by_its_height_field_from_any_pose() {
+        let scene = world(vec![wall()]).scene_at(0.0).unwrap();
+        let config = SensorConfig {
+            surface_roughness: 0.02,
+            ..noiseless()
+        };
+        let texture = Texture::new(0.02);
+        for pose in [
+            Se3::identity(),
+            Se3::from_translation(Vector3::new(2.0, -3.0, 0.5)),
+        ] {
+            let cloud = scan(&scene, &pose, &config, 1);
+            let mut sq = 0.0;
+            let mut count = 0;
+            for p in cloud.points() {
+                let q = pose.transform_point(&p.cast::<f64>());
+                let d = (q.coords - pose.translation).normalize();
+                if d.x < MIN_TEXTURE_COS || q.x < 9.0 {
+                    continue; // shifts capped at grazing incidence; the floor of the world
+                }
+                let on_plane = pose.translation + d * ((10.0 - pose.translation.x) / d.x);
+                let h = texture.height(&on_plane);
+                assert!((q.x - (10.0 - h)).abs() < 1e-3, "{q} vs h = {h}");
+                sq += h * h;
+                count += 1;
+            }
+            assert!(count > 1000, "{count} wall points");
+            let rms = (sq / count as f64).sqrt();
+            assert!((0.01..0.03).contains(&rms), "texture RMS {rms}");
+        }
+        for bad in [-0.01, f64::NAN, 2.0] {
+            let c = SensorConfig {
+                surface_roughness: bad,
+                ..SensorConfig::default()
+            };
+            assert!(c.validate().unwrap_err().contains("surface_roughness"));
+        }
     }
 
     #[test]
