@@ -13,7 +13,8 @@
 # WHEEL=1 also fuses each simulated sequence's wheel speed in every filter row (`scancov evaluate
 # --wheel-speed`; the real sequences have no odometer and are left out); its results get their
 # own names too. FRAMES_<world> overrides FRAMES for one world (FRAMES_mixed=2400 drives the
-# whole urban → highway → tunnel → open route).
+# whole urban → highway → tunnel → open route). SURFACE_ROUGHNESS=M simulates the worlds with
+# that surface texture (`scancov simulate --surface-roughness`; sequences named `-rough<M>`).
 set -euo pipefail
 
 cd "$(dirname "$0")/.."
@@ -31,6 +32,7 @@ REAL_DATA=${REAL_DATA:-${SCANCOV_REAL_DATA:-}}
 MEASUREMENT=${MEASUREMENT:-pose}
 WHEEL=${WHEEL:-0}
 OUT=${OUT:-models/TABLE3.md}
+SURFACE_ROUGHNESS=${SURFACE_ROUGHNESS:-0}
 suffix=""
 [ "$MEASUREMENT" = pose ] || suffix="-$MEASUREMENT"
 wheel_args=()
@@ -63,12 +65,14 @@ for world in $WORLDS; do
     frames=${!frames_var:-$FRAMES}
     name="$world-$SEED"
     [ "$frames" = 1000 ] || name="$world-$SEED-$frames"
+    [ "$SURFACE_ROUGHNESS" = 0 ] || name="$name-rough$SURFACE_ROUGHNESS"
     dir="$WORK/data/$name"
     if [ ! -f "$dir/poses.txt" ] || [ ! -f "$dir/wheel_speed.txt" ]; then
         # Sequences simulated before the odometer existed are remade.
         rm -rf "$dir"
         stage "simulate $world seed $SEED ($frames frames)"
-        "$SCANCOV" simulate --world "$world" --frames "$frames" --seed "$SEED" --out "$dir"
+        "$SCANCOV" simulate --world "$world" --frames "$frames" --seed "$SEED" \
+            --surface-roughness "$SURFACE_ROUGHNESS" --out "$dir"
     fi
     evaluate "$name" "$dir" "$WINDOW"
 done
