@@ -16,6 +16,8 @@
 #               models/TABLE3.md
 #   make table3-wheel  the same filters with the vehicle's wheel speed, on the whole simulated
 #               routes of seed 3 (mixed, tunnel, highway, urban), in models/TABLE3_WHEEL.md
+#   make texture-scale  the labels' Hessian scale with and without the simulator's surface
+#               texture (urban, highway; training/texture_scale.sh)
 
 CARGO ?= cargo
 DEMO  ?= out/demo
@@ -27,7 +29,7 @@ ORT_VERSION := 1.31.1
 ORT_LIB     := .ort/libonnxruntime.so.$(ORT_VERSION)
 export ORT_DYLIB_PATH ?= $(CURDIR)/$(ORT_LIB)
 
-.PHONY: run test lint bench bench-native demo simulate onnxruntime fixtures loadtest soak fuzz default-models table3 table3-wheel FORCE
+.PHONY: run test lint bench bench-native demo simulate onnxruntime fixtures loadtest soak fuzz default-models table3 table3-wheel texture-scale FORCE
 
 onnxruntime: $(ORT_LIB)
 
@@ -71,6 +73,10 @@ table3-wheel: $(ORT_LIB) $(VENV_STAMP)
 	WORLDS="mixed tunnel highway urban" \
 	FRAMES_mixed=3643 FRAMES_tunnel=1377 FRAMES_highway=1502 FRAMES_urban=2709 \
 	OUT=$${OUT:-models/TABLE3_WHEEL.md} training/table3.sh
+
+texture-scale: $(ORT_LIB) $(VENV_STAMP)
+	$(CARGO) build --release --locked --quiet
+	training/texture_scale.sh
 
 fixtures: $(VENV_STAMP)
 	$(VENV)/bin/python -m scancov_train.fixtures fixtures

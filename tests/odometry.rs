@@ -135,7 +135,13 @@ fn surface_texture_removes_the_ring_pull_on_a_featureless_highway() {
             world["sensor"]["surface_roughness"].as_f64(),
             Some(roughness.parse().unwrap())
         );
-        ok(&scancov(&["odometry", "--sequence", seq_s, "--out", out.to_str().unwrap()]));
+        ok(&scancov(&[
+            "odometry",
+            "--sequence",
+            seq_s,
+            "--out",
+            out.to_str().unwrap(),
+        ]));
         let reference = read_poses(&seq.join("poses.txt")).unwrap();
         let estimate = read_poses(&out).unwrap();
         let travelled = (reference[0].inverse() * reference[59]).translation.norm();
@@ -161,5 +167,8 @@ fn surface_texture_removes_the_ring_pull_on_a_featureless_highway() {
     ]);
     assert!(!bad.status.success());
     let err = String::from_utf8_lossy(&bad.stderr);
-    assert!(err.contains("surface_roughness must be in [0, 1] m"), "{err}");
+    assert!(
+        err.contains("surface_roughness must be in [0, 1] m"),
+        "{err}"
+    );
 }

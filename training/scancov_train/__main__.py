@@ -1,4 +1,5 @@
-"""`python -m scancov_train <command>`: train | evaluate | card | kl-fixture (see --help of each)."""
+"""`python -m scancov_train <command>`: train | evaluate | card | hessian-scale | kl-fixture (see
+--help of each)."""
 
 from __future__ import annotations
 
@@ -57,6 +58,30 @@ def _kl_fixture(args):
     from .covariance import kl_agreement_cases
 
     Path(args.out).write_text(json.dumps(kl_agreement_cases(), indent=1) + "\n")
+
+
+def _hessian_scale(args):
+    from . import metrics
+    from .dataset import load
+
+    rows = {}
+    for spec in args.data:
+        name, sep, path = spec.partition("=")
+        if not sep or not name or not path:
+            raise ValueError(f"--data wants NAME=DATASET_DIR, got {spec!r}")
+        rows[name] = metrics.hessian_scale(load(path))
+    if args.json:
+        print(json.dumps(rows, indent=2))
+        return
+    print("| dataset | frames | s of s·σ̂²H⁻¹ | per frame: median [p10, p90] | s of s·H_self⁻¹ "
+          "| per frame: median [p10, p90] |")
+    print("|---|---|---|---|---|---|")
+    for name, r in rows.items():
+        cells = []
+        for shape in ("scaled hessian", "scaled self-hessian"):
+            e = r["estimates"][shape]
+            cells += [f"{e['s']:.3g}", f"{e['median']:.3g} [{e['p10']:.3g}, {e['p90']:.3g}]"]
+        print(f"| {name} | {r['frames']} | " + " | ".join(cells) + " |")
 
 
 def main(argv=None):
@@ -138,6 +163,14 @@ def main(argv=None):
     c.add_argument("--times", required=True, help="directory of per-stage seconds files")
     c.add_argument("--recipe", required=True, help="JSON object describing the recipe")
     c.set_defaults(func=_card)
+
+    h = sub.add_parser("hessian-scale",
+                       help="the sim-to-real measurement of the model card on exported datasets: "
+                            "the scale of s·σ̂²H⁻¹ (and s·H_self⁻¹, s·P) their inlier samples need")
+    h.add_argument("--data", action="append", required=True, metavar="NAME=DATASET_DIR",
+                   help="a `scancov export` dataset, all its rows; repeat to compare several")
+    h.add_argument("--json", action="store_true", help="print metrics.hessian_scale's JSON")
+    h.set_defaults(func=_hessian_scale)
 
     k = sub.add_parser("kl-fixture", help="write the KL cases the Rust metrics are checked against")
     k.add_argument("--out", default="tests/fixtures/kl_agreement.json")

@@ -229,3 +229,26 @@ def test_card_has_the_hessian_scale_section(tmp_path):
     summary = card.card(tmp_path / "runs", {"slam": sim}, "best", models, times, recipe)
     assert len(summary["scenarios"]["slam"]["hessian_scale"]["rows"]) == 2
     assert "no real/sim ratio" in (models / "README.md").read_text().replace("\n", " ")
+
+
+def test_cli_prints_the_measurement_of_each_dataset_and_refuses_bad_arguments(tmp_path, capsys):
+    """`python -m scancov_train hessian-scale --data NAME=DIR`: the JSON is metrics.hessian_scale
+    of each dataset under its name, the table has a row per dataset; a malformed --data or a
+    directory that is not an export is one error line and exit 2."""
+    from scancov_train.__main__ import main
+
+    a, b = tmp_path / "a", tmp_path / "b"
+    synthetic.write_dataset(a, rows=12, seed=1)
+    synthetic.write_dataset(b, rows=9, seed=2)
+    assert main(["hessian-scale", "--data", f"flat={a}", "--data", f"rough={b}", "--json"]) is None
+    out = json.loads(capsys.readouterr().out)
+    assert list(out) == ["flat", "rough"]
+    assert out["flat"] == json.loads(json.dumps(metrics.hessian_scale(ds.load(a))))
+    assert out["rough"]["frames"] == 9
+    assert main(["hessian-scale", "--data", f"flat={a}"]) is None
+    table = capsys.readouterr().out.splitlines()
+    assert len(table) == 3 and table[2].startswith("| flat | 12 | ")
+    assert main(["hessian-scale", "--data", str(a)]) == 2
+    assert "NAME=DATASET_DIR" in capsys.readouterr().err
+    assert main(["hessian-scale", "--data", f"x={tmp_path / 'missing'}"]) == 2
+    assert "error:" in capsys.readouterr().err
