@@ -3,6 +3,7 @@
 
 mod support;
 
+use std::path::PathBuf;
 use std::process::Command;
 
 use scancov::cloud::io::poses::{read_poses, write_poses, write_wheel_speeds};
@@ -21,17 +22,24 @@ fn evaluate(seq: &str, models: &str, extra: &[&str]) -> std::process::Output {
     scancov(&args)
 }
 
+/// A 24-scan room sequence and a model repository whose `slam` v1 is the fixture `model`, in a
+/// temporary directory (kept alive by the first element).
+fn room_with_model(model: &str) -> (tempfile::TempDir, PathBuf, PathBuf) {
+    let dir = tempfile::tempdir().unwrap();
+    let seq = dir.path().join("room");
+    support::room_sequence(&seq, 24);
+    let models = dir.path().join("models");
+    support::models::put_model(&models, "slam", 1, model);
+    (dir, seq, models)
+}
+
 fn stderr(out: &std::process::Output) -> String {
     String::from_utf8_lossy(&out.stderr).into_owned()
 }
 
 #[test]
 fn filter_and_evaluate_run_on_a_room_sequence_with_the_fixture_model() {
-    let dir = tempfile::tempdir().unwrap();
-    let seq = dir.path().join("room");
-    support::room_sequence(&seq, 24);
-    let models = dir.path().join("models");
-    support::models::put_model(&models, "slam", 1, "linear.onnx");
+    let (dir, seq, models) = room_with_model("linear.onnx");
     let (seq_s, models_s) = (seq.to_str().unwrap(), models.to_str().unwrap());
 
     // filter: poses (the reference itself) + predicted covariances, both modes.
@@ -176,11 +184,7 @@ fn filter_and_evaluate_run_on_a_room_sequence_with_the_fixture_model() {
 /// with a message naming it.
 #[test]
 fn the_wheel_speed_is_fused_when_asked_and_refused_when_missing_or_wrong() {
-    let dir = tempfile::tempdir().unwrap();
-    let seq = dir.path().join("room");
-    support::room_sequence(&seq, 24);
-    let models = dir.path().join("models");
-    support::models::put_model(&models, "slam", 1, "linear.onnx");
+    let (dir, seq, models) = room_with_model("linear.onnx");
     let (seq_s, models_s) = (seq.to_str().unwrap(), models.to_str().unwrap());
     let evaluate = |extra: &[&str], out: &std::path::Path| {
         let mut args = vec![
@@ -302,11 +306,7 @@ fn the_wheel_speed_is_fused_when_asked_and_refused_when_missing_or_wrong() {
 /// for p are exactly those whose p (the fixture's formula, recomputed here) is at or above the gate.
 #[test]
 fn a_two_part_model_is_also_evaluated_p_gated() {
-    let dir = tempfile::tempdir().unwrap();
-    let seq = dir.path().join("room");
-    support::room_sequence(&seq, 24);
-    let models = dir.path().join("models");
-    support::models::put_model(&models, "slam", 1, "two_part.onnx");
+    let (dir, seq, models) = room_with_model("two_part.onnx");
     // The fixture's p of every frame; the gate at their median gates about half of them.
     let sequence = scancov::cloud::io::sequence::Sequence::open(&seq).unwrap();
     let preprocess = support::models::linear_preprocess();
