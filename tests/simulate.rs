@@ -223,6 +223,47 @@ fn cli_output_is_byte_identical_for_one_seed_and_any_thread_count() {
     assert_eq!(tree(&a).len(), 3 + 5);
 }
 
+/// `--motion-distortion` and `--surface-roughness` change the scans, not the poses, times or
+/// wheel speeds, and world.json's sensor records both.
+#[test]
+fn raw_and_textured_scans_keep_the_drive_and_are_recorded() {
+    let dir = tempfile::tempdir().unwrap();
+    let sensor = sensor_file(dir.path());
+    let run = |name: &str, extra: &[&str]| {
+        let out = dir.path().join(name);
+        let o = out.display().to_string();
+        let mut args = vec![
+            "simulate", "--world", "urban", "--frames", "3", "--seed", "2", "--sensor", &sensor,
+            "--out", &o,
+        ];
+        args.extend_from_slice(extra);
+        succeeded(&scancov(&args));
+        out
+    };
+    let plain = run("plain", &[]);
+    let raw = run("raw", &["--motion-distortion"]);
+    let rough = run("rough", &["--surface-roughness", "0.03"]);
+    let (tp, tr, tt) = (tree(&plain), tree(&raw), tree(&rough));
+    for file in ["poses.txt", "times.txt", "wheel_speed.txt"] {
+        assert_eq!(tp[Path::new(file)], tr[Path::new(file)], "{file}");
+        assert_eq!(tp[Path::new(file)], tt[Path::new(file)], "{file}");
+    }
+    // By frame 2 the car is moving (urban starts from rest).
+    let scan = |t: &BTreeMap<PathBuf, Vec<u8>>, k: usize| {
+        t[&PathBuf::from(format!("velodyne/{k:06}.bin"))].clone()
+    };
+    assert_ne!(scan(&tp, 2), scan(&tr, 2), "a moving raw scan is distorted");
+    assert_ne!(scan(&tp, 0), scan(&tt, 0), "the texture changes every scan");
+    let sensor_of = |dir: &Path| -> serde_json::Value {
+        let world: serde_json::Value =
+            serde_json::from_str(&fs::read_to_string(dir.join("world.json")).unwrap()).unwrap();
+        world["sensor"].clone()
+    };
+    assert_eq!(sensor_of(&plain)["motion_distortion"], false);
+    assert_eq!(sensor_of(&raw)["motion_distortion"], true);
+    assert_eq!(sensor_of(&rough)["surface_roughness"], 0.03);
+}
+
 #[test]
 fn sequence_reads_back_with_world_poses_times_and_scans() {
     let dir = tempfile::tempdir().unwrap();

@@ -27,7 +27,7 @@ fn sensor_defaults_help() -> String {
         "sensor defaults: {} beams, {}°..{}°, {} steps, {} Hz, {} m, σ {} cm, {}% dropout \
          (min range {} m).\n--sensor FILE.json may set any of: beams, fov_up_deg, fov_down_deg, \
          azimuth_steps, rate_hz, max_range, min_range, range_noise (m), dropout (0..1), \
-         surface_roughness (m); missing fields keep the defaults, unknown fields are \
+         surface_roughness (m), motion_distortion (bool); missing fields keep the defaults, unknown fields are \
          errors.\n\n{TEXTURE_HELP}\n\n{SPEED_HELP}",
         d.beams,
         signed(d.fov_up_deg),
@@ -47,7 +47,12 @@ const TEXTURE_HELP: &str = "Surface texture: by default every surface is an exac
     pulled toward zero motion on a featureless highway or in a tunnel. --surface-roughness M \
     (or surface_roughness in --sensor) raises every surface along its normal by a height field \
     fixed in the world, RMS M metres (32 plane waves, wavelengths 0.3–3 m); 0.02 is asphalt- or \
-    concrete-like. Off by default: the shipped models were trained on exact planes.";
+    concrete-like. Off by default: the shipped models were trained on exact planes.\n\n\
+    Motion distortion: by default each turn is a snapshot at the frame's pose (a deskewed scan, as \
+    riverside02's and nuScenes' are). --motion-distortion (or motion_distortion in --sensor) fires \
+    each azimuth step from the pose at its own time in the turn and keeps its point in that \
+    instant's sensor frame, uncompensated, as raw KITTI scans are; poses.txt stays the pose at the \
+    turn's start, when the sensor faces forward.";
 
 /// The `--help` paragraph on how the route is driven.
 const SPEED_HELP: &str = "Speed: by default each world's route is driven by a speed profile \
@@ -89,6 +94,10 @@ pub struct SimulateArgs {
     /// RMS height of the surface texture (m; see below). Overrides the sensor file's.
     #[arg(long, value_name = "M")]
     surface_roughness: Option<f64>,
+    /// Raw scans: fire each azimuth step from the pose at its own time in the turn, not
+    /// motion-compensated (see below). Overrides the sensor file's motion_distortion.
+    #[arg(long)]
+    motion_distortion: bool,
     /// Add moving objects (cars driving) to the world.
     #[arg(long)]
     moving_objects: bool,
@@ -123,6 +132,7 @@ pub fn run(args: SimulateArgs) -> anyhow::Result<()> {
         Some(path) => read_sensor(path)?,
         None => SensorConfig::default(),
     };
+    sensor.motion_distortion |= args.motion_distortion;
     if let Some(rms) = args.surface_roughness {
         sensor.surface_roughness = rms;
         sensor

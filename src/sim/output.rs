@@ -32,7 +32,7 @@ use serde::Serialize;
 
 use super::error::SimError;
 use super::odometer::{OdometerReadings, WheelOdometer};
-use super::sensor::{SensorConfig, scan};
+use super::sensor::{SensorConfig, scan, scan_moving};
 use super::world::{Scene, World};
 use crate::cloud::PointCloud;
 use crate::cloud::io::{FormatError, calib, kitti_bin, poses};
@@ -163,6 +163,13 @@ pub fn scan_frame(
 ) -> (Se3, PointCloud) {
     let pose = world.route.sensor_pose_at_time(frame_time(sensor, k));
     let cloud = match scene {
+        Some(scene) if sensor.motion_distortion => scan_moving(
+            scene,
+            |t| world.route.sensor_pose_at_time(t),
+            frame_time(sensor, k),
+            sensor,
+            frame_seed(seed, k),
+        ),
         Some(scene) => scan(scene, &pose, sensor, frame_seed(seed, k)),
         None => PointCloud::new(Vec::new())
             .with_intensities(Vec::new())
@@ -196,7 +203,8 @@ const NOTE: &str = "Synthetic LiDAR sequence in the KITTI odometry layout. \
     Tr. times.txt: k / rate_hz. wheel_speed.txt: the odometer's speed at frame k (m/s along \
     the sensor's x axis), true speed * (1 + odometer.scale_error) plus white noise of \
     odometer.noise_sigma. Frame k is at t = k / rate_hz along the route, scanning the \
-    world with movers moved to t.";
+    world with movers moved to t; with sensor.motion_distortion each azimuth step is fired \
+    from the pose at its own time in the turn and left uncompensated (a raw scan).";
 
 /// Added to [`NOTE`] for a route with a speed profile (a constant-speed world.json is as it was).
 const PROFILE_NOTE: &str = " The distance along the route at t is s(t) of world.route.profile's \

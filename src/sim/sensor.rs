@@ -1,7 +1,9 @@
 //! A spinning multi-beam LiDAR: beams at fixed elevations, a full turn of azimuth steps, ranges
 //! ray-cast against the scene with Gaussian range noise and random dropout.
 //!
-//! Each turn is a snapshot at one pose (no motion distortion within the turn). Randomness comes
+//! Each turn is a snapshot at one pose unless `motion_distortion` is on: then each azimuth step
+//! is fired from the pose at its own time in the turn, uncompensated (raw KITTI-style scans; the
+//! frame's pose is the turn's start, facing forward). Randomness comes
 //! from one stream per (seed, beam), so a scan is the same for any thread count.
 //!
 //! `surface_roughness` (off by default) gives every surface a texture fixed in the world: a
@@ -49,6 +51,10 @@ pub struct SensorConfig {
     pub dropout: f64,
     /// RMS height of the surface texture (m; 0: exact planes). 0.
     pub surface_roughness: f64,
+    /// Fire each azimuth step from the pose at its own time within the turn and keep the points
+    /// uncompensated, as a raw (not deskewed) scan ([`scan_moving`]). false: every turn is a
+    /// snapshot at the frame's pose.
+    pub motion_distortion: bool,
 }
 
 /// Plane waves in the surface texture.
@@ -117,6 +123,7 @@ impl Default for SensorConfig {
             range_noise: 0.02,
             dropout: 0.02,
             surface_roughness: 0.0,
+            motion_distortion: false,
         }
     }
 }
@@ -199,9 +206,42 @@ pub fn scan(
     config: &SensorConfig,
     seed: u64,
 ) -> PointCloud {
-    let r = world_from_sensor.rotation.matrix();
-    let o = world_from_sensor.translation;
-    let origin = Vec3::new(o.x as f32, o.y as f32, o.z as f32);
+    scan_from(scene, &[*world_from_sensor], config, seed)
+}
+
+/// One turn of a moving sensor, not motion-compensated (a raw scan, as KITTI's): azimuth step
+/// s is fired from `pose_at(t0 + s / (azimuth_steps · rate_hz))` and its point kept in the sensor
+/// frame of that instant. Steps whose poses are equal give exactly [`scan`]'s cloud.
+pub fn scan_moving(
+    scene: &Scene,
+    pose_at: impl Fn(f64) -> Se3,
+    t0: f64,
+    config: &SensorConfig,
+    seed: u64,
+) -> PointCloud {
+    let period = 1.0 / (config.azimuth_steps as f64 * config.rate_hz);
+    let poses: Vec<Se3> = (0..config.azimuth_steps)
+        .map(|step| pose_at(t0 + step as f64 * period))
+        .collect();
+    scan_from(scene, &poses, config, seed)
+}
+
+/// The turn with azimuth step s fired from `poses[s]`, or from `poses[0]` for every step when
+/// there is one pose.
+fn scan_from(scene: &Scene, poses: &[Se3], config: &SensorConfig, seed: u64) -> PointCloud {
+    let pose_of = |step: usize| {
+        let pose = if poses.len() == 1 {
+            &poses[0]
+        } else {
+            &poses[step]
+        };
+        let o = pose.translation;
+        (
+            *pose.rotation.matrix(),
+            o,
+            Vec3::new(o.x as f32, o.y as f32, o.z as f32),
+        )
+    };
     let texture = (config.surface_roughness > 0.0).then(|| Texture::new(config.surface_roughness));
     let rings: Vec<Vec<(Point3<f32>, f32)>> = (0..config.beams)
         .into_par_iter()
@@ -213,6 +253,7 @@ pub fn scan(
             let mut ring = Vec::with_capacity(config.azimuth_steps);
             for step in 0..config.azimuth_steps {
                 let d = config.direction(beam, step);
+                let (r, o, origin) = pose_of(step);
                 let w = r * d;
                 let ray = Ray::new(origin, Vec3::new(w.x as f32, w.y as f32, w.z as f32));
                 let hit = RayCast::cast_local_ray_and_get_normal(
@@ -389,6 +430,45 @@ mod tests {
             };
             assert!(c.validate().unwrap_err().contains("surface_roughness"));
         }
+    }
+
+    /// A sensor driving at 10 m/s toward the wall x = 10: each azimuth step sees the wall from
+    /// where the sensor is at its firing time, 10 − 10·t in its own frame (1 m closer at the end
+    /// of a 10 Hz turn than at its start); a sensor standing still gives exactly `scan`.
+    #[test]
+    fn a_moving_scan_fires_each_step_from_its_own_pose() {
+        let scene = world(vec![wall()]).scene_at(0.0).unwrap();
+        let config = noiseless();
+        let moving = scan_moving(
+            &scene,
+            |t| Se3::from_translation(Vector3::new(10.0 * t, 0.0, 0.0)),
+            0.0,
+            &config,
+            1,
+        );
+        let turn = 1.0 / config.rate_hz;
+        let mut nearest: f64 = 10.0;
+        for p in moving.points() {
+            let a = (p.y as f64)
+                .atan2(p.x as f64)
+                .rem_euclid(std::f64::consts::TAU);
+            let step = (a / std::f64::consts::TAU * config.azimuth_steps as f64).round();
+            let t = step / config.azimuth_steps as f64 * turn;
+            assert!(
+                (p.x as f64 - (10.0 - 10.0 * t)).abs() < 2e-3,
+                "{p} at t = {t}"
+            );
+            nearest = nearest.min(p.x as f64);
+        }
+        assert!(
+            nearest < 9.05,
+            "the end of the turn sees the wall 1 m closer: {nearest}"
+        );
+        let still = Se3::from_translation(Vector3::new(1.0, 2.0, 0.0));
+        assert_eq!(
+            scan_moving(&scene, |_| still, 0.0, &config, 1),
+            scan(&scene, &still, &config, 1)
+        );
     }
 
     #[test]
