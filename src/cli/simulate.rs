@@ -47,7 +47,8 @@ const TEXTURE_HELP: &str = "Surface texture: by default every surface is an exac
     pulled toward zero motion on a featureless highway or in a tunnel. --surface-roughness M \
     (or surface_roughness in --sensor) raises every surface along its normal by a height field \
     fixed in the world, RMS M metres (32 plane waves, wavelengths 0.3–3 m); 0.02 is asphalt- or \
-    concrete-like. Off by default: the shipped models were trained on exact planes.\n\n\
+    concrete-like; it removes the pull on the highway, not in a tunnel (README). Off by default: \
+    the shipped models were trained on exact planes.\n\n\
     Motion distortion: by default each turn is a snapshot at the frame's pose (a deskewed scan, as \
     riverside02's and nuScenes' are). --motion-distortion (or motion_distortion in --sensor) fires \
     each azimuth step from the pose at its own time in the turn and keeps its point in that \
