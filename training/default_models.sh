@@ -28,6 +28,10 @@ SEEDS=${SEEDS:-"1 2"}
 FRAMES=${FRAMES:-300}
 STRIDE=${STRIDE:-5}
 SAMPLES=${SAMPLES:-10}
+# RMS surface texture of the simulated worlds (m; `scancov simulate --surface-roughness`). 0: the
+# exact planes the shipped v2 models were trained on; use a WORK of its own for another value
+# (the simulated sequences in $WORK are reused as they are).
+SURFACE_ROUGHNESS=${SURFACE_ROUGHNESS:-0}
 SIGMA=${SIGMA:-}   # start perturbation σ (x,y,z m, roll,pitch,yaw rad; `scancov label --sigma`); empty: the paper's
 # reference: the paper's Algorithm 1; odometry (slam only): the odometry's own registration — its
 # map from its estimated poses, its constant-velocity guess perturbed by SIGMA — so the samples
@@ -97,7 +101,8 @@ simulate() {
             [ -f "$dir/poses.txt" ] && continue
             rm -rf "$dir"
             stage "simulate $world seed $seed ($FRAMES frames)"
-            "$SCANCOV" simulate --world "$world" --frames "$FRAMES" --seed "$seed" --out "$dir"
+            "$SCANCOV" simulate --world "$world" --frames "$FRAMES" --seed "$seed" \
+                --surface-roughness "$SURFACE_ROUGHNESS" --out "$dir"
         done
     done
 }
@@ -151,7 +156,7 @@ train() {
             "$PYTHON" -m scancov_train train --data "$WORK/dataset-$scenario" --arch "$arch" \
                 --out "$out" --epochs "$EPOCHS" --seed 0 --device "$DEVICE" \
                 --weight-power "$WEIGHT_POWER" --loss "$LOSS" --prior "$PRIOR" \
-                --sensor "scancov simulate, default sensor (64 beams, 2000 steps, 10 Hz)" \
+                --sensor "scancov simulate, default sensor (64 beams, 2000 steps, 10 Hz), surface texture $SURFACE_ROUGHNESS m RMS" \
                 --trained-on "default-models recipe: worlds $WORLDS, seeds $SEEDS, $FRAMES frames, every ${STRIDE}th frame, n = $SAMPLES"
         done
     done
@@ -228,7 +233,7 @@ evaluate_and_ship() {
 
 recipe() {
     cat <<EOF
-{"worlds": "$WORLDS", "seeds": "$SEEDS", "frames": $FRAMES, "stride": $STRIDE, "samples": $SAMPLES, "sigma": "${SIGMA:-paper}", "start": "$START",
+{"worlds": "$WORLDS", "seeds": "$SEEDS", "frames": $FRAMES, "surface_roughness": $SURFACE_ROUGHNESS, "stride": $STRIDE, "samples": $SAMPLES, "sigma": "${SIGMA:-paper}", "start": "$START",
  "num_points": $NUM_POINTS, "voxel": $VOXEL, "max_range": $MAX_RANGE, "sampling": "$SAMPLING",
  "epochs": $EPOCHS, "weight_power": $WEIGHT_POWER, "loss": "$LOSS", "prior": "$PRIOR", "archs": "$ARCHS", "device": "$DEVICE",
  "real_sets": "$(real_sets_done)", "real_stride": $REAL_STRIDE}
