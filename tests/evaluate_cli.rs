@@ -282,22 +282,17 @@ fn the_wheel_speed_is_fused_when_asked_and_refused_when_missing_or_wrong() {
 
     let short = dir.path().join("short.txt");
     write_wheel_speeds(&short, &speeds[..5]).unwrap();
-    let run = filter(&["--wheel-speeds", short.to_str().unwrap()], "bad.txt");
-    assert!(!run.status.success());
-    assert!(
-        stderr(&run).contains("5 wheel speeds for 24 poses"),
-        "{}",
-        stderr(&run)
-    );
     let kmh = dir.path().join("kmh.txt");
     std::fs::write(&kmh, "36\n".repeat(23) + "360\n").unwrap();
-    let run = filter(&["--wheel-speeds", kmh.to_str().unwrap()], "bad.txt");
-    assert!(!run.status.success());
-    assert!(
-        stderr(&run).contains("line 24: speed 360 m/s is beyond ±100 m/s"),
-        "{}",
-        stderr(&run)
-    );
+    for (file, message) in [
+        (&short, "5 wheel speeds for 24 poses"),
+        (&kmh, "line 24: speed 360 m/s is beyond ±100 m/s"),
+    ] {
+        let run = filter(&["--wheel-speeds", file.to_str().unwrap()], "bad.txt");
+        assert!(!run.status.success());
+        assert!(stderr(&run).contains(message), "{}", stderr(&run));
+    }
+    assert!(!dir.path().join("bad.txt").exists());
 }
 
 /// A two-part model's evaluation adds the p-gated per-frame row (and, as its metadata carries

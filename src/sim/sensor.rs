@@ -11,7 +11,7 @@
 //! every world) raises the surface by h along its normal, so a ray meets it h / cos(incidence)
 //! earlier (the cosine floored at [`MIN_TEXTURE_COS`]). Without it the simulated ground and walls
 //! are exact planes whose rings of returns move with the sensor, and scan-to-map ICP is pulled
-//! toward zero motion (README "Simulator").
+//! toward zero motion (README, "`scancov simulate`").
 
 use nalgebra::{Point3, Vector3};
 use parry3d::math::Vec3;
