@@ -540,6 +540,23 @@ mod tests {
         reset
     }
 
+    /// The textbook dense EKF update of P with measurement Jacobian `h`, noise `n` and residual
+    /// `r`: K = PHᵀS⁻¹ by inverse, Joseph form, then the reset. Returns (P⁺, δx, NIS).
+    fn dense_update<const M: usize>(
+        p: &ErrorMatrix,
+        h: &SMatrix<f64, M, 18>,
+        n: &SMatrix<f64, M, M>,
+        r: &SMatrix<f64, M, 1>,
+    ) -> (ErrorMatrix, ErrorVector, f64) {
+        let s_inv = (h * p * h.transpose() + n).try_inverse().unwrap();
+        let k = p * h.transpose() * s_inv;
+        let a = ErrorMatrix::identity() - k * h;
+        let joseph = a * p * a.transpose() + k * n * k.transpose();
+        let dx = k * r;
+        let reset = reset_jacobian(&dx);
+        (reset * joseph * reset.transpose(), dx, r.dot(&(s_inv * r)))
+    }
+
     fn ekf() -> Ekf {
         let pose = Se3::exp(&Tangent::new(1000.0, -3.0, 2.0, 0.4, -0.2, 2.5));
         let a = Cov6::from_fn(|i, j| ((i * 7 + j * 3) % 5) as f64 * 1e-3);
@@ -596,15 +613,9 @@ mod tests {
         g.fixed_view_mut::<3, 3>(3, 3)
             .copy_from(&so3::right_jacobian_inverse(&phi));
         let n = g * sigma * g.transpose();
-        let s = h * p * h.transpose() + n;
-        let k = p * h.transpose() * s.try_inverse().unwrap();
-        let a = ErrorMatrix::identity() - k * h;
-        let mut want = a * p * a.transpose() + k * n * k.transpose();
-        let dx = k * r;
-        let reset = reset_jacobian(&dx);
-        want = reset * want * reset.transpose();
+        let (want, dx, nis) = dense_update(&p, &h, &n, &r);
 
-        assert!((u.nis - r.dot(&(s.try_inverse().unwrap() * r))).abs() < 1e-9 * u.nis);
+        assert!((u.nis - nis).abs() < 1e-9 * u.nis);
         assert!((e.covariance - want).amax() < 1e-9 * want.amax());
         let want_state = x.inject(&dx);
         assert!(e.state.difference(&want_state).amax() < 1e-9);
@@ -739,16 +750,10 @@ mod tests {
         let z = Vector3::new(9.0, 0.0, 0.0);
         let n = Matrix3::from_diagonal(&Vector3::new(0.01, 0.0025, 0.0025));
         let r = z - h_of(&x);
-        let s = h * p * h.transpose() + n;
-        let k = p * h.transpose() * s.try_inverse().unwrap();
-        let a = ErrorMatrix::identity() - k * h;
-        let mut want = a * p * a.transpose() + k * n * k.transpose();
-        let dx = k * r;
-        let reset = reset_jacobian(&dx);
-        want = reset * want * reset.transpose();
+        let (want, dx, want_nis) = dense_update(&p, &h, &n, &r);
 
         let nis = e.update_body_velocity(&z, &n).unwrap();
-        assert!((nis - r.dot(&(s.try_inverse().unwrap() * r))).abs() < 1e-6 * nis);
+        assert!((nis - want_nis).abs() < 1e-6 * nis);
         assert!(
             (e.covariance - want).amax() < 1e-6 * want.amax(),
             "{:e}",

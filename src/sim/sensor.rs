@@ -57,59 +57,6 @@ pub struct SensorConfig {
     pub motion_distortion: bool,
 }
 
-/// Plane waves in the surface texture.
-pub const TEXTURE_WAVES: usize = 32;
-/// Wavelengths of the texture's waves, drawn log-uniformly in this range (m).
-const TEXTURE_WAVELENGTHS: (f64, f64) = (0.3, 3.0);
-/// The incidence cosine a texture shift is divided by is at least this (a shift of at most
-/// 50 h, where a grazing ray would otherwise slide arbitrarily far).
-pub const MIN_TEXTURE_COS: f64 = 0.02;
-/// The seed of the one texture every world has (its pattern is positional, not per scan).
-const TEXTURE_SEED: u64 = 0x7E47_0E55;
-
-/// The surface texture: h(p) = a Σ_j sin(k_j · p + φ_j) with a = rms·√(2/J), so that its RMS
-/// over space is `rms`.
-#[derive(Debug, Clone)]
-pub struct Texture {
-    waves: Vec<(Vector3<f64>, f64)>,
-    amplitude: f64,
-}
-
-impl Texture {
-    pub fn new(rms: f64) -> Self {
-        let mut rng = Xoshiro256PlusPlus::seed_from_u64(TEXTURE_SEED);
-        let (lo, hi) = (TEXTURE_WAVELENGTHS.0.ln(), TEXTURE_WAVELENGTHS.1.ln());
-        let normal = Normal::new(0.0, 1.0).expect("σ = 1");
-        let waves = (0..TEXTURE_WAVES)
-            .map(|_| {
-                let wavelength = (lo + (hi - lo) * rng.random::<f64>()).exp();
-                let direction = loop {
-                    let v = Vector3::from_fn(|_, _| normal.sample(&mut rng));
-                    if v.norm() > 1e-6 {
-                        break v.normalize();
-                    }
-                };
-                let phase = std::f64::consts::TAU * rng.random::<f64>();
-                (direction * (std::f64::consts::TAU / wavelength), phase)
-            })
-            .collect();
-        Self {
-            waves,
-            amplitude: rms * (2.0 / TEXTURE_WAVES as f64).sqrt(),
-        }
-    }
-
-    /// Height of the texture at world point `p` (m).
-    pub fn height(&self, p: &Vector3<f64>) -> f64 {
-        self.amplitude
-            * self
-                .waves
-                .iter()
-                .map(|(k, phase)| (k.dot(p) + phase).sin())
-                .sum::<f64>()
-    }
-}
-
 impl Default for SensorConfig {
     fn default() -> Self {
         Self {
@@ -195,6 +142,59 @@ impl SensorConfig {
         let e = self.elevation(beam);
         let a = std::f64::consts::TAU * step as f64 / self.azimuth_steps as f64;
         Vector3::new(e.cos() * a.cos(), e.cos() * a.sin(), e.sin())
+    }
+}
+
+/// Plane waves in the surface texture.
+pub const TEXTURE_WAVES: usize = 32;
+/// Wavelengths of the texture's waves, drawn log-uniformly in this range (m).
+const TEXTURE_WAVELENGTHS: (f64, f64) = (0.3, 3.0);
+/// The incidence cosine a texture shift is divided by is at least this (a shift of at most
+/// 50 h, where a grazing ray would otherwise slide arbitrarily far).
+pub const MIN_TEXTURE_COS: f64 = 0.02;
+/// The seed of the one texture every world has (its pattern is positional, not per scan).
+const TEXTURE_SEED: u64 = 0x7E47_0E55;
+
+/// The surface texture: h(p) = a Σ_j sin(k_j · p + φ_j) with a = rms·√(2/J), so that its RMS
+/// over space is `rms`.
+#[derive(Debug, Clone)]
+pub struct Texture {
+    waves: Vec<(Vector3<f64>, f64)>,
+    amplitude: f64,
+}
+
+impl Texture {
+    pub fn new(rms: f64) -> Self {
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(TEXTURE_SEED);
+        let (lo, hi) = (TEXTURE_WAVELENGTHS.0.ln(), TEXTURE_WAVELENGTHS.1.ln());
+        let normal = Normal::new(0.0, 1.0).expect("σ = 1");
+        let waves = (0..TEXTURE_WAVES)
+            .map(|_| {
+                let wavelength = (lo + (hi - lo) * rng.random::<f64>()).exp();
+                let direction = loop {
+                    let v = Vector3::from_fn(|_, _| normal.sample(&mut rng));
+                    if v.norm() > 1e-6 {
+                        break v.normalize();
+                    }
+                };
+                let phase = std::f64::consts::TAU * rng.random::<f64>();
+                (direction * (std::f64::consts::TAU / wavelength), phase)
+            })
+            .collect();
+        Self {
+            waves,
+            amplitude: rms * (2.0 / TEXTURE_WAVES as f64).sqrt(),
+        }
+    }
+
+    /// Height of the texture at world point `p` (m).
+    pub fn height(&self, p: &Vector3<f64>) -> f64 {
+        self.amplitude
+            * self
+                .waves
+                .iter()
+                .map(|(k, phase)| (k.dot(p) + phase).sin())
+                .sum::<f64>()
     }
 }
 
