@@ -124,10 +124,60 @@ def scenario_table(data_dir, runs: dict[str, Path], heldout_dir=None) -> dict:
             n: {k: v for k, v in score(c[keep], None if p is None else p[keep], sub).items()
                 if k in ("inlier_nll", "coverage95", "inlier_frames")}
             for n, (c, p) in preds.items()}
+    by_world = world_outlier_rates(names, test.sample_mask.any(axis=1), test.outlier_fraction,
+                                   {n: p for n, (_, p) in preds.items() if p is not None})
     return {**extra, "test_rows": len(test), "train_rows": len(train), "rows": rows,
-            "by_sequence": by_sequence, "train_outlier_rate": rate,
+            "by_sequence": by_sequence, "by_world": by_world, "train_outlier_rate": rate,
             "baseline_scales": {BASELINE_LABEL[k]: v["scale"] for k, v in base.items()},
             "outlier_factor": OUTLIER_FACTOR}
+
+
+# Within this distance of the observed outlier fraction, a world's mean p meets issue 15's target.
+WORLD_P_TOLERANCE = 0.1
+
+
+def world_of(sequence: str) -> str:
+    """The world a sequence belongs to: its name without a trailing "-<seed>" (urban-2 → urban)."""
+    head, _, tail = sequence.rpartition("-")
+    return head if head and tail.isdigit() else sequence
+
+
+def world_outlier_rates(sequences, has_samples, observed, probs: dict) -> dict:
+    """Per world (world_of each row's sequence), over its frames with samples: the frame count,
+    the mean observed outlier fraction and, for each two-part method in `probs` (name → p [M]),
+    its mean predicted p — {world: {"frames", "observed", "mean_p": {name: p}}}."""
+    worlds = np.array([world_of(s) for s in sequences])
+    out = {}
+    for world in dict.fromkeys(worlds):
+        keep = (worlds == world) & np.asarray(has_samples, dtype=bool)
+        if not keep.any():
+            continue
+        out[str(world)] = {"frames": int(keep.sum()),
+                           "observed": float(np.mean(np.asarray(observed)[keep])),
+                           "mean_p": {n: float(np.mean(np.asarray(p)[keep]))
+                                      for n, p in probs.items()}}
+    return out
+
+
+def world_p_lines(table: dict) -> list[str]:
+    """Mean predicted p against the observed outlier fraction per world, each marked by whether
+    it is within WORLD_P_TOLERANCE (nothing when no method has a p)."""
+    worlds = table.get("by_world") or {}
+    methods = list(dict.fromkeys(m for w in worlds.values() for m in w["mean_p"]))
+    if not methods:
+        return []
+    lines = [f"Mean predicted p per world against the observed outlier fraction (✓: within "
+             f"{WORLD_P_TOLERANCE:g}, issue 15's target):", "",
+             "| world | frames | observed | " + " | ".join(f"{m} p" for m in methods) + " |",
+             "|---|---|---|" + "---|" * len(methods)]
+    for world, w in worlds.items():
+        cells = []
+        for m in methods:
+            p = w["mean_p"][m]
+            ok = abs(p - w["observed"]) <= WORLD_P_TOLERANCE
+            cells.append(f"{p:.3f} {'✓' if ok else '✗'}")
+        lines.append(f"| {world} | {w['frames']} | {w['observed']:.3f} | " + " | ".join(cells) + " |")
+    return lines + [""]
 
 
 def markdown_table(table: dict) -> str:
@@ -439,6 +489,7 @@ def render(summary: dict) -> str:
                   + ", ".join(f"{k} s = {v:.3g}" for k, v in tab["baseline_scales"].items()) + ".",
                   ""]
         lines += reliability_lines(tab)
+        lines += world_p_lines(tab)
         lines += ["Inlier NLL per test sequence (in parentheses: the fraction of inlier samples "
                   "inside the 95% ellipsoid):", "", sequence_table(tab), ""]
         lines += calibration(tab)
@@ -514,7 +565,7 @@ def heldout_lines(scenario: str, name: str, real: dict) -> list[str]:
             f"({real['test_rows']} labelled scans)", "",
             f"Every labelled {name} scan{what}, the same preprocessing; baselines fitted on the "
             "simulated train split.", "", markdown_table(real), "", verdict(real), "",
-            coverage_line(real), ""]
+            coverage_line(real), "", *world_p_lines(real)]
 
 
 def scale_lines(summary: dict) -> list[str]:

@@ -342,6 +342,10 @@ def test_train_with_prior_end_to_end_and_card(tmp_path):
     text = (tmp_path / "models" / "README.md").read_text()
     assert "scan_prior_cholesky" in text and "server computes" in text
     assert "scan-only s·P (serving estimate)" in text and f"scan ({s0:.3g})" in text
+    # the two-part model's mean p per world, against the rows' own observed outlier fractions
+    by_world = summary["scenarios"]["slam"]["table"]["by_world"]
+    assert by_world and all("PointNet" in w["mean_p"] for w in by_world.values())
+    assert "Mean predicted p per world" in text
 
     with pytest.raises(SystemExit, match="prior"):
         tr.train(tr.TrainConfig(data=str(data), arch="pointnet", out=str(out), epochs=3,
