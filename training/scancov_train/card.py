@@ -420,7 +420,7 @@ def render(summary: dict) -> str:
         "## Data",
         "",
         f"- Sequences: `scancov simulate` worlds {r['worlds']} × seeds {r['seeds']}, "
-        f"{r['frames']} frames each (10 Hz, the default 64-beam sensor).",
+        f"{r['frames']} frames each (10 Hz, the default 64-beam sensor{texture_text(r)}).",
         f"- Labels: every {r['stride']}th frame, **n = {r['samples']}** Monte Carlo ICP runs per frame "
         f"(paper and `scancov label` default: 100), {start_text(r)}, the LabelSpec defaults "
         "otherwise (DESIGN §4).",
@@ -506,6 +506,14 @@ REAL_NOTES = {
     "nuscenes_keyframes": "nuScenes lidar keyframes, all of them held out from everything else: "
                           "the headline real number",
 }
+
+
+def texture_text(recipe: dict) -> str:
+    """The simulated worlds' surface texture, when the recipe had one (recipes from before the
+    knob had exact planes)."""
+    rms = float(recipe.get("surface_roughness", 0) or 0)
+    return (f", **surface texture {rms:g} m RMS** (`scancov simulate --surface-roughness`)"
+            if rms > 0 else ", exact planes: no surface texture")
 
 
 def start_text(recipe: dict) -> str:

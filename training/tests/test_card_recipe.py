@@ -16,3 +16,10 @@ def test_recipes_from_before_start_read_as_the_reference_with_the_papers_sigma()
     assert text.startswith("started from the reference pose")
     assert "1, 1, 0.2 m, 5°, 5°, 10°" in text
     assert "odometry" not in text
+
+
+def test_the_card_names_the_worlds_surface_texture():
+    assert "surface texture 0.02 m RMS" in card.texture_text({"surface_roughness": 0.02})
+    # recipes from before the knob, and 0, are the exact planes
+    assert "exact planes" in card.texture_text({})
+    assert "exact planes" in card.texture_text({"surface_roughness": 0})
