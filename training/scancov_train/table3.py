@@ -100,13 +100,25 @@ def markdown(all_rows: list[dict], header: str) -> str:
     return "\n".join(lines) + "\n"
 
 
+def model_line(results: list[dict]) -> str | None:
+    """Which model file(s) the results predicted with: name, version and the start of the
+    sha256 (results from before the evaluation recorded its model give none)."""
+    seen = dict.fromkeys(
+        f"`{m['name']}` version {m['version']} (sha256 {m['sha256'][:12]}…)"
+        for m in (r.get("model") for r in results) if m and "version" in m and "sha256" in m)
+    return f"Model: {', '.join(seen)}." if seen else None
+
+
 def write(results: dict[str, Path], out: Path, header: str) -> list[dict]:
-    all_rows = []
+    all_rows, loaded = [], []
     for name, path in results.items():
-        all_rows.extend(rows(name, json.loads(Path(path).read_text())))
+        result = json.loads(Path(path).read_text())
+        loaded.append(result)
+        all_rows.extend(rows(name, result))
+    line = model_line(loaded)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_suffix(out.suffix + ".partial")
-    tmp.write_text(markdown(all_rows, header))
+    tmp.write_text(markdown(all_rows, header + (f"\n\n{line}" if line else "")))
     tmp.replace(out)
     return all_rows
 

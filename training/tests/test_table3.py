@@ -44,7 +44,23 @@ def test_rows_improvements_and_flags(tmp_path):
     assert abs(by["per_frame_hessian"]["vs_fixed"][0] + 20.0) < 1e-9
     assert "vs_fixed" not in by["fixed"] and "vs_fixed" not in by["odometry"]
     text = out.read_text()
-    assert text.startswith("## T")
+    assert text.startswith("## T\n\n| sequence |")  # no model recorded: no model line
     assert "| mixed-3 | 1000, 200 | `per_frame_p_gated` |" in text
     assert "5 (2)" in text
     assert "300 [5.20, 6.90] ✗" in text and "6.1 [5.20, 6.90] |" in text
+
+
+def test_the_table_names_the_model_the_results_predicted_with(tmp_path):
+    paths = {}
+    for name, version, sha in (("a", 3, "e3f1308987ccb06e"), ("b", 3, "e3f1308987ccb06e"),
+                               ("c", 2, "0ac61efe30b5aacd")):
+        result = {"frames": 10, "window": 5, "runs": [_run("odometry", 1.0, 0.1)],
+                  "model": {"name": "slam", "root": "models", "version": version,
+                            "sha256": sha}}
+        paths[name] = tmp_path / f"{name}.json"
+        paths[name].write_text(json.dumps(result))
+    out = tmp_path / "T.md"
+    table3.write(paths, out, "## T")
+    second = out.read_text().split("\n")[2]
+    assert second == ("Model: `slam` version 3 (sha256 e3f1308987cc…), "
+                      "`slam` version 2 (sha256 0ac61efe30b5…).")
