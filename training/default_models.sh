@@ -83,6 +83,11 @@ try:
 except (OSError, ValueError, KeyError):
     print("unknown")' "$1"
 }
+# The surface roughness a simulated sequence was made with (world.json; 0 before the knob).
+sequence_roughness() {
+    "$PYTHON" -c 'import json, sys
+print(json.load(open(sys.argv[1] + "/world.json"))["sensor"].get("surface_roughness", 0))' "$1"
+}
 # Seconds a stage took, kept for the model card (summed over interrupted and resumed runs).
 timed() {
     local name=$1
@@ -98,7 +103,18 @@ simulate() {
     for world in $WORLDS; do
         for seed in $SEEDS; do
             local dir="$WORK/data/$world-$seed"
-            [ -f "$dir/poses.txt" ] && continue
+            if [ -f "$dir/poses.txt" ]; then
+                # A sequence of another texture would be reused silently: refuse it instead.
+                local had
+                had=$(sequence_roughness "$dir")
+                "$PYTHON" -c 'import sys; sys.exit(float(sys.argv[1]) != float(sys.argv[2]))' \
+                    "$had" "$SURFACE_ROUGHNESS" || {
+                    echo "$dir was simulated with surface roughness $had m, this run asks for" \
+                        "SURFACE_ROUGHNESS=$SURFACE_ROUGHNESS: use a WORK of its own (or delete $WORK)" >&2
+                    exit 2
+                }
+                continue
+            fi
             rm -rf "$dir"
             stage "simulate $world seed $seed ($FRAMES frames)"
             "$SCANCOV" simulate --world "$world" --frames "$FRAMES" --seed "$seed" \
