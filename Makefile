@@ -10,7 +10,7 @@
 #   make soak   5 minutes of mixed traffic with keys, reloads and jobs (benches/soak.sh)
 #   make fuzz   each cargo-fuzz target for FUZZ_SECONDS (default 60; fuzz/run.sh)
 #   make fixtures  regenerate tests/fixtures/models with training/'s generator
-#   make default-models  the shipped models/localization/2, models/slam/2 and models/README.md, from
+#   make default-models  the shipped models/localization/3, models/slam/3 and models/README.md, from
 #               nothing (simulate, label, export, train, evaluate; < 2 h on 2 cores; see models/README.md)
 #   make table3  Table III of the shipped slam model (held-out simulated and real sequences) in
 #               models/TABLE3.md

@@ -48,8 +48,8 @@ async fn the_staged_image_serves_the_shipped_models_and_needs_keys() {
         "bin/scancov",
         "bin/entrypoint.sh",
         "lib/libonnxruntime.so.1.31.1",
-        "models/localization/2/model.onnx",
-        "models/slam/2/model.onnx",
+        "models/localization/3/model.onnx",
+        "models/slam/3/model.onnx",
     ] {
         assert!(stage.join(file).is_file(), "{file} not staged");
     }

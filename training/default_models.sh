@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The shipped default models, from nothing: simulate → label (both scenarios) → export → train
 # PointNet and PointNet++ → evaluate (Table II) → models/localization/$MODEL_VERSION,
-# models/slam/$MODEL_VERSION (2 by default: the v2 recipe of issue 15) and the model card
+# models/slam/$MODEL_VERSION (3 by default: the v3 recipe of issue 15, textured worlds) and the model card
 # models/README.md. `make default-models` runs it; see models/README.md for what it did last.
 #
 # Every stage leaves its output under $WORK and is skipped when that output is already there, so
@@ -13,8 +13,9 @@
 # sequences, N = $NUM_POINTS points, few epochs. Each knob is an environment variable below.
 # Labelling spends its budget on frames, not samples (DESIGN §4: a label is essentially one draw of
 # the ICP error, so the model learns from many frames; n ≈ 10 is enough): n = 10 on every 5th frame
-# costs less than n = 20 on every 6th did, with more frames. These defaults are what shipped v2
-# (4116 s on the 2-core machine: labelling 3511 s, training 364 s); STRIDE=3 with
+# costs less than n = 20 on every 6th did, with more frames. These defaults are what shipped v3
+# (about 3860 s on the 2-core machine: labelling 3071 s, training 323 s; v2, the same recipe on
+# exact planes, SURFACE_ROUGHNESS=0 MODEL_VERSION=2, took 4116 s); STRIDE=3 with
 # ARCHS="pointnet2 pointnet" is the bigger recipe (about 2.5 h there).
 set -euo pipefail
 
@@ -28,10 +29,10 @@ SEEDS=${SEEDS:-"1 2"}
 FRAMES=${FRAMES:-300}
 STRIDE=${STRIDE:-5}
 SAMPLES=${SAMPLES:-10}
-# RMS surface texture of the simulated worlds (m; `scancov simulate --surface-roughness`). 0: the
-# exact planes the shipped v2 models were trained on; use a WORK of its own for another value
-# (the simulated sequences in $WORK are reused as they are).
-SURFACE_ROUGHNESS=${SURFACE_ROUGHNESS:-0}
+# RMS surface texture of the simulated worlds (m; `scancov simulate --surface-roughness`). 0.02:
+# what v3 was trained on; 0: the exact planes of v1 and v2. A WORK whose sequences were simulated
+# with another value is refused: give each value a WORK of its own.
+SURFACE_ROUGHNESS=${SURFACE_ROUGHNESS:-0.02}
 SIGMA=${SIGMA:-}   # start perturbation σ (x,y,z m, roll,pitch,yaw rad; `scancov label --sigma`); empty: the paper's
 # reference: the paper's Algorithm 1; odometry (slam only): the odometry's own registration — its
 # map from its estimated poses, its constant-velocity guess perturbed by SIGMA — so the samples
@@ -51,13 +52,13 @@ LOSS=${LOSS:-mixture}
 # KL 6.9 after 100 epochs, 1 gave 7.4-7.7 after 60; the model card states which was used.
 WEIGHT_POWER=${WEIGHT_POWER:-0}
 ARCHS=${ARCHS:-pointnet}
-# scan: the v2 models take the scan-only prior (scan_prior_cholesky.npy, which the server computes
+# scan: the v2 and v3 models take the scan-only prior (scan_prior_cholesky.npy, which the server computes
 # from the scan) as a second input and learn a correction to it (`--prior scan`); none: points only.
 PRIOR=${PRIOR:-scan}
 SHIP_ARCH=${SHIP_ARCH:-best}   # best: the arch with the better val score (inlier NLL); or pointnet / pointnet2
 DEVICE=${DEVICE:-cpu}
 MODELS=${MODELS:-models}
-MODEL_VERSION=${MODEL_VERSION:-2}   # ships models/<scenario>/$MODEL_VERSION (v1 stays beside it)
+MODEL_VERSION=${MODEL_VERSION:-3}   # ships models/<scenario>/$MODEL_VERSION (v1 and v2 stay beside it)
 # Real data for evaluation only (never trained on): each REAL_SETS entry name:frames is the
 # sequence $REAL_DATA/<name> (REAL_DATA defaults to $SCANCOV_REAL_DATA), labelled on those frames
 # every REAL_STRIDE-th and evaluated as its own held-out set in the model card; a set whose
@@ -173,7 +174,7 @@ train() {
                 --out "$out" --epochs "$EPOCHS" --seed 0 --device "$DEVICE" \
                 --weight-power "$WEIGHT_POWER" --loss "$LOSS" --prior "$PRIOR" \
                 --sensor "scancov simulate, default sensor (64 beams, 2000 steps, 10 Hz), surface texture $SURFACE_ROUGHNESS m RMS" \
-                --trained-on "default-models recipe: worlds $WORLDS, seeds $SEEDS, $FRAMES frames, every ${STRIDE}th frame, n = $SAMPLES"
+                --trained-on "default-models recipe: worlds $WORLDS, seeds $SEEDS, $FRAMES frames, every ${STRIDE}th frame, n = $SAMPLES, surface roughness $SURFACE_ROUGHNESS m"
         done
     done
 }
