@@ -12,6 +12,8 @@
 #   make fixtures  regenerate tests/fixtures/models with training/'s generator
 #   make default-models  the shipped models/localization/3, models/slam/3 and models/README.md, from
 #               nothing (simulate, label, export, train, evaluate; < 2 h on 2 cores; see models/README.md)
+#   make model-report  the loss ablation (mixture, gaussian, paper) of the default-models recipe in
+#               models/ABLATION.md, and Table III (training/model_report.sh; reuses default-models' data)
 #   make table3  Table III of the shipped slam model (held-out simulated and real sequences) in
 #               models/TABLE3.md
 #   make table3-wheel  the same filters with the vehicle's wheel speed, on the whole simulated
@@ -29,7 +31,7 @@ ORT_VERSION := 1.31.1
 ORT_LIB     := .ort/libonnxruntime.so.$(ORT_VERSION)
 export ORT_DYLIB_PATH ?= $(CURDIR)/$(ORT_LIB)
 
-.PHONY: run test lint bench bench-native demo simulate onnxruntime fixtures loadtest soak fuzz default-models table3 table3-wheel texture-scale FORCE
+.PHONY: run test lint bench bench-native demo simulate onnxruntime fixtures loadtest soak fuzz default-models model-report table3 table3-wheel texture-scale FORCE
 
 onnxruntime: $(ORT_LIB)
 
@@ -58,6 +60,12 @@ $(VENV_STAMP): training/pyproject.toml tests/python/requirements.txt
 default-models: $(ORT_LIB) $(VENV_STAMP)
 	$(CARGO) build --release --locked --quiet
 	training/default_models.sh
+
+# The loss ablation and Table III (resumable, out/default-models/ablation/ and out/table3/; see
+# training/model_report.sh).
+model-report: $(ORT_LIB) $(VENV_STAMP)
+	$(CARGO) build --release --locked --quiet
+	training/model_report.sh
 
 # Table III for the shipped slam model (resumable, out/table3/; see training/table3.sh).
 table3: $(ORT_LIB) $(VENV_STAMP)

@@ -58,6 +58,9 @@ PRIOR=${PRIOR:-scan}
 SHIP_ARCH=${SHIP_ARCH:-best}   # best: the arch with the better val score (inlier NLL); or pointnet / pointnet2
 DEVICE=${DEVICE:-cpu}
 MODELS=${MODELS:-models}
+# Where the trained runs go (<scenario>-<arch>/); `make model-report` trains its other losses
+# into RUNS of their own.
+RUNS=${RUNS:-$WORK/runs}
 MODEL_VERSION=${MODEL_VERSION:-3}   # ships models/<scenario>/$MODEL_VERSION (v1 and v2 stay beside it)
 # Real data for evaluation only (never trained on): each REAL_SETS entry name:frames is the
 # sequence $REAL_DATA/<name> (REAL_DATA defaults to $SCANCOV_REAL_DATA), labelled on those frames
@@ -76,11 +79,13 @@ mkdir -p "$WORK/data" "$WORK/jobs" "$WORK/times"
 stage() { echo "== $(date -u +%H:%M:%S) $*" >&2; }
 # The job id in a `scancov label --json` output file.
 job_id() { "$PYTHON" -c 'import json, sys; print(json.load(open(sys.argv[1]))["job_id"])' "$1"; }
-# The --prior a finished run was trained with (none for runs from before the option).
-run_prior() {
+# The --prior and --loss a finished run was trained with, as "prior loss" (none for runs from
+# before --prior).
+run_config() {
     "$PYTHON" -c 'import json, sys
 try:
-    print(json.load(open(sys.argv[1] + "/training.json"))["config"].get("prior", "none"))
+    c = json.load(open(sys.argv[1] + "/training.json"))["config"]
+    print(c.get("prior", "none"), c["loss"])
 except (OSError, ValueError, KeyError):
     print("unknown")' "$1"
 }
@@ -163,9 +168,9 @@ export_sets() {
 train() {
     for scenario in $SCENARIOS; do
         for arch in $ARCHS; do
-            local out="$WORK/runs/$scenario-$arch"
-            # Done only if trained with this PRIOR (a run from before --prior counts as none).
-            if [ -f "$out/model.onnx" ] && [ "$(run_prior "$out")" = "$PRIOR" ]; then
+            local out="$RUNS/$scenario-$arch"
+            # Done only if trained with this PRIOR and LOSS (a run from before --prior counts as none).
+            if [ -f "$out/model.onnx" ] && [ "$(run_config "$out")" = "$PRIOR $LOSS" ]; then
                 continue
             fi
             rm -rf "$out"
@@ -244,7 +249,7 @@ evaluate_and_ship() {
         done
     done
     stage "evaluate, ship and write the model card"
-    "$PYTHON" -m scancov_train card --runs "$WORK/runs" "${runs[@]}" --ship "$SHIP_ARCH" \
+    "$PYTHON" -m scancov_train card --runs "$RUNS" "${runs[@]}" --ship "$SHIP_ARCH" \
         --models "$MODELS" --model-version "$MODEL_VERSION" --times "$WORK/times" --recipe "$(recipe)"
 }
 
@@ -262,6 +267,18 @@ data)
     timed simulate simulate
     timed label label
     ;;
+datasets)   # everything training needs, nothing trained or shipped (`make model-report`)
+    timed simulate simulate
+    timed label label
+    timed export export_sets
+    timed real real_data
+    ;;
+train)      # train only, into RUNS (the datasets must be there)
+    train
+    ;;
+recipe)     # the recipe's JSON, as the model card records it
+    recipe
+    ;;
 all)
     timed simulate simulate
     timed label label
@@ -271,7 +288,7 @@ all)
     evaluate_and_ship
     ;;
 *)
-    echo "usage: $0 [all|data]" >&2
+    echo "usage: $0 [all|data|datasets|train|recipe]" >&2
     exit 2
     ;;
 esac

@@ -1,5 +1,5 @@
-"""`python -m scancov_train <command>`: train | evaluate | card | hessian-scale | kl-fixture (see
---help of each)."""
+"""`python -m scancov_train <command>`: train | evaluate | card | ablation | hessian-scale |
+kl-fixture (see --help of each)."""
 
 from __future__ import annotations
 
@@ -39,19 +39,39 @@ def _evaluate(args):
     print(json.dumps(table, indent=2) if args.json else markdown_table(table))
 
 
+def _named(specs, option: str) -> list[tuple[str, Path]]:
+    """NAME=PATH option values as (name, path) pairs."""
+    pairs = []
+    for spec in specs or []:
+        name, sep, path = spec.partition("=")
+        if not sep or not name or not path:
+            raise ValueError(f"{option} wants NAME=PATH, got {spec!r}")
+        pairs.append((name, Path(path)))
+    return pairs
+
+
+def _scenarios_and_heldout(args) -> tuple[dict[str, Path], dict[str, list[Path]]]:
+    heldout = {}
+    for name, path in _named(args.heldout, "--heldout"):
+        heldout.setdefault(name, []).append(path)
+    return dict(_named(args.scenario, "--scenario")), heldout
+
+
 def _card(args):
     from .card import card
 
-    scenarios = {}
-    for spec in args.scenario:
-        name, _, path = spec.partition("=")
-        scenarios[name] = Path(path)
-    heldout = {}
-    for spec in args.heldout or []:
-        name, _, path = spec.partition("=")
-        heldout.setdefault(name, []).append(Path(path))
+    scenarios, heldout = _scenarios_and_heldout(args)
     card(Path(args.runs), scenarios, args.ship, Path(args.models), Path(args.times),
          json.loads(args.recipe), heldout, args.model_version)
+
+
+def _ablation(args):
+    from . import ablation
+
+    scenarios, heldout = _scenarios_and_heldout(args)
+    summary = ablation.ablation(Path(args.runs), scenarios, heldout, Path(args.times),
+                                json.loads(args.recipe))
+    ablation.write(summary, Path(args.models))
 
 
 def _kl_fixture(args):
@@ -163,6 +183,21 @@ def main(argv=None):
     c.add_argument("--times", required=True, help="directory of per-stage seconds files")
     c.add_argument("--recipe", required=True, help="JSON object describing the recipe")
     c.set_defaults(func=_card)
+
+    a = sub.add_parser("ablation",
+                       help="score one run per loss (make model-report) beside the baselines; "
+                            "write models/ABLATION.md and models/ablation.json")
+    a.add_argument("--runs", required=True,
+                   help="directory of <loss>/<scenario>-<arch>/ run dirs (the loss is read from "
+                        "each run's training.json)")
+    a.add_argument("--scenario", action="append", required=True, metavar="NAME=DATASET_DIR")
+    a.add_argument("--heldout", action="append", metavar="NAME=DATASET_DIR",
+                   help="also score on every row of this dataset (real data, never trained on); "
+                        "repeat for several per scenario")
+    a.add_argument("--models", default="models", help="where ABLATION.md and ablation.json go")
+    a.add_argument("--times", required=True, help="directory of per-stage seconds files")
+    a.add_argument("--recipe", required=True, help="JSON object describing the recipe")
+    a.set_defaults(func=_ablation)
 
     h = sub.add_parser("hessian-scale",
                        help="the sim-to-real measurement of the model card on exported datasets: "
