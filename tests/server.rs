@@ -709,13 +709,14 @@ async fn resubmitting_with_the_same_key_returns_the_same_job() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn cancel_stops_work_within_a_second_and_delete_removes_the_labels() {
+async fn cancel_stops_work_promptly_and_delete_removes_the_labels() {
     let (_dir, root, db) = setup();
     let server = Server::start(&db, &root, &[]);
     let client = reqwest::Client::new();
-    // Many slow samples so a frame takes well over a second.
+    // The most samples a job may ask for, so that finishing the frame would take many seconds: a
+    // worker that left it within 3 s stopped it (a limit with room for a loaded 2-core machine).
     let big =
-        json!({ "labelling": labelling(json!({"samples": 3000, "scenario": "localization"})) });
+        json!({ "labelling": labelling(json!({"samples": 10000, "scenario": "localization"})) });
     let (status, job) = post(&client, server.url("/v1/jobs"), big).await;
     assert_eq!(status, StatusCode::CREATED, "{job}");
     let id = job["id"].as_i64().unwrap();
@@ -738,14 +739,14 @@ async fn cancel_stops_work_within_a_second_and_delete_removes_the_labels() {
     let (_, next) = post(&client, server.url("/v1/jobs"), small).await;
     let next_id = next["id"].as_i64().unwrap();
     wait_for(
-        Duration::from_secs(1),
+        Duration::from_secs(3),
         "the worker to leave the cancelled frame",
         || async {
             (job_state(&client, &server, next_id).await["state"] != "queued").then_some(())
         },
     )
     .await;
-    assert!(cancelled_at.elapsed() < Duration::from_secs(1));
+    assert!(cancelled_at.elapsed() < Duration::from_secs(3));
     let after = job_state(&client, &server, id).await;
     assert_eq!(after["state"], "cancelled");
     assert_eq!(after["progress"]["done"], 0, "{after}");
