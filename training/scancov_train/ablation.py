@@ -111,7 +111,7 @@ def render(summary: dict) -> str:
         lines.append("")
     for scenario, s in summary["scenarios"].items():
         lines += [f"## {scenario}", "",
-                  "Calibrated val inlier NLL per frame: " + ", ".join(
+                  "Calibrated val inlier NLL per frame: " + "; ".join(
                       f"{n} {_nll(v)}" for n, v in s["val_inlier_nll"].items())
                   + f" → chosen: **{s['chosen_on_val']}**.", ""]
         for name, t in s["tables"].items():
@@ -123,8 +123,8 @@ def render(summary: dict) -> str:
             lines += [f"Lowest inlier NLL: {v['best_learned']} "
                       f"({_nll(t['rows'][v['best_learned']]['inlier_nll'])}); best baseline "
                       f"{v['best_baseline']} ({_nll(t['rows'][v['best_baseline']]['inlier_nll'])}). "
-                      f"Beating every baseline on inlier NLL: {', '.join(beats) or 'none'}; "
-                      f"on mixture NLL: {', '.join(beats_mix) or 'none'}.", ""]
+                      f"Beating every baseline on inlier NLL: {' and '.join(beats) or 'none'}; "
+                      f"on mixture NLL: {' and '.join(beats_mix) or 'none'}.", ""]
     return "\n".join(lines)
 
 
