@@ -20,6 +20,7 @@
 set -euo pipefail
 
 cd "$(dirname "$0")/.."
+. training/common.sh
 
 WORK=${WORK:-out/default-models}
 SCANCOV=${SCANCOV:-target/release/scancov}
@@ -76,7 +77,6 @@ REAL_STRIDE=${REAL_STRIDE:-1}
 
 mkdir -p "$WORK/data" "$WORK/jobs" "$WORK/times"
 
-stage() { echo "== $(date -u +%H:%M:%S) $*" >&2; }
 # The job id in a `scancov label --json` output file.
 job_id() { "$PYTHON" -c 'import json, sys; print(json.load(open(sys.argv[1]))["job_id"])' "$1"; }
 # The --prior and --loss a finished run was trained with, as "prior loss" (none for runs from
@@ -93,16 +93,6 @@ except (OSError, ValueError, KeyError):
 sequence_roughness() {
     "$PYTHON" -c 'import json, sys
 print(json.load(open(sys.argv[1] + "/world.json"))["sensor"].get("surface_roughness", 0))' "$1"
-}
-# Seconds a stage took, kept for the model card (summed over interrupted and resumed runs).
-timed() {
-    local name=$1
-    shift
-    local t0 before
-    t0=$(date +%s)
-    "$@"
-    before=$(cat "$WORK/times/$name" 2>/dev/null || echo 0)
-    echo $((before + $(date +%s) - t0)) >"$WORK/times/$name"
 }
 
 simulate() {
@@ -264,14 +254,14 @@ EOF
 
 case "${1:-all}" in
 data)
-    timed simulate simulate
-    timed label label
+    timed "$WORK/times" simulate simulate
+    timed "$WORK/times" label label
     ;;
 datasets)   # everything training needs, nothing trained or shipped (`make model-report`)
-    timed simulate simulate
-    timed label label
-    timed export export_sets
-    timed real real_data
+    timed "$WORK/times" simulate simulate
+    timed "$WORK/times" label label
+    timed "$WORK/times" export export_sets
+    timed "$WORK/times" real real_data
     ;;
 train)      # train only, into RUNS (the datasets must be there)
     train
@@ -280,11 +270,11 @@ recipe)     # the recipe's JSON, as the model card records it
     recipe
     ;;
 all)
-    timed simulate simulate
-    timed label label
-    timed export export_sets
-    timed train train
-    timed real real_data
+    timed "$WORK/times" simulate simulate
+    timed "$WORK/times" label label
+    timed "$WORK/times" export export_sets
+    timed "$WORK/times" train train
+    timed "$WORK/times" real real_data
     evaluate_and_ship
     ;;
 *)

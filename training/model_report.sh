@@ -15,6 +15,7 @@
 set -euo pipefail
 
 cd "$(dirname "$0")/.."
+. training/common.sh
 
 export WORK=${WORK:-out/default-models}
 PYTHON=${PYTHON:-.venv/bin/python}
@@ -27,29 +28,19 @@ export SCENARIOS
 
 times="$WORK/report-times"
 mkdir -p "$times"
-timed() {
-    local name=$1
-    shift
-    local t0 before
-    t0=$(date +%s)
-    "$@"
-    before=$(cat "$times/$name" 2>/dev/null || echo 0)
-    echo $((before + $(date +%s) - t0)) >"$times/$name"
-}
-stage() { echo "== $(date -u +%H:%M:%S) $*" >&2; }
 
 stage "datasets (training/default_models.sh datasets, WORK=$WORK)"
-timed datasets training/default_models.sh datasets
+timed "$times" datasets training/default_models.sh datasets
 
 train_losses() {
     for loss in $LOSSES; do
         LOSS=$loss RUNS="$WORK/ablation/$loss" training/default_models.sh train
     done
 }
-timed train train_losses
+timed "$times" train train_losses
 
 if [ "$TABLE3" = 1 ]; then
-    timed table3 env WORK="$TABLE3_WORK" MODELS="$MODELS" training/table3.sh
+    timed "$times" table3 env WORK="$TABLE3_WORK" MODELS="$MODELS" training/table3.sh
 fi
 
 # The same dataset arguments the card gets (default_models.sh evaluate_and_ship).
@@ -65,3 +56,8 @@ done
 stage "score the losses → $MODELS/ABLATION.md and $MODELS/ablation.json"
 "$PYTHON" -m scancov_train ablation --runs "$WORK/ablation" "${args[@]}" --models "$MODELS" \
     --times "$times" --recipe "$(training/default_models.sh recipe)"
+
+if [ -f "$MODELS/metrics.json" ]; then
+    stage "the model card's Targets section (the ablation, Table III) → $MODELS/README.md"
+    "$PYTHON" -m scancov_train render-card --models "$MODELS"
+fi

@@ -18,6 +18,7 @@
 set -euo pipefail
 
 cd "$(dirname "$0")/.."
+. training/common.sh
 
 WORK=${WORK:-out/table3}
 SCANCOV=${SCANCOV:-target/release/scancov}
@@ -44,7 +45,6 @@ if [ "$WHEEL" = 1 ]; then
 fi
 
 mkdir -p "$WORK"
-stage() { echo "== $(date -u +%H:%M:%S) $*" >&2; }
 
 results=()
 evaluate() {
@@ -102,3 +102,9 @@ fi
 
 "$PYTHON" -m scancov_train.table3 "${results[@]}" --out "$OUT" \
     --header "## Table III: model \`$MODEL\` of \`$MODELS\`, $fused (written by \`make table3\`, training/table3.sh)"
+
+# The model card's Targets section reads $MODELS/TABLE3.json (the pose-measurement table).
+if [ "$OUT" = "$MODELS/TABLE3.md" ] && [ -f "$MODELS/metrics.json" ]; then
+    stage "the model card's Targets section → $MODELS/README.md"
+    "$PYTHON" -m scancov_train render-card --models "$MODELS"
+fi

@@ -8,6 +8,7 @@
 set -euo pipefail
 
 cd "$(dirname "$0")/.."
+. training/common.sh
 
 WORK=${WORK:-out/texture-scale}
 SCANCOV=${SCANCOV:-target/release/scancov}
@@ -20,7 +21,6 @@ STRIDE=${STRIDE:-5}
 SAMPLES=${SAMPLES:-10}
 
 mkdir -p "$WORK/data" "$WORK/jobs"
-stage() { echo "== $(date -u +%H:%M:%S) $*" >&2; }
 
 for scenario in localization slam; do
     sets=()

@@ -1,4 +1,4 @@
-"""`python -m scancov_train <command>`: train | evaluate | card | ablation | hessian-scale |
+"""`python -m scancov_train <command>`: train | evaluate | card | render-card | ablation | hessian-scale |
 kl-fixture (see --help of each)."""
 
 from __future__ import annotations
@@ -63,6 +63,12 @@ def _card(args):
     scenarios, heldout = _scenarios_and_heldout(args)
     card(Path(args.runs), scenarios, args.ship, Path(args.models), Path(args.times),
          json.loads(args.recipe), heldout, args.model_version)
+
+
+def _render_card(args):
+    from .card import render_card
+
+    print(render_card(Path(args.models)))
 
 
 def _ablation(args):
@@ -183,6 +189,12 @@ def main(argv=None):
     c.add_argument("--times", required=True, help="directory of per-stage seconds files")
     c.add_argument("--recipe", required=True, help="JSON object describing the recipe")
     c.set_defaults(func=_card)
+
+    r = sub.add_parser("render-card",
+                       help="re-render models/README.md from models/metrics.json, its Targets "
+                            "section with models/TABLE3.json and models/ablation.json when present")
+    r.add_argument("--models", default="models")
+    r.set_defaults(func=_render_card)
 
     a = sub.add_parser("ablation",
                        help="score one run per loss (make model-report) beside the baselines; "

@@ -389,11 +389,38 @@ def card(runs_root: Path, scenarios: dict[str, Path], ship_arch: str, models: Pa
 
     (models / "metrics.json").write_text(json.dumps(json_safe(summary), indent=2, allow_nan=False)
                                          + "\n")
-    (models / "README.md").write_text(render(summary))
+    (models / "README.md").write_text(render(summary, *measured_elsewhere(models)))
     return summary
 
 
-def render(summary: dict) -> str:
+def measured_elsewhere(models: Path) -> tuple[dict | None, dict | None]:
+    """Table III (`TABLE3.json`, `make table3`) and the loss ablation (`ablation.json`,
+    `make model-report`) of a model repository, each None where it was never written."""
+    found = []
+    for name in ("TABLE3.json", "ablation.json"):
+        path = Path(models) / name
+        found.append(json.loads(path.read_text()) if path.exists() else None)
+    return found[0], found[1]
+
+
+def render_card(models: Path) -> Path:
+    """Re-renders models/README.md from models/metrics.json and what `measured_elsewhere` finds
+    (`python -m scancov_train render-card`; `make table3` and `make model-report` run it), so the
+    card's Targets section shows the latest Table III and ablation without re-evaluating."""
+    models = Path(models)
+    metrics_path = models / "metrics.json"
+    if not metrics_path.exists():
+        raise SystemExit(f"{metrics_path}: no model card summary (run `make default-models`)")
+    out = models / "README.md"
+    tmp = out.with_suffix(".md.partial")
+    tmp.write_text(render(json.loads(metrics_path.read_text()), *measured_elsewhere(models)))
+    tmp.replace(out)
+    return out
+
+
+def render(summary: dict, table3: dict | None = None, ablation: dict | None = None) -> str:
+    from . import targets
+
     r = summary["recipe"]
     t = summary["times_s"]
     v = summary.get("version", 1)
@@ -417,6 +444,7 @@ def render(summary: dict) -> str:
         "as a starting point for your own sensor: label your sequences (`scancov label`), export",
         "(`scancov export`) and train (`python -m scancov_train train`) with the full defaults.",
         "",
+        *targets.lines(summary, table3, ablation),
         "## Data",
         "",
         f"- Sequences: `scancov simulate` worlds {r['worlds']} × seeds {r['seeds']}, "

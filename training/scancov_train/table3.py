@@ -110,16 +110,26 @@ def model_line(results: list[dict]) -> str | None:
 
 
 def write(results: dict[str, Path], out: Path, header: str) -> list[dict]:
+    """Writes the markdown to `out` and its rows, with the models the results predicted with, to
+    `out` with the suffix .json (the model card's Targets section reads models/TABLE3.json)."""
+    from .train import json_safe
+
     all_rows, loaded = [], []
     for name, path in results.items():
         result = json.loads(Path(path).read_text())
         loaded.append(result)
         all_rows.extend(rows(name, result))
     line = model_line(loaded)
+    models = list({m["sha256"]: m for m in (r.get("model") for r in loaded)
+                   if m and "sha256" in m}.values())
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_suffix(out.suffix + ".partial")
-    tmp.write_text(markdown(all_rows, header + (f"\n\n{line}" if line else "")))
-    tmp.replace(out)
+    for path, text in ((out.with_suffix(".json"),
+                        json.dumps(json_safe({"header": header, "models": models, "rows": all_rows}),
+                                   indent=2, allow_nan=False) + "\n"),
+                       (out, markdown(all_rows, header + (f"\n\n{line}" if line else "")))):
+        tmp = path.with_suffix(path.suffix + ".partial")
+        tmp.write_text(text)
+        tmp.replace(path)
     return all_rows
 
 
