@@ -1,4 +1,5 @@
-//! Compiles proto/ with protox (no `protoc` needed) and writes the descriptor set for reflection.
+//! Compiles proto/ with protox (no `protoc` needed) and writes the descriptor set for reflection;
+//! watches migrations/, which `sqlx::migrate!` embeds, so a new migration file rebuilds the crate.
 
 use std::path::PathBuf;
 
@@ -14,6 +15,7 @@ const PROTOS: &[&str] = &[
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     println!("cargo:rerun-if-changed=proto");
+    println!("cargo:rerun-if-changed=migrations");
     let fds = protox::compile(PROTOS, ["proto"])?;
     let out = PathBuf::from(std::env::var("OUT_DIR")?);
     std::fs::write(out.join("scancov_descriptor.bin"), fds.encode_to_vec())?;

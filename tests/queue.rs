@@ -179,6 +179,26 @@ async fn an_expired_lease_is_taken_over_and_the_dead_worker_cannot_complete() {
             .await
             .unwrap()
     );
+    // Nor can it fail the item it lost, for good or for a retry: the live lease stands and the
+    // job counts no failure.
+    store
+        .fail(&dead, "dead", "woke up late", false)
+        .await
+        .unwrap();
+    store
+        .fail(&dead, "dead", "woke up late", true)
+        .await
+        .unwrap();
+    let item = store.work_item(job.id, live.item).await.unwrap().unwrap();
+    assert_eq!(
+        (item.state.as_str(), item.lease_owner.as_deref()),
+        ("leased", Some("live"))
+    );
+    let j = store.get_job(job.id).await.unwrap().unwrap();
+    assert_eq!(
+        (j.state, j.failed_items, j.attempts),
+        (JobState::Running, 0, 2)
+    );
     assert!(
         store
             .complete(&live, "live", Some(&label(job.id, 0)))
@@ -186,6 +206,28 @@ async fn an_expired_lease_is_taken_over_and_the_dead_worker_cannot_complete() {
             .unwrap()
     );
     assert_eq!(store.list_labels(job.id, None, 10).await.unwrap().len(), 1);
+}
+
+#[tokio::test]
+async fn only_a_jobs_first_claim_writes_its_row_and_its_attempts_are_its_items() {
+    // Claimers of one job must not queue on its row (PostgreSQL's row locks, issue 17): the
+    // first claim starts the job, later ones touch their item alone.
+    let (_dir, store) = store().await;
+    let job = queued(&store, 3, 0).await;
+    store.claim("a", 60_000, 3, None).await.unwrap().unwrap();
+    let started = store.get_job(job.id).await.unwrap().unwrap();
+    assert_eq!((started.state, started.attempts), (JobState::Running, 1));
+    tokio::time::sleep(std::time::Duration::from_millis(5)).await;
+    let b = store.claim("b", 60_000, 3, None).await.unwrap().unwrap();
+    store.claim("c", 60_000, 3, None).await.unwrap().unwrap();
+    let j = store.get_job(job.id).await.unwrap().unwrap();
+    assert_eq!(
+        (j.started_at, j.updated_at),
+        (started.started_at, started.updated_at)
+    );
+    assert_eq!(j.attempts, 3);
+    store.release(&b, "b").await.unwrap();
+    assert_eq!(store.get_job(job.id).await.unwrap().unwrap().attempts, 2);
 }
 
 #[tokio::test]
@@ -503,7 +545,7 @@ async fn a_refused_heartbeat_stops_the_item() {
     // Another host takes the item over (as after an expired lease), far into the future.
     sqlx::query(
         "UPDATE work_items SET lease_owner = 'elsewhere/1/w0', \
-         lease_expires_at = lease_expires_at + 3600000 WHERE job_id = ?1",
+         lease_expires_at = lease_expires_at + 3600000 WHERE job_id = $1",
     )
     .bind(job.id)
     .execute(store.pool())

@@ -792,7 +792,7 @@ async fn cancel_stops_work_promptly_and_delete_removes_the_labels() {
 async fn leased_in_db(db: &Path, job: i64) -> i64 {
     let store = Store::open(db).await.unwrap();
     let n = sqlx::query_scalar(
-        "SELECT COUNT(*) FROM work_items WHERE job_id = ?1 AND state = 'leased'",
+        "SELECT COUNT(*) FROM work_items WHERE job_id = $1 AND state = 'leased'",
     )
     .bind(job)
     .fetch_one(store.pool())
@@ -882,7 +882,7 @@ async fn a_killed_server_restarts_and_labels_every_frame_exactly_once() {
     // The frame in flight at the kill was attempted again.
     let store = Store::open(&db).await.unwrap();
     let retried: i64 =
-        sqlx::query_scalar("SELECT COUNT(*) FROM work_items WHERE job_id = ?1 AND attempts > 1")
+        sqlx::query_scalar("SELECT COUNT(*) FROM work_items WHERE job_id = $1 AND attempts > 1")
             .bind(id)
             .fetch_one(store.pool())
             .await

@@ -25,7 +25,7 @@ pub(super) async fn insert_evaluation(
 ) -> Result<(), StoreError> {
     sqlx::query(
         "INSERT INTO evaluations (job_id, sequence, result, series, created_at) \
-         VALUES (?1, ?2, ?3, ?4, ?5) ON CONFLICT (job_id) DO NOTHING",
+         VALUES ($1, $2, $3, $4, $5) ON CONFLICT (job_id) DO NOTHING",
     )
     .bind(row.job_id)
     .bind(&row.sequence)
@@ -42,7 +42,7 @@ impl Store {
     pub async fn get_evaluation(&self, job_id: i64) -> Result<Option<EvaluationRow>, StoreError> {
         let row = sqlx::query(
             "SELECT job_id, sequence, result, series, created_at FROM evaluations \
-             WHERE job_id = ?1",
+             WHERE job_id = $1",
         )
         .bind(job_id)
         .fetch_optional(&self.pool)
@@ -68,7 +68,7 @@ impl Store {
 
     /// Sets the job's progress line (what its running item is doing).
     pub async fn set_detail(&self, job_id: i64, detail: &str) -> Result<(), StoreError> {
-        sqlx::query("UPDATE jobs SET detail = ?2, updated_at = ?3 WHERE id = ?1")
+        sqlx::query("UPDATE jobs SET detail = $2, updated_at = $3 WHERE id = $1")
             .bind(job_id)
             .bind(detail)
             .bind(now_ms())

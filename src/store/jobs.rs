@@ -31,9 +31,12 @@ pub struct JobRow {
     pub detail: Option<String>,
 }
 
+/// A job's attempts are the sum of its items' (a claim writes the item only).
 const COLUMNS: &str = "id, kind, spec, state, idempotency_key, total_items, done_items, \
-                       failed_items, attempts, error, created_at, started_at, finished_at, updated_at, \
-                       detail";
+                       failed_items, \
+                       (SELECT CAST(COALESCE(SUM(w.attempts), 0) AS BIGINT) FROM work_items w \
+                        WHERE w.job_id = jobs.id) AS attempts, \
+                       error, created_at, started_at, finished_at, updated_at, detail";
 
 fn from_row(row: &SqliteRow) -> Result<JobRow, StoreError> {
     let state: String = row.try_get("state")?;
@@ -92,14 +95,14 @@ impl Store {
         // with another submission's.
         let mut tx = self.begin_write().await?;
         if let Some(key) = idempotency_key {
-            let sql = format!("SELECT {COLUMNS} FROM jobs WHERE idempotency_key = ?1");
+            let sql = format!("SELECT {COLUMNS} FROM jobs WHERE idempotency_key = $1");
             if let Some(row) = sqlx::query(&sql).bind(key).fetch_optional(&mut *tx).await? {
                 return Ok(Inserted::Existing(from_row(&row)?));
             }
         }
         if let Some(s) = submitter.filter(|s| s.max_active > 0) {
             let active: i64 = sqlx::query(
-                "SELECT COUNT(*) FROM jobs WHERE submitted_by = ?1 \
+                "SELECT COUNT(*) FROM jobs WHERE submitted_by = $1 \
                  AND state IN ('queued', 'running')",
             )
             .bind(s.name)
@@ -113,7 +116,7 @@ impl Store {
         let now = now_ms();
         let id: i64 = sqlx::query(
             "INSERT INTO jobs (kind, spec, state, idempotency_key, total_items, created_at, \
-             updated_at, submitted_by) VALUES (?1, ?2, 'queued', ?3, ?4, ?5, ?5, ?6) RETURNING id",
+             updated_at, submitted_by) VALUES ($1, $2, 'queued', $3, $4, $5, $5, $6) RETURNING id",
         )
         .bind(kind)
         .bind(spec)
@@ -125,7 +128,7 @@ impl Store {
         .await?
         .try_get("id")?;
         for item in items {
-            sqlx::query("INSERT INTO work_items (job_id, item) VALUES (?1, ?2)")
+            sqlx::query("INSERT INTO work_items (job_id, item) VALUES ($1, $2)")
                 .bind(id)
                 .bind(item)
                 .execute(&mut *tx)
@@ -133,22 +136,22 @@ impl Store {
         }
         if items.is_empty() {
             sqlx::query(
-                "UPDATE jobs SET state = 'succeeded', started_at = ?2, finished_at = ?2 \
-                 WHERE id = ?1",
+                "UPDATE jobs SET state = 'succeeded', started_at = $2, finished_at = $2 \
+                 WHERE id = $1",
             )
             .bind(id)
             .bind(now)
             .execute(&mut *tx)
             .await?;
         }
-        let sql = format!("SELECT {COLUMNS} FROM jobs WHERE id = ?1");
+        let sql = format!("SELECT {COLUMNS} FROM jobs WHERE id = $1");
         let row = from_row(&sqlx::query(&sql).bind(id).fetch_one(&mut *tx).await?)?;
         tx.commit().await?;
         Ok(Inserted::Created(row))
     }
 
     pub async fn get_job(&self, id: i64) -> Result<Option<JobRow>, StoreError> {
-        let sql = format!("SELECT {COLUMNS} FROM jobs WHERE id = ?1");
+        let sql = format!("SELECT {COLUMNS} FROM jobs WHERE id = $1");
         let row = sqlx::query(&sql)
             .bind(id)
             .fetch_optional(&self.pool)
@@ -162,7 +165,7 @@ impl Store {
         before: Option<i64>,
         limit: u32,
     ) -> Result<Vec<JobRow>, StoreError> {
-        let sql = format!("SELECT {COLUMNS} FROM jobs WHERE id < ?1 ORDER BY id DESC LIMIT ?2");
+        let sql = format!("SELECT {COLUMNS} FROM jobs WHERE id < $1 ORDER BY id DESC LIMIT $2");
         let rows = sqlx::query(&sql)
             .bind(before.unwrap_or(i64::MAX))
             .bind(limit as i64)
@@ -179,7 +182,7 @@ impl Store {
         limit: u32,
     ) -> Result<Vec<JobRow>, StoreError> {
         let sql = format!(
-            "SELECT {COLUMNS} FROM jobs WHERE kind = ?1 AND id < ?2 ORDER BY id DESC LIMIT ?3"
+            "SELECT {COLUMNS} FROM jobs WHERE kind = $1 AND id < $2 ORDER BY id DESC LIMIT $3"
         );
         let rows = sqlx::query(&sql)
             .bind(kind)
@@ -196,8 +199,8 @@ impl Store {
         let mut tx = self.begin_write().await?;
         let now = now_ms();
         let changed = sqlx::query(
-            "UPDATE jobs SET state = 'cancelled', finished_at = ?2, updated_at = ?2 \
-             WHERE id = ?1 AND state IN ('queued', 'running')",
+            "UPDATE jobs SET state = 'cancelled', finished_at = $2, updated_at = $2 \
+             WHERE id = $1 AND state IN ('queued', 'running')",
         )
         .bind(id)
         .bind(now)
@@ -207,15 +210,15 @@ impl Store {
         if changed > 0 {
             sqlx::query(
                 "UPDATE work_items SET state = 'cancelled', lease_owner = NULL, \
-                 lease_expires_at = NULL, finished_at = ?2 \
-                 WHERE job_id = ?1 AND state IN ('pending', 'leased')",
+                 lease_expires_at = NULL, finished_at = $2 \
+                 WHERE job_id = $1 AND state IN ('pending', 'leased')",
             )
             .bind(id)
             .bind(now)
             .execute(&mut *tx)
             .await?;
         }
-        let sql = format!("SELECT {COLUMNS} FROM jobs WHERE id = ?1");
+        let sql = format!("SELECT {COLUMNS} FROM jobs WHERE id = $1");
         let row = sqlx::query(&sql).bind(id).fetch_optional(&mut *tx).await?;
         tx.commit().await?;
         row.as_ref().map(from_row).transpose()
@@ -225,12 +228,12 @@ impl Store {
     /// `None` if there was no such job.
     pub async fn delete_job(&self, id: i64) -> Result<Option<u64>, StoreError> {
         let mut tx = self.begin_write().await?;
-        let labels: i64 = sqlx::query("SELECT COUNT(*) AS n FROM labels WHERE job_id = ?1")
+        let labels: i64 = sqlx::query("SELECT COUNT(*) AS n FROM labels WHERE job_id = $1")
             .bind(id)
             .fetch_one(&mut *tx)
             .await?
             .try_get("n")?;
-        let deleted = sqlx::query("DELETE FROM jobs WHERE id = ?1")
+        let deleted = sqlx::query("DELETE FROM jobs WHERE id = $1")
             .bind(id)
             .execute(&mut *tx)
             .await?

@@ -160,7 +160,7 @@ pub(crate) async fn insert_label(
         "INSERT INTO labels (job_id, sequence, frame, scenario, covariance, hessian_covariance, \
          sample_count, samples, mean, converged_fraction, stats, label_spec, created_at, \
          outlier_fraction, self_hessian_covariance) \
-         VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14, ?15) \
+         VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9, $10, $11, $12, $13, $14, $15) \
          ON CONFLICT (job_id, sequence, frame) DO NOTHING",
     )
     .bind(label.job_id)
@@ -194,7 +194,7 @@ impl Store {
         limit: u32,
     ) -> Result<Vec<LabelRow>, StoreError> {
         let sql = format!(
-            "SELECT {COLUMNS} FROM labels WHERE job_id = ?1 AND id > ?2 ORDER BY id LIMIT ?3"
+            "SELECT {COLUMNS} FROM labels WHERE job_id = $1 AND id > $2 ORDER BY id LIMIT $3"
         );
         let rows = sqlx::query(&sql)
             .bind(job_id)
@@ -208,7 +208,7 @@ impl Store {
     /// Every label of a job, by frame.
     pub async fn job_labels(&self, job_id: i64) -> Result<Vec<LabelRow>, StoreError> {
         let sql =
-            format!("SELECT {COLUMNS} FROM labels WHERE job_id = ?1 ORDER BY sequence, frame");
+            format!("SELECT {COLUMNS} FROM labels WHERE job_id = $1 ORDER BY sequence, frame");
         let rows = sqlx::query(&sql).bind(job_id).fetch_all(&self.pool).await?;
         rows.iter().map(from_row).collect()
     }

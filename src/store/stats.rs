@@ -33,7 +33,7 @@ impl Store {
             .map(|r| Ok((r.try_get(0)?, r.try_get(1)?, r.try_get(2)?)))
             .collect::<Result<Vec<_>, sqlx::Error>>()?;
         let leased = sqlx::query(
-            "SELECT COUNT(*), MIN(COALESCE(heartbeat_at, lease_expires_at - ?1)) \
+            "SELECT COUNT(*), MIN(COALESCE(heartbeat_at, lease_expires_at - $1)) \
              FROM work_items WHERE state = 'leased'",
         )
         .bind(lease_ms)
@@ -41,7 +41,7 @@ impl Store {
         .await?;
         let done_since = sqlx::query(
             "SELECT j.kind, COUNT(*) FROM work_items w JOIN jobs j ON j.id = w.job_id \
-             WHERE w.state = 'done' AND w.finished_at >= ?1 GROUP BY j.kind",
+             WHERE w.state = 'done' AND w.finished_at >= $1 GROUP BY j.kind",
         )
         .bind(since_ms)
         .fetch_all(self.pool())

@@ -2,6 +2,10 @@
 //!
 //! Claiming is the one statement that differs per backend (PostgreSQL will select the row with
 //! `FOR UPDATE SKIP LOCKED`); here SQLite's single writer (`BEGIN IMMEDIATE`) makes it atomic.
+//! The claim writes the work item only: the job row is touched once, when its first item is
+//! claimed (guarded by its state), and a job's attempts are summed from its items, so claimers of
+//! one job never queue on its row. Every statement guards on the item's state and lease owner,
+//! so none relies on the single writer to be correct (issue 17).
 
 use sqlx::{Row, SqliteConnection};
 
@@ -58,7 +62,7 @@ impl Store {
         let now = now_ms();
         let exhausted = sqlx::query(
             "SELECT id, job_id, attempts FROM work_items \
-             WHERE state = 'leased' AND lease_expires_at < ?1 AND attempts >= ?2",
+             WHERE state = 'leased' AND lease_expires_at < $1 AND attempts >= $2",
         )
         .bind(now)
         .bind(max_attempts)
@@ -68,16 +72,17 @@ impl Store {
             let (id, job_id, attempts): (i64, i64, i64) =
                 (row.try_get(0)?, row.try_get(1)?, row.try_get(2)?);
             let error = format!("lease expired on all {attempts} attempts (worker died?)");
-            fail_item(&mut tx, id, job_id, &error, now).await?;
+            fail_item(&mut tx, id, job_id, None, &error, now).await?;
         }
         let claimed = sqlx::query(
-            "UPDATE work_items SET state = 'leased', lease_owner = ?1, lease_expires_at = ?2, \
+            "UPDATE work_items SET state = 'leased', lease_owner = $1, lease_expires_at = $2, \
              attempts = attempts + 1, heartbeats = 0, heartbeat_at = NULL \
              WHERE id = (SELECT w.id FROM work_items w JOIN jobs j ON j.id = w.job_id \
                          WHERE j.state IN ('queued', 'running') \
-                           AND (?4 IS NULL OR j.id = ?4) \
+                           AND ($4 IS NULL OR j.id = $4) \
                            AND (w.state = 'pending' \
-                                OR (w.state = 'leased' AND w.lease_expires_at < ?3)) \
+                                OR (w.state = 'leased' AND w.lease_expires_at < $3 \
+                                    AND w.attempts < $5)) \
                          ORDER BY w.job_id, w.item LIMIT 1) \
              RETURNING id, job_id, item, attempts",
         )
@@ -85,6 +90,7 @@ impl Store {
         .bind(now + lease_ms)
         .bind(now)
         .bind(only_job)
+        .bind(max_attempts)
         .fetch_optional(&mut *tx)
         .await?;
         let claim = match claimed {
@@ -100,8 +106,8 @@ impl Store {
             }
         };
         sqlx::query(
-            "UPDATE jobs SET state = 'running', started_at = COALESCE(started_at, ?2), \
-             attempts = attempts + 1, updated_at = ?2 WHERE id = ?1",
+            "UPDATE jobs SET state = 'running', started_at = COALESCE(started_at, $2), \
+             updated_at = $2 WHERE id = $1 AND state = 'queued'",
         )
         .bind(claim.job_id)
         .bind(now)
@@ -121,9 +127,9 @@ impl Store {
     ) -> Result<bool, StoreError> {
         let now = now_ms();
         let held = sqlx::query(
-            "UPDATE work_items SET lease_expires_at = ?3, heartbeats = heartbeats + 1, \
-             heartbeat_at = ?4 \
-             WHERE id = ?1 AND lease_owner = ?2 AND state = 'leased'",
+            "UPDATE work_items SET lease_expires_at = $3, heartbeats = heartbeats + 1, \
+             heartbeat_at = $4 \
+             WHERE id = $1 AND lease_owner = $2 AND state = 'leased'",
         )
         .bind(claim.item_id)
         .bind(owner)
@@ -159,8 +165,8 @@ impl Store {
         let now = now_ms();
         let held = sqlx::query(
             "UPDATE work_items SET state = 'done', lease_owner = NULL, lease_expires_at = NULL, \
-             error = NULL, finished_at = ?3 \
-             WHERE id = ?1 AND lease_owner = ?2 AND state = 'leased'",
+             error = NULL, finished_at = $3 \
+             WHERE id = $1 AND lease_owner = $2 AND state = 'leased'",
         )
         .bind(claim.item_id)
         .bind(owner)
@@ -177,7 +183,7 @@ impl Store {
             Some(ItemResult::Evaluation(row)) => insert_evaluation(&mut tx, row, now).await?,
             None => {}
         }
-        sqlx::query("UPDATE jobs SET done_items = done_items + 1, updated_at = ?2 WHERE id = ?1")
+        sqlx::query("UPDATE jobs SET done_items = done_items + 1, updated_at = $2 WHERE id = $1")
             .bind(claim.job_id)
             .bind(now)
             .execute(&mut *tx)
@@ -201,8 +207,8 @@ impl Store {
         if retry {
             sqlx::query(
                 "UPDATE work_items SET state = 'pending', lease_owner = NULL, \
-                 lease_expires_at = NULL, error = ?3 \
-                 WHERE id = ?1 AND lease_owner = ?2 AND state = 'leased'",
+                 lease_expires_at = NULL, error = $3 \
+                 WHERE id = $1 AND lease_owner = $2 AND state = 'leased'",
             )
             .bind(claim.item_id)
             .bind(owner)
@@ -210,46 +216,33 @@ impl Store {
             .execute(&mut *tx)
             .await?;
         } else {
-            let held: Option<i64> = sqlx::query_scalar(
-                "SELECT id FROM work_items WHERE id = ?1 AND lease_owner = ?2 AND state = 'leased'",
+            let error = format!("{error} (attempt {})", claim.attempt);
+            fail_item(
+                &mut tx,
+                claim.item_id,
+                claim.job_id,
+                Some(owner),
+                &error,
+                now,
             )
-            .bind(claim.item_id)
-            .bind(owner)
-            .fetch_optional(&mut *tx)
             .await?;
-            if held.is_some() {
-                let error = format!("{error} (attempt {})", claim.attempt);
-                fail_item(&mut tx, claim.item_id, claim.job_id, &error, now).await?;
-            }
         }
         tx.commit().await?;
         Ok(())
     }
 
     /// Hands an unfinished item back to the queue without counting the attempt (shutdown): the
-    /// item's count and its job's go back down together.
+    /// item's count goes back down, and with it its job's (the sum over its items).
     pub async fn release(&self, claim: &Claim, owner: &str) -> Result<(), StoreError> {
-        let mut tx = self.begin_write().await?;
-        let released = sqlx::query(
+        sqlx::query(
             "UPDATE work_items SET state = 'pending', lease_owner = NULL, lease_expires_at = NULL, \
-             attempts = MAX(attempts - 1, 0) \
-             WHERE id = ?1 AND lease_owner = ?2 AND state = 'leased'",
+             attempts = CASE WHEN attempts > 0 THEN attempts - 1 ELSE 0 END \
+             WHERE id = $1 AND lease_owner = $2 AND state = 'leased'",
         )
         .bind(claim.item_id)
         .bind(owner)
-        .execute(&mut *tx)
-        .await?
-        .rows_affected();
-        if released > 0 {
-            sqlx::query(
-                "UPDATE jobs SET attempts = MAX(attempts - 1, 0), updated_at = ?2 WHERE id = ?1",
-            )
-            .bind(claim.job_id)
-            .bind(now_ms())
-            .execute(&mut *tx)
-            .await?;
-        }
-        tx.commit().await?;
+        .execute(&self.pool)
+        .await?;
         Ok(())
     }
 
@@ -261,7 +254,7 @@ impl Store {
     ) -> Result<Option<WorkItemRow>, StoreError> {
         let row = sqlx::query(
             "SELECT state, lease_owner, attempts, heartbeats, heartbeat_at, error \
-             FROM work_items WHERE job_id = ?1 AND item = ?2",
+             FROM work_items WHERE job_id = $1 AND item = $2",
         )
         .bind(job_id)
         .bind(item)
@@ -294,7 +287,7 @@ impl Store {
     pub async fn release_owner(&self, owner: &str) -> Result<u64, StoreError> {
         Ok(sqlx::query(
             "UPDATE work_items SET state = 'pending', lease_owner = NULL, lease_expires_at = NULL \
-             WHERE state = 'leased' AND lease_owner = ?1",
+             WHERE state = 'leased' AND lease_owner = $1",
         )
         .bind(owner)
         .execute(&self.pool)
@@ -305,7 +298,7 @@ impl Store {
     /// Item counts of a job by state: (pending, leased, done, failed, cancelled).
     pub async fn item_counts(&self, job_id: i64) -> Result<[i64; 5], StoreError> {
         let rows = sqlx::query(
-            "SELECT state, COUNT(*) AS n FROM work_items WHERE job_id = ?1 GROUP BY state",
+            "SELECT state, COUNT(*) AS n FROM work_items WHERE job_id = $1 GROUP BY state",
         )
         .bind(job_id)
         .fetch_all(&self.pool)
@@ -324,29 +317,34 @@ impl Store {
     }
 }
 
+/// Fails a leased item for good (held by `owner`, when given) and counts it on its job; nothing
+/// when the item is no longer leased (or no longer `owner`'s), so it is never counted twice.
 async fn fail_item(
     tx: &mut SqliteConnection,
     item_id: i64,
     job_id: i64,
+    owner: Option<&str>,
     error: &str,
     now: i64,
 ) -> Result<(), StoreError> {
-    sqlx::query(
+    let item: Option<i64> = sqlx::query_scalar(
         "UPDATE work_items SET state = 'failed', lease_owner = NULL, lease_expires_at = NULL, \
-         error = ?2, finished_at = ?3 WHERE id = ?1",
+         error = $2, finished_at = $3 \
+         WHERE id = $1 AND state = 'leased' AND ($4 IS NULL OR lease_owner = $4) \
+         RETURNING item",
     )
     .bind(item_id)
     .bind(error)
     .bind(now)
-    .execute(&mut *tx)
+    .bind(owner)
+    .fetch_optional(&mut *tx)
     .await?;
-    let item: i64 = sqlx::query_scalar("SELECT item FROM work_items WHERE id = ?1")
-        .bind(item_id)
-        .fetch_one(&mut *tx)
-        .await?;
+    let Some(item) = item else {
+        return Ok(());
+    };
     sqlx::query(
-        "UPDATE jobs SET failed_items = failed_items + 1, updated_at = ?3, \
-         error = COALESCE(error, ?2) WHERE id = ?1",
+        "UPDATE jobs SET failed_items = failed_items + 1, updated_at = $3, \
+         error = COALESCE(error, $2) WHERE id = $1",
     )
     .bind(job_id)
     .bind(format!("item {item}: {error}"))
@@ -363,8 +361,8 @@ async fn finish_job_if_complete(
 ) -> Result<(), StoreError> {
     sqlx::query(
         "UPDATE jobs SET state = CASE WHEN failed_items > 0 THEN 'failed' ELSE 'succeeded' END, \
-         finished_at = ?2, updated_at = ?2 \
-         WHERE id = ?1 AND state IN ('queued', 'running') \
+         finished_at = $2, updated_at = $2 \
+         WHERE id = $1 AND state IN ('queued', 'running') \
            AND done_items + failed_items >= total_items",
     )
     .bind(job_id)
