@@ -11,7 +11,9 @@ use tokio::sync::Notify;
 use scancov::jobs::JobState;
 use scancov::jobs::queue::{InFlight, Progress, QueueError, Submitted, submit};
 use scancov::jobs::spec::{JobSpec, LabellingJob};
-use scancov::jobs::worker::{Executor, ItemError, WorkerConfig, WorkerPool};
+use scancov::jobs::worker::{
+    Executor, ItemError, WorkerConfig, WorkerPool, host_identity, release_dead_local_leases,
+};
 use scancov::labelling::{LabelSpec, MapWindow, ReferenceStats, Scenario, Timings};
 use scancov::shutdown::Shutdown;
 use scancov::store::jobs::Submitter;
@@ -228,6 +230,39 @@ async fn only_a_jobs_first_claim_writes_its_row_and_its_attempts_are_its_items()
     assert_eq!(j.attempts, 3);
     store.release(&b, "b").await.unwrap();
     assert_eq!(store.get_job(job.id).await.unwrap().unwrap().attempts, 2);
+}
+
+#[tokio::test]
+async fn only_this_hosts_dead_processes_lose_their_leases_at_start_up() {
+    let (_dir, store) = store().await;
+    let job = queued(&store, 4, 0).await;
+    // A PID that no longer runs here: a child that has exited.
+    let mut child = std::process::Command::new("true").spawn().unwrap();
+    let dead = child.id();
+    child.wait().unwrap();
+    let host = host_identity();
+    assert_eq!(host.matches('~').count(), 2, "{host}");
+    assert!(!host.contains('/'), "{host}");
+    let owners = [
+        format!("{host}/{dead}/w0"),                 // this host, dead: released
+        format!("{host}/{}/w0", std::process::id()), // this process: kept
+        format!("{host}x/{dead}/w0"),                // another host identity: kept
+        format!("{}/{dead}/w0", host.split('~').next().unwrap()), // a bare hostname: kept
+    ];
+    for owner in &owners {
+        store.claim(owner, 60_000, 3, None).await.unwrap().unwrap();
+    }
+    assert_eq!(release_dead_local_leases(&store).await.unwrap(), 1);
+    let mut left = store.lease_owners().await.unwrap();
+    left.sort();
+    let mut want = owners[1..].to_vec();
+    want.sort();
+    assert_eq!(left, want);
+    assert_eq!(
+        store.item_counts(job.id).await.unwrap()[0],
+        1,
+        "one item pending again"
+    );
 }
 
 #[tokio::test]

@@ -452,16 +452,19 @@ pub async fn run_claim(
     }
 }
 
-/// The lease owner name of a worker of this process: `HOST/PID/SUFFIX`.
+/// The lease owner name of a worker of this process: `HOST/PID/SUFFIX`, HOST being
+/// [`host_identity`].
 pub fn lease_owner(suffix: &str) -> String {
-    format!("{}/{}/{suffix}", hostname(), std::process::id())
+    format!("{}/{}/{suffix}", host_identity(), std::process::id())
 }
 
 /// Hands back at once the items leased by processes of this host that no longer run (a crash or
 /// `kill -9` of an earlier server or `scancov label`), rather than waiting for their leases to
-/// expire. Their attempt stays counted. Owners on other hosts are left to their leases.
+/// expire. Their attempt stays counted. Owners of any other host identity — another machine,
+/// another container's PID namespace, this machine before a reboot, or a name from before
+/// identities (a bare hostname) — are left to their leases: their PIDs mean nothing here.
 pub async fn release_dead_local_leases(store: &Store) -> Result<u64, crate::store::StoreError> {
-    let host = hostname();
+    let host = host_identity();
     let mut released = 0;
     for owner in store.lease_owners().await? {
         let mut parts = owner.split('/');
@@ -479,10 +482,33 @@ pub async fn release_dead_local_leases(store: &Store) -> Result<u64, crate::stor
     Ok(released)
 }
 
-fn hostname() -> String {
-    std::fs::read_to_string("/proc/sys/kernel/hostname")
-        .map(|h| h.trim().to_string())
-        .ok()
+/// Which processes a PID in a lease owner can be checked against: `HOSTNAME~BOOT~PIDNS`, the
+/// kernel's hostname, the first 8 hex digits of this boot's id and the inode of this process's
+/// PID namespace. A hostname alone is not enough: two machines, or two containers with the same
+/// hostname in different PID namespaces, would each take the other's live PIDs for dead ones.
+pub fn host_identity() -> String {
+    let read = |path: &str| {
+        std::fs::read_to_string(path)
+            .ok()
+            .map(|s| s.trim().to_string())
+    };
+    let hostname = read("/proc/sys/kernel/hostname")
         .filter(|h| !h.is_empty())
-        .unwrap_or_else(|| "host".into())
+        .unwrap_or_else(|| "host".into());
+    let boot: String = read("/proc/sys/kernel/random/boot_id")
+        .unwrap_or_default()
+        .chars()
+        .filter(char::is_ascii_hexdigit)
+        .take(8)
+        .collect();
+    // "pid:[4026531836]" → "4026531836"
+    let pid_ns: String = std::fs::read_link("/proc/self/ns/pid")
+        .map(|l| {
+            l.to_string_lossy()
+                .chars()
+                .filter(char::is_ascii_digit)
+                .collect()
+        })
+        .unwrap_or_default();
+    format!("{}~{boot}~{pid_ns}", hostname.replace(['/', '~'], "_"))
 }
