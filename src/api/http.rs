@@ -701,8 +701,8 @@ pub(super) async fn healthz() -> &'static str {
 pub(super) async fn readyz(
     State(s): State<LabellingService>,
 ) -> Result<&'static str, ServiceError> {
-    sqlx::query("SELECT 1")
-        .execute(s.store.pool())
+    s.store
+        .ping()
         .await
         .map_err(|e| ServiceError::Unavailable(format!("database: {e}")))?;
     Ok("ready\n")

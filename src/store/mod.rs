@@ -87,8 +87,15 @@ impl Store {
         Ok(Store { pool })
     }
 
+    /// The raw pool, for tests that inspect or rearrange rows.
     pub fn pool(&self) -> &SqlitePool {
         &self.pool
+    }
+
+    /// A round trip to the database (readiness).
+    pub async fn ping(&self) -> Result<(), StoreError> {
+        sqlx::query("SELECT 1").execute(&self.pool).await?;
+        Ok(())
     }
 
     /// A write transaction that takes SQLite's write lock up front, so two writers never

@@ -27,7 +27,7 @@ impl Store {
         lease_ms: i64,
     ) -> Result<QueueStats, StoreError> {
         let jobs = sqlx::query("SELECT kind, state, COUNT(*) FROM jobs GROUP BY kind, state")
-            .fetch_all(self.pool())
+            .fetch_all(&self.pool)
             .await?
             .iter()
             .map(|r| Ok((r.try_get(0)?, r.try_get(1)?, r.try_get(2)?)))
@@ -37,14 +37,14 @@ impl Store {
              FROM work_items WHERE state = 'leased'",
         )
         .bind(lease_ms)
-        .fetch_one(self.pool())
+        .fetch_one(&self.pool)
         .await?;
         let done_since = sqlx::query(
             "SELECT j.kind, COUNT(*) FROM work_items w JOIN jobs j ON j.id = w.job_id \
              WHERE w.state = 'done' AND w.finished_at >= $1 GROUP BY j.kind",
         )
         .bind(since_ms)
-        .fetch_all(self.pool())
+        .fetch_all(&self.pool)
         .await?
         .iter()
         .map(|r| Ok((r.try_get(0)?, r.try_get(1)?)))
