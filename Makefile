@@ -142,7 +142,8 @@ lint:
 
 test: lint $(ORT_LIB) $(VENV_STAMP)
 	@[ -n "$$SCANCOV_REAL_DATA" ] || echo "note: SCANCOV_REAL_DATA is not set: the real-data tests pass without checking anything (see README)"
-	$(CARGO) test --release --all-targets --locked
+	SCANCOV_TEST_PG=$${SCANCOV_TEST_PG:-postgres://root@127.0.0.1:5432} \
+		$(CARGO) test --release --all-targets --locked
 	$(VENV)/bin/python -m pytest training/tests tests/python -q
 
 bench:

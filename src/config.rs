@@ -192,9 +192,9 @@ pub const SETTINGS: [Setting; 28] = [
     setting(
         "db",
         "db",
-        "FILE",
+        "FILE|URL",
         Text,
-        "SQLite database, created and migrated on start",
+        "SQLite file, or a postgres:// URL (one queue for many hosts); created or migrated on start",
     ),
     setting(
         "data_root",

@@ -17,8 +17,8 @@ use scancov::store::Store;
 /// Arguments of `scancov export`.
 #[derive(Args, Debug)]
 pub struct ExportArgs {
-    /// SQLite database holding the labels
-    #[arg(long, value_name = "FILE")]
+    /// Database holding the labels: a SQLite file or a postgres:// URL
+    #[arg(long, value_name = "FILE|URL")]
     db: PathBuf,
     /// Labelling job to export (repeat to gather several sequences or scenarios)
     #[arg(long = "job", value_name = "ID", required = true)]

@@ -50,8 +50,8 @@ pub struct LabelArgs {
     /// increment k−1 → k; pair it with a small --sigma)
     #[arg(long, default_value = "reference")]
     start: String,
-    /// SQLite database to write (created and migrated if needed)
-    #[arg(long, value_name = "FILE")]
+    /// Database to write: a SQLite file or a postgres:// URL (created or migrated if needed)
+    #[arg(long, value_name = "FILE|URL")]
     db: PathBuf,
     /// Print one JSON object (job_id, frames) instead of the job id
     #[arg(long)]

@@ -18,8 +18,10 @@ use crate::shutdown::Shutdown;
 use crate::store::{Claim, EvaluationRow, ItemResult, LabelRow, Store, now_ms};
 use crate::telemetry;
 
-/// How often a running item's progress line is written to its job.
-const PROGRESS_EVERY: std::time::Duration = std::time::Duration::from_secs(1);
+/// How often a running item's progress line is written to its job (when it changed): often
+/// enough that an item of about a second still shows its stages to a client polling the job
+/// (WatchJob reads it every 200 ms).
+const PROGRESS_EVERY: std::time::Duration = std::time::Duration::from_millis(250);
 
 /// How workers run. Defaults: one worker, 30 s leases, 3 attempts, idle poll every 500 ms, items
 /// run by [`execute`].

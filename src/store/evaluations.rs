@@ -1,7 +1,7 @@
 //! The `evaluations` table: the stored result of each `evaluation` job, and the `jobs.detail`
 //! line that says what a long-running item is doing.
 
-use sqlx::{Row, SqliteConnection};
+use sqlx::{AnyConnection, Row};
 
 use super::{Store, StoreError, now_ms};
 use crate::evaluation::{EvaluationResult, EvaluationSeries};
@@ -19,7 +19,7 @@ pub struct EvaluationRow {
 }
 
 pub(super) async fn insert_evaluation(
-    tx: &mut SqliteConnection,
+    tx: &mut AnyConnection,
     row: &EvaluationRow,
     now: i64,
 ) -> Result<(), StoreError> {
@@ -49,7 +49,7 @@ impl Store {
         .await?;
         let Some(row) = row else { return Ok(None) };
         fn json<T: serde::de::DeserializeOwned>(
-            row: &sqlx::sqlite::SqliteRow,
+            row: &sqlx::any::AnyRow,
             job_id: i64,
             column: &str,
         ) -> Result<T, StoreError> {

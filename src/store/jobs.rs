@@ -5,9 +5,9 @@ use std::str::FromStr;
 
 use serde::{Deserialize, Serialize};
 use sqlx::Row;
-use sqlx::sqlite::SqliteRow;
+use sqlx::any::AnyRow;
 
-use super::{Store, StoreError, now_ms};
+use super::{Backend, Store, StoreError, now_ms};
 
 /// One row of `jobs`.
 #[derive(Debug, Clone, PartialEq)]
@@ -38,7 +38,7 @@ const COLUMNS: &str = "id, kind, spec, state, idempotency_key, total_items, done
                         WHERE w.job_id = jobs.id) AS attempts, \
                        error, created_at, started_at, finished_at, updated_at, detail";
 
-fn from_row(row: &SqliteRow) -> Result<JobRow, StoreError> {
+fn from_row(row: &AnyRow) -> Result<JobRow, StoreError> {
     let state: String = row.try_get("state")?;
     Ok(JobRow {
         id: row.try_get("id")?,
@@ -91,8 +91,9 @@ impl Store {
         items: &[i64],
         submitter: Option<Submitter<'_>>,
     ) -> Result<Inserted, StoreError> {
-        // One write transaction (BEGIN IMMEDIATE): the count and the insert cannot interleave
-        // with another submission's.
+        // One write transaction: on SQLite (BEGIN IMMEDIATE) the count and the insert cannot
+        // interleave with another submission's; on PostgreSQL a lock per submitter does that for
+        // the count, and the key's UNIQUE constraint for the idempotency key.
         let mut tx = self.begin_write().await?;
         if let Some(key) = idempotency_key {
             let sql = format!("SELECT {COLUMNS} FROM jobs WHERE idempotency_key = $1");
@@ -101,6 +102,12 @@ impl Store {
             }
         }
         if let Some(s) = submitter.filter(|s| s.max_active > 0) {
+            if self.backend == Backend::Postgres {
+                sqlx::query("SELECT pg_advisory_xact_lock(hashtext($1))")
+                    .bind(s.name)
+                    .execute(&mut *tx)
+                    .await?;
+            }
             let active: i64 = sqlx::query(
                 "SELECT COUNT(*) FROM jobs WHERE submitted_by = $1 \
                  AND state IN ('queued', 'running')",
@@ -114,9 +121,10 @@ impl Store {
             }
         }
         let now = now_ms();
-        let id: i64 = sqlx::query(
+        let id: Option<i64> = sqlx::query_scalar(
             "INSERT INTO jobs (kind, spec, state, idempotency_key, total_items, created_at, \
-             updated_at, submitted_by) VALUES ($1, $2, 'queued', $3, $4, $5, $5, $6) RETURNING id",
+             updated_at, submitted_by) VALUES ($1, $2, 'queued', $3, $4, $5, $5, $6) \
+             ON CONFLICT (idempotency_key) DO NOTHING RETURNING id",
         )
         .bind(kind)
         .bind(spec)
@@ -124,9 +132,19 @@ impl Store {
         .bind(items.len() as i64)
         .bind(now)
         .bind(submitter.map(|s| s.name))
-        .fetch_one(&mut *tx)
-        .await?
-        .try_get("id")?;
+        .fetch_optional(&mut *tx)
+        .await?;
+        let Some(id) = id else {
+            // A submission with the same key committed after the lookup above (PostgreSQL:
+            // another API node); its job is the answer.
+            drop(tx);
+            let sql = format!("SELECT {COLUMNS} FROM jobs WHERE idempotency_key = $1");
+            let row = sqlx::query(&sql)
+                .bind(idempotency_key)
+                .fetch_one(&self.pool)
+                .await?;
+            return Ok(Inserted::Existing(from_row(&row)?));
+        };
         for item in items {
             sqlx::query("INSERT INTO work_items (job_id, item) VALUES ($1, $2)")
                 .bind(id)

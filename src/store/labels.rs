@@ -2,8 +2,8 @@
 
 use nalgebra::{Matrix6, Vector6};
 use serde::{Deserialize, Serialize};
-use sqlx::sqlite::SqliteRow;
-use sqlx::{Row, SqliteConnection};
+use sqlx::any::AnyRow;
+use sqlx::{AnyConnection, Row};
 
 use super::{Store, StoreError, decode_f64s, encode_f64s};
 use crate::geometry::Cov6;
@@ -95,7 +95,7 @@ fn matrix(bytes: &[u8], what: &str) -> Result<Cov6, StoreError> {
     Ok(Matrix6::from_row_slice(&v))
 }
 
-fn from_row(row: &SqliteRow) -> Result<LabelRow, StoreError> {
+fn from_row(row: &AnyRow) -> Result<LabelRow, StoreError> {
     let id: i64 = row.try_get("id")?;
     let what = |c: &str| format!("label {id} {c}");
     let samples = decode_f64s(row.try_get("samples")?, &what("samples"))?;
@@ -150,7 +150,7 @@ fn row_major(m: &Cov6) -> Vec<u8> {
 
 /// Inserts a label unless the job already has one for that frame (then nothing changes).
 pub(crate) async fn insert_label(
-    tx: &mut SqliteConnection,
+    tx: &mut AnyConnection,
     label: &LabelRow,
     now: i64,
 ) -> Result<(), StoreError> {

@@ -1,17 +1,45 @@
 //! The `work_items` table: claiming with a lease, heartbeats, completion, retries, release.
 //!
-//! Claiming is the one statement that differs per backend (PostgreSQL will select the row with
-//! `FOR UPDATE SKIP LOCKED`); here SQLite's single writer (`BEGIN IMMEDIATE`) makes it atomic.
+//! Claiming is the one statement that differs per backend: PostgreSQL selects the row with
+//! `FOR UPDATE OF w SKIP LOCKED`, so concurrent claimers each take another item without waiting;
+//! on SQLite the single writer (`BEGIN IMMEDIATE`) makes the subquery-and-update atomic.
 //! The claim writes the work item only: the job row is touched once, when its first item is
 //! claimed (guarded by its state), and a job's attempts are summed from its items, so claimers of
 //! one job never queue on its row. Every statement guards on the item's state and lease owner,
 //! so none relies on the single writer to be correct (issue 17).
 
-use sqlx::{Row, SqliteConnection};
+use sqlx::{AnyConnection, Row};
 
 use super::evaluations::insert_evaluation;
 use super::labels::insert_label;
-use super::{EvaluationRow, LabelRow, Store, StoreError, now_ms};
+use super::{Backend, EvaluationRow, LabelRow, Store, StoreError, now_ms};
+
+/// SQLite's claim: one writer at a time, so the item the subquery picks is still claimable.
+const CLAIM_SQLITE: &str = "UPDATE work_items SET state = 'leased', lease_owner = $1, \
+     lease_expires_at = $2, attempts = attempts + 1, heartbeats = 0, heartbeat_at = NULL \
+     WHERE id = (SELECT w.id FROM work_items w JOIN jobs j ON j.id = w.job_id \
+                 WHERE j.state IN ('queued', 'running') \
+                   AND ($4 IS NULL OR j.id = $4) \
+                   AND (w.state = 'pending' \
+                        OR (w.state = 'leased' AND w.lease_expires_at < $3 \
+                            AND w.attempts < $5)) \
+                 ORDER BY w.job_id, w.item LIMIT 1) \
+     RETURNING id, job_id, item, attempts";
+
+/// PostgreSQL's claim: the item row alone is locked, and one another claimer holds is skipped,
+/// so claimers never wait on each other (the job row is only read).
+const CLAIM_POSTGRES: &str = "WITH next AS ( \
+       SELECT w.id FROM work_items w JOIN jobs j ON j.id = w.job_id \
+        WHERE j.state IN ('queued', 'running') \
+          AND ($4::BIGINT IS NULL OR w.job_id = $4) \
+          AND (w.state = 'pending' \
+               OR (w.state = 'leased' AND w.lease_expires_at < $3 AND w.attempts < $5)) \
+        ORDER BY w.job_id, w.item LIMIT 1 \
+        FOR UPDATE OF w SKIP LOCKED) \
+     UPDATE work_items w SET state = 'leased', lease_owner = $1, lease_expires_at = $2, \
+            attempts = w.attempts + 1, heartbeats = 0, heartbeat_at = NULL \
+       FROM next WHERE w.id = next.id \
+     RETURNING w.id, w.job_id, w.item, w.attempts";
 
 /// What a finished work item produced, stored in the transaction that marks it done.
 #[derive(Debug, Clone, Copy)]
@@ -60,39 +88,37 @@ impl Store {
     ) -> Result<Option<Claim>, StoreError> {
         let mut tx = self.begin_write().await?;
         let now = now_ms();
-        let exhausted = sqlx::query(
+        let mut sweep = String::from(
             "SELECT id, job_id, attempts FROM work_items \
              WHERE state = 'leased' AND lease_expires_at < $1 AND attempts >= $2",
-        )
-        .bind(now)
-        .bind(max_attempts)
-        .fetch_all(&mut *tx)
-        .await?;
+        );
+        if self.backend == Backend::Postgres {
+            // Another claimer sweeping the same item holds it: leave it to that one.
+            sweep.push_str(" FOR UPDATE SKIP LOCKED");
+        }
+        let exhausted = sqlx::query(&sweep)
+            .bind(now)
+            .bind(max_attempts)
+            .fetch_all(&mut *tx)
+            .await?;
         for row in exhausted {
             let (id, job_id, attempts): (i64, i64, i64) =
                 (row.try_get(0)?, row.try_get(1)?, row.try_get(2)?);
             let error = format!("lease expired on all {attempts} attempts (worker died?)");
             fail_item(&mut tx, id, job_id, None, &error, now).await?;
         }
-        let claimed = sqlx::query(
-            "UPDATE work_items SET state = 'leased', lease_owner = $1, lease_expires_at = $2, \
-             attempts = attempts + 1, heartbeats = 0, heartbeat_at = NULL \
-             WHERE id = (SELECT w.id FROM work_items w JOIN jobs j ON j.id = w.job_id \
-                         WHERE j.state IN ('queued', 'running') \
-                           AND ($4 IS NULL OR j.id = $4) \
-                           AND (w.state = 'pending' \
-                                OR (w.state = 'leased' AND w.lease_expires_at < $3 \
-                                    AND w.attempts < $5)) \
-                         ORDER BY w.job_id, w.item LIMIT 1) \
-             RETURNING id, job_id, item, attempts",
-        )
-        .bind(owner)
-        .bind(now + lease_ms)
-        .bind(now)
-        .bind(only_job)
-        .bind(max_attempts)
-        .fetch_optional(&mut *tx)
-        .await?;
+        let claim_sql = match self.backend {
+            Backend::Sqlite => CLAIM_SQLITE,
+            Backend::Postgres => CLAIM_POSTGRES,
+        };
+        let claimed = sqlx::query(claim_sql)
+            .bind(owner)
+            .bind(now + lease_ms)
+            .bind(now)
+            .bind(only_job)
+            .bind(max_attempts)
+            .fetch_optional(&mut *tx)
+            .await?;
         let claim = match claimed {
             Some(row) => Claim {
                 item_id: row.try_get(0)?,
@@ -320,7 +346,7 @@ impl Store {
 /// Fails a leased item for good (held by `owner`, when given) and counts it on its job; nothing
 /// when the item is no longer leased (or no longer `owner`'s), so it is never counted twice.
 async fn fail_item(
-    tx: &mut SqliteConnection,
+    tx: &mut AnyConnection,
     item_id: i64,
     job_id: i64,
     owner: Option<&str>,
@@ -355,7 +381,7 @@ async fn fail_item(
 }
 
 async fn finish_job_if_complete(
-    tx: &mut SqliteConnection,
+    tx: &mut AnyConnection,
     job_id: i64,
     now: i64,
 ) -> Result<(), StoreError> {
