@@ -31,7 +31,7 @@ ORT_VERSION := 1.31.1
 ORT_LIB     := .ort/libonnxruntime.so.$(ORT_VERSION)
 export ORT_DYLIB_PATH ?= $(CURDIR)/$(ORT_LIB)
 
-.PHONY: run test lint bench bench-native demo simulate onnxruntime fixtures loadtest soak fuzz default-models model-report table3 table3-wheel texture-scale FORCE
+.PHONY: run test lint bench bench-claims bench-native demo simulate onnxruntime fixtures loadtest soak fuzz default-models model-report table3 table3-wheel texture-scale FORCE
 
 onnxruntime: $(ORT_LIB)
 
@@ -147,7 +147,12 @@ test: lint $(ORT_LIB) $(VENV_STAMP)
 	$(VENV)/bin/python -m pytest training/tests tests/python -q
 
 bench:
-	$(CARGO) bench --locked
+	SCANCOV_TEST_PG=$${SCANCOV_TEST_PG:-postgres://root@127.0.0.1:5432} $(CARGO) bench --locked
+
+# Queue claims per second and claim latency, 1 and 8 claimers, SQLite and the local PostgreSQL.
+bench-claims:
+	SCANCOV_TEST_PG=$${SCANCOV_TEST_PG:-postgres://root@127.0.0.1:5432} \
+		$(CARGO) bench --locked --bench claims
 
 # The labelling benchmark built for this machine's CPU with kiddo's SIMD kernels (not portable).
 bench-native:

@@ -212,6 +212,37 @@ both_backends! {
 }
 
 both_backends! {
+    /// Eight claimers racing over one job's 200 items: every item is claimed and completed
+    /// exactly once, none is lost, and the job ends succeeded with 200 attempts.
+    #[tokio::test(flavor = "multi_thread", worker_threads = 4)]
+    async fn eight_concurrent_claimers_take_each_item_exactly_once(store) {
+        let job = queued(&store, 200, 0).await;
+        let claimers: Vec<_> = (0..8)
+            .map(|c| {
+                let store = store.clone();
+                tokio::spawn(async move {
+                    let owner = format!("claimer-{c}");
+                    let mut got = Vec::new();
+                    while let Some(claim) = store.claim(&owner, 60_000, 3, None).await.unwrap() {
+                        assert!(store.complete(&claim, &owner, None).await.unwrap());
+                        got.push(claim.item);
+                    }
+                    got
+                })
+            })
+            .collect();
+        let mut all = Vec::new();
+        for c in claimers {
+            all.extend(c.await.unwrap());
+        }
+        all.sort_unstable();
+        assert_eq!(all, (0..200).collect::<Vec<i64>>(), "each item exactly once");
+        let j = store.get_job(job.id).await.unwrap().unwrap();
+        assert_eq!((j.state, j.done_items, j.attempts), (JobState::Succeeded, 200, 200));
+    }
+}
+
+both_backends! {
     #[tokio::test]
     async fn only_a_jobs_first_claim_writes_its_row_and_its_attempts_are_its_items(store) {
         // Claimers of one job must not queue on its row (PostgreSQL's row locks, issue 17): the
