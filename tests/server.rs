@@ -1,6 +1,8 @@
 //! A real `scancov serve` process on free ports with a real SQLite file: labelling end to end over
 //! gRPC and REST, bad input, idempotency, cancel, kill -9 and graceful shutdown.
 
+#[path = "support/db.rs"]
+mod db;
 mod support;
 
 use std::path::Path;
@@ -705,6 +707,38 @@ async fn resubmitting_with_the_same_key_returns_the_same_job() {
         .into_inner();
     assert_eq!(Value::from(job.id), first["id"]);
     let (_, jobs) = get(&client, server.url("/v1/jobs")).await;
+    assert_eq!(jobs["jobs"].as_array().unwrap().len(), 1);
+}
+
+/// Two API nodes (no workers) on one PostgreSQL database (issue 17): a job submitted on one is
+/// listed on the other, and its idempotency key holds across them — the same job id back, a
+/// different spec refused.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn two_api_nodes_on_one_postgres_database_share_jobs_and_idempotency() {
+    let Some((pg, store)) = db::postgres().await else {
+        return;
+    };
+    store.close().await;
+    let url = pg.postgres_url().unwrap();
+    let (_dir, root, _) = setup();
+    let a = Server::start(Path::new(&url), &root, &["--workers", "0"]);
+    let b = Server::start(Path::new(&url), &root, &["--workers", "0"]);
+    let client = reqwest::Client::new();
+    let body =
+        json!({ "idempotency_key": "fleet-3", "labelling": labelling(json!({"frame_end": 4})) });
+    let (status, first) = post(&client, a.url("/v1/jobs"), body.clone()).await;
+    assert_eq!(status, StatusCode::CREATED, "{first}");
+    let (status, again) = post(&client, b.url("/v1/jobs"), body).await;
+    assert_eq!(status, StatusCode::OK, "{again}");
+    assert_eq!(first["id"], again["id"]);
+    let (status, seen) = get(&client, b.url(&format!("/v1/jobs/{}", first["id"]))).await;
+    assert_eq!(status, StatusCode::OK, "{seen}");
+    assert_eq!(seen["state"], "queued", "no node runs workers: {seen}");
+    let other =
+        json!({ "idempotency_key": "fleet-3", "labelling": labelling(json!({"frame_end": 5})) });
+    let (status, conflict) = post(&client, b.url("/v1/jobs"), other).await;
+    assert_eq!(status, StatusCode::CONFLICT, "{conflict}");
+    let (_, jobs) = get(&client, a.url("/v1/jobs")).await;
     assert_eq!(jobs["jobs"].as_array().unwrap().len(), 1);
 }
 

@@ -1,7 +1,8 @@
 //! A fresh database per test on each backend: a SQLite file in a temporary directory, or a new
 //! database on the PostgreSQL server `SCANCOV_TEST_PG` names (`make test` sets it to the local
 //! server, `postgres://root@127.0.0.1:5432`), dropped when the test ends. [`both_backends!`]
-//! writes a test body once and runs it on both.
+//! writes a test body once and runs it on both. Each test binary uses part of it.
+#![allow(dead_code)]
 
 use std::sync::atomic::{AtomicUsize, Ordering};
 
@@ -10,8 +11,18 @@ use sqlx::{Connection, Executor};
 
 /// Keeps a test's database alive; dropping it removes it.
 pub enum TestDb {
-    Sqlite(#[allow(dead_code)] tempfile::TempDir),
+    Sqlite(tempfile::TempDir),
     Postgres { server: String, name: String },
+}
+
+impl TestDb {
+    /// The PostgreSQL database's URL (`None` for SQLite).
+    pub fn postgres_url(&self) -> Option<String> {
+        match self {
+            TestDb::Postgres { server, name } => Some(format!("{server}/{name}")),
+            TestDb::Sqlite(_) => None,
+        }
+    }
 }
 
 impl Drop for TestDb {
