@@ -742,6 +742,64 @@ async fn two_api_nodes_on_one_postgres_database_share_jobs_and_idempotency() {
     assert_eq!(jobs["jobs"].as_array().unwrap().len(), 1);
 }
 
+/// `scancov worker` (issue 17): an API node with no workers queues a job on PostgreSQL, a worker
+/// process on the same database labels every frame, and SIGTERM stops it cleanly.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_worker_process_labels_what_an_api_node_queues_on_postgres() {
+    use std::io::{BufRead, BufReader};
+    use std::process::{Command, Stdio};
+
+    let Some((pg, store)) = db::postgres().await else {
+        return;
+    };
+    let url = pg.postgres_url().unwrap();
+    let (_dir, root, _) = setup();
+    let api = Server::start(Path::new(&url), &root, &["--workers", "0"]);
+    let mut worker = Command::new(env!("CARGO_BIN_EXE_scancov"))
+        .args(["worker", "--db", &url, "--threads", "1"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let mut line = String::new();
+    BufReader::new(worker.stdout.take().unwrap())
+        .read_line(&mut line)
+        .unwrap();
+    assert!(
+        line.starts_with("scancov worker workers=1 db=postgres://"),
+        "{line}"
+    );
+
+    let client = reqwest::Client::new();
+    let body = json!({ "labelling": labelling(json!({"frame_end": 3})) });
+    let (status, job) = post(&client, api.url("/v1/jobs"), body).await;
+    assert_eq!(status, StatusCode::CREATED, "{job}");
+    let id = job["id"].as_i64().unwrap();
+    let done = wait_for(
+        Duration::from_secs(120),
+        "the worker to finish the job",
+        || async {
+            let view = job_state(&client, &api, id).await;
+            (view["state"] != "queued" && view["state"] != "running").then_some(view)
+        },
+    )
+    .await;
+    assert_eq!(done["state"], "succeeded", "{done}");
+    let labels = store.list_labels(id, None, 100).await.unwrap();
+    assert_eq!(
+        labels.len() as i64,
+        done["progress"]["total"].as_i64().unwrap()
+    );
+    assert_eq!(store.lease_owners().await.unwrap(), Vec::<String>::new());
+
+    Command::new("kill")
+        .args(["-TERM", &worker.id().to_string()])
+        .status()
+        .unwrap();
+    let status = worker.wait().unwrap();
+    assert!(status.success(), "the worker exited with {status}");
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn cancel_stops_work_promptly_and_delete_removes_the_labels() {
     let (_dir, root, db) = setup();

@@ -12,6 +12,7 @@ mod odometry;
 mod predict;
 mod serve;
 mod simulate;
+mod worker;
 
 use clap::{Parser, Subcommand};
 
@@ -44,7 +45,19 @@ enum Command {
     /// onnxruntime`). Ctrl-C or SIGTERM stops claiming work, hands running frames back to the
     /// queue and exits.
     Serve(Box<serve::ServeArgs>),
-    /// Monte Carlo ICP labelling (Algorithm 1) of a sequence, in-process, into a SQLite file.
+    /// Claim and run the queue's labelling and evaluation items, with no API (issue 17).
+    ///
+    /// For many hosts on one PostgreSQL queue: run `scancov serve --workers 0` (or with workers)
+    /// as the API nodes and `scancov worker --db postgres://…` on every host that labels. Job specs
+    /// hold absolute sequence and model paths as the API node resolved them, so the data root and
+    /// the model repository must be mounted at the same paths on every worker (a shared
+    /// filesystem); an item whose sequence is missing here fails retryably, naming the path.
+    /// Prints `scancov worker workers=N db=…` once running; Ctrl-C or SIGTERM hands running items
+    /// back (not counted as attempts) and exits; after `kill -9` another worker takes them over
+    /// when their lease expires.
+    Worker(worker::WorkerArgs),
+    /// Monte Carlo ICP labelling (Algorithm 1) of a sequence, in-process, into a database (a
+    /// SQLite file or a postgres:// URL).
     ///
     /// Writes the same jobs, work items and labels tables as the server's workers and prints the
     /// job id (or, with --json, {"job_id", "frames": [{frame, covariance, converged_fraction,
@@ -109,7 +122,7 @@ impl Cli {
     /// Subcommands that serve or hold network connections rather than print a report.
     pub fn is_long_running(&self) -> bool {
         match self.command {
-            Command::Serve(_) | Command::Loadtest(_) => true,
+            Command::Serve(_) | Command::Loadtest(_) | Command::Worker(_) => true,
             Command::Icp(_)
             | Command::Simulate(_)
             | Command::Label(_)
@@ -129,6 +142,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Icp(args) => icp::run(args),
         Command::Simulate(args) => simulate::run(args),
         Command::Serve(args) => serve::run(*args),
+        Command::Worker(args) => worker::run(args),
         Command::Label(args) => label::run(args),
         Command::Export(args) => export::run(args),
         Command::Predict(args) => predict::run(args),
