@@ -800,6 +800,209 @@ async fn a_worker_process_labels_what_an_api_node_queues_on_postgres() {
     assert!(status.success(), "the worker exited with {status}");
 }
 
+/// A cancel on an API node reaches a worker process on another connection through PostgreSQL's
+/// NOTIFY: the worker leaves a frame of 10 000 samples within 3 s, well before its next
+/// heartbeat (lease 30 s: every 10 s) could have told it, and takes the next job.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_cancel_on_an_api_node_stops_a_remote_worker_at_once() {
+    use std::io::{BufRead, BufReader};
+    use std::process::{Command, Stdio};
+
+    let Some((pg, _store)) = db::postgres().await else {
+        return;
+    };
+    let url = pg.postgres_url().unwrap();
+    let (_dir, root, _) = setup();
+    let api = Server::start(Path::new(&url), &root, &["--workers", "0"]);
+    let mut worker = Command::new(env!("CARGO_BIN_EXE_scancov"))
+        .args(["worker", "--db", &url, "--lease-seconds", "30"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let mut line = String::new();
+    BufReader::new(worker.stdout.take().unwrap())
+        .read_line(&mut line)
+        .unwrap();
+    let client = reqwest::Client::new();
+    let big =
+        json!({ "labelling": labelling(json!({"samples": 10000, "scenario": "localization"})) });
+    let (status, job) = post(&client, api.url("/v1/jobs"), big).await;
+    assert_eq!(status, StatusCode::CREATED, "{job}");
+    let id = job["id"].as_i64().unwrap();
+    wait_for(
+        Duration::from_secs(30),
+        "the worker to start the job",
+        || async { (job_state(&client, &api, id).await["state"] == "running").then_some(()) },
+    )
+    .await;
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let (status, cancelled) = post(
+        &client,
+        api.url(&format!("/v1/jobs/{id}/cancel")),
+        json!({}),
+    )
+    .await;
+    assert_eq!(
+        (status, &cancelled["state"]),
+        (StatusCode::OK, &json!("cancelled"))
+    );
+    let cancelled_at = Instant::now();
+    // One worker: the next job starts only once the cancelled frame has stopped.
+    let small = json!({ "labelling": labelling(json!({"frame_start": 1, "frame_end": 2})) });
+    let (_, next) = post(&client, api.url("/v1/jobs"), small).await;
+    let next_id = next["id"].as_i64().unwrap();
+    wait_for(
+        Duration::from_secs(3),
+        "the worker to leave the cancelled frame",
+        || async { (job_state(&client, &api, next_id).await["state"] != "queued").then_some(()) },
+    )
+    .await;
+    assert!(cancelled_at.elapsed() < Duration::from_secs(3));
+    assert_eq!(job_state(&client, &api, id).await["progress"]["done"], 0);
+    Command::new("kill")
+        .args(["-TERM", &worker.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(worker.wait().unwrap().success());
+}
+
+/// Many worker processes on one PostgreSQL queue (issue 17): three workers label a 32-frame job;
+/// one is killed with `kill -9` mid-frame and another started, one is stopped with SIGTERM
+/// mid-frame. Every frame is labelled exactly once, the killed frame is attempted twice (taken
+/// over when its 2 s lease expires), the SIGTERM'd frame is handed back without counting, and no
+/// item is left leased.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn worker_processes_survive_kill_and_sigterm_with_every_frame_labelled_once() {
+    use std::io::{BufRead, BufReader};
+    use std::process::{Child, Command, Stdio};
+
+    const JOB_FRAMES: usize = 32;
+    let Some((pg, store)) = db::postgres().await else {
+        return;
+    };
+    let url = pg.postgres_url().unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("data");
+    room_sequence(&root.join("room"), JOB_FRAMES);
+    let api = Server::start(Path::new(&url), &root, &["--workers", "0"]);
+    let start_worker = || -> Child {
+        let mut child = Command::new(env!("CARGO_BIN_EXE_scancov"))
+            .args([
+                "worker",
+                "--db",
+                &url,
+                "--lease-seconds",
+                "2",
+                "--threads",
+                "1",
+            ])
+            .stdout(Stdio::piped())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap();
+        let mut line = String::new();
+        BufReader::new(child.stdout.take().unwrap())
+            .read_line(&mut line)
+            .unwrap();
+        assert!(line.starts_with("scancov worker"), "{line}");
+        child
+    };
+    let mut workers: Vec<Child> = (0..3).map(|_| start_worker()).collect();
+    let client = reqwest::Client::new();
+    let body = json!({ "labelling": labelling(json!({"frame_end": JOB_FRAMES, "samples": 20})) });
+    let (status, job) = post(&client, api.url("/v1/jobs"), body).await;
+    assert_eq!(status, StatusCode::CREATED, "{job}");
+    let id = job["id"].as_i64().unwrap();
+    let total = job["progress"]["total"].as_i64().unwrap();
+    assert!(total >= 30, "{job}");
+
+    // The item a worker process holds now, and that process's index in `workers`.
+    let held = |store: Store, workers: Vec<u32>| async move {
+        wait_for(
+            Duration::from_secs(60),
+            "a worker to hold an item",
+            || async {
+                for owner in store.lease_owners().await.unwrap() {
+                    let pid: u32 = owner.split('/').nth(1)?.parse().ok()?;
+                    if let Some(i) = workers.iter().position(|&p| p == pid) {
+                        return Some((i, owner));
+                    }
+                }
+                None
+            },
+        )
+        .await
+    };
+    let leased_items = |store: Store, owner: String| async move {
+        sqlx::query_scalar::<_, i64>(
+            "SELECT item FROM work_items WHERE lease_owner = $1 AND state = 'leased'",
+        )
+        .bind(owner)
+        .fetch_all(store.pool())
+        .await
+        .unwrap()
+    };
+
+    let pids = || workers.iter().map(Child::id).collect::<Vec<_>>();
+    let (victim, owner) = held(store.clone(), pids()).await;
+    Command::new("kill")
+        .args(["-KILL", &workers[victim].id().to_string()])
+        .status()
+        .unwrap();
+    workers[victim].wait().unwrap();
+    let killed = leased_items(store.clone(), owner).await;
+    assert_eq!(
+        killed.len(),
+        1,
+        "the killed worker held one item: {killed:?}"
+    );
+    workers.remove(victim);
+    workers.push(start_worker());
+
+    let (stopped, owner) = held(store.clone(), workers.iter().map(Child::id).collect()).await;
+    Command::new("kill")
+        .args(["-TERM", &workers[stopped].id().to_string()])
+        .status()
+        .unwrap();
+    assert!(workers[stopped].wait().unwrap().success());
+    workers.remove(stopped);
+    assert_eq!(
+        leased_items(store.clone(), owner).await,
+        Vec::<i64>::new(),
+        "handed back"
+    );
+
+    let done = wait_for(Duration::from_secs(180), "the job to finish", || async {
+        let view = job_state(&client, &api, id).await;
+        (view["state"] != "queued" && view["state"] != "running").then_some(view)
+    })
+    .await;
+    assert_eq!(done["state"], "succeeded", "{done}");
+    let labels = store.list_labels(id, None, 1000).await.unwrap();
+    let mut frames: Vec<i64> = labels.iter().map(|l| l.frame as i64).collect();
+    frames.sort_unstable();
+    frames.dedup();
+    assert_eq!((labels.len() as i64, frames.len() as i64), (total, total));
+    let item = store.work_item(id, killed[0]).await.unwrap().unwrap();
+    assert_eq!(
+        (item.state.as_str(), item.attempts),
+        ("done", 2),
+        "the killed frame"
+    );
+    // One attempt per frame, plus the killed one's second; the SIGTERM'd one did not count.
+    let job = store.get_job(id).await.unwrap().unwrap();
+    assert_eq!(job.attempts, total + 1);
+    assert_eq!(store.lease_owners().await.unwrap(), Vec::<String>::new());
+    for mut w in workers {
+        Command::new("kill")
+            .args(["-TERM", &w.id().to_string()])
+            .status()
+            .unwrap();
+        assert!(w.wait().unwrap().success());
+    }
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn cancel_stops_work_promptly_and_delete_removes_the_labels() {
     let (_dir, root, db) = setup();

@@ -15,7 +15,8 @@ use crate::cloud::io::sequence::Sequence;
 use crate::evaluation::{self, EvaluationError};
 use crate::labelling::{LabelError, label_frame};
 use crate::shutdown::Shutdown;
-use crate::store::{Claim, EvaluationRow, ItemResult, LabelRow, Store, now_ms};
+use crate::store::events::QueueEvent;
+use crate::store::{Backend, Claim, EvaluationRow, ItemResult, LabelRow, Store, now_ms};
 use crate::telemetry;
 
 /// How often a running item's progress line is written to its job (when it changed): often
@@ -245,7 +246,8 @@ pub struct WorkerPool {
 
 impl WorkerPool {
     /// Starts `config.workers` workers. `wake` is notified on submission so idle workers start
-    /// at once; `shutdown` stops them (see [`WorkerPool::join`]).
+    /// at once; `shutdown` stops them (see [`WorkerPool::join`]). On PostgreSQL one more task
+    /// listens for other hosts' events ([`listen`]).
     pub fn start(
         store: Store,
         config: WorkerConfig,
@@ -253,7 +255,7 @@ impl WorkerPool {
         wake: Arc<Notify>,
         shutdown: Shutdown,
     ) -> Self {
-        let handles = (0..config.workers)
+        let mut handles: Vec<JoinHandle<()>> = (0..config.workers)
             .map(|i| {
                 let worker = Worker {
                     owner: lease_owner(&format!("w{i}")),
@@ -266,6 +268,14 @@ impl WorkerPool {
                 tokio::spawn(worker.run())
             })
             .collect();
+        if config.workers > 0 && store.backend() == Backend::Postgres {
+            handles.push(tokio::spawn(listen(
+                store,
+                in_flight.clone(),
+                wake,
+                shutdown,
+            )));
+        }
         WorkerPool { in_flight, handles }
     }
 
@@ -275,6 +285,44 @@ impl WorkerPool {
         self.in_flight.cancel_all();
         for handle in self.handles {
             let _ = handle.await;
+        }
+    }
+}
+
+/// Until shutdown: other hosts' queue events (PostgreSQL `LISTEN`) wake this process's idle
+/// workers and raise the cancel flags of a cancelled or deleted job's running items, so a cancel
+/// on any API node stops the work here at once rather than at the next refused heartbeat. A lost
+/// connection is retried every second; the poll and the heartbeat cover the gap.
+async fn listen(store: Store, in_flight: InFlight, wake: Arc<Notify>, shutdown: Shutdown) {
+    while !shutdown.is_triggered() {
+        let events = tokio::select! {
+            events = store.listen() => events,
+            _ = shutdown.wait() => return,
+        };
+        let mut events = match events {
+            Ok(Some(events)) => events,
+            Ok(None) => return,
+            Err(e) => {
+                tracing::warn!(error = %e, "listening for queue events failed; retrying in 1 s");
+                tokio::select! {
+                    _ = tokio::time::sleep(Duration::from_secs(1)) => continue,
+                    _ = shutdown.wait() => return,
+                }
+            }
+        };
+        loop {
+            let event = tokio::select! {
+                event = events.next() => event,
+                _ = shutdown.wait() => return,
+            };
+            match event {
+                Ok(QueueEvent::Work) => wake.notify_waiters(),
+                Ok(QueueEvent::Cancel(job_id)) => in_flight.cancel_job(job_id),
+                Err(e) => {
+                    tracing::warn!(error = %e, "queue events: connection lost; reconnecting");
+                    break;
+                }
+            }
         }
     }
 }

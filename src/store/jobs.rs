@@ -7,6 +7,7 @@ use serde::{Deserialize, Serialize};
 use sqlx::Row;
 use sqlx::any::AnyRow;
 
+use super::events::{notify_cancel, notify_work};
 use super::{Backend, Store, StoreError, now_ms};
 
 /// One row of `jobs`.
@@ -162,6 +163,9 @@ impl Store {
             .execute(&mut *tx)
             .await?;
         }
+        if !items.is_empty() {
+            notify_work(&mut tx, self.backend).await?;
+        }
         let sql = format!("SELECT {COLUMNS} FROM jobs WHERE id = $1");
         let row = from_row(&sqlx::query(&sql).bind(id).fetch_one(&mut *tx).await?)?;
         tx.commit().await?;
@@ -235,6 +239,7 @@ impl Store {
             .bind(now)
             .execute(&mut *tx)
             .await?;
+            notify_cancel(&mut tx, self.backend, id).await?;
         }
         let sql = format!("SELECT {COLUMNS} FROM jobs WHERE id = $1");
         let row = sqlx::query(&sql).bind(id).fetch_optional(&mut *tx).await?;
@@ -256,6 +261,9 @@ impl Store {
             .execute(&mut *tx)
             .await?
             .rows_affected();
+        if deleted > 0 {
+            notify_cancel(&mut tx, self.backend, id).await?;
+        }
         tx.commit().await?;
         Ok((deleted > 0).then_some(labels as u64))
     }

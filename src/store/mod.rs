@@ -7,6 +7,7 @@
 //! (`jobs.rs`). Queries are checked at run time, so a clean clone builds without a database.
 
 pub mod evaluations;
+pub mod events;
 pub mod jobs;
 pub mod labels;
 pub mod stats;
@@ -48,6 +49,8 @@ pub enum StoreError {
 pub struct Store {
     pool: AnyPool,
     backend: Backend,
+    /// PostgreSQL's URL, for the listener connection ([`Store::listen`]).
+    url: Option<std::sync::Arc<str>>,
 }
 
 /// Which database a [`Store`] talks to.
@@ -106,7 +109,7 @@ impl Store {
             .connect_with(options)
             .await
             .map_err(open_error)?;
-        Self::migrate(pool, Backend::Sqlite, shown).await
+        Self::migrate(pool, Backend::Sqlite, shown, None).await
     }
 
     async fn open_postgres(url: &str) -> Result<Store, StoreError> {
@@ -121,10 +124,15 @@ impl Store {
             .connect_with(options)
             .await
             .map_err(open_error)?;
-        Self::migrate(pool, Backend::Postgres, shown).await
+        Self::migrate(pool, Backend::Postgres, shown, Some(url.into())).await
     }
 
-    async fn migrate(pool: AnyPool, backend: Backend, shown: String) -> Result<Store, StoreError> {
+    async fn migrate(
+        pool: AnyPool,
+        backend: Backend,
+        shown: String,
+        url: Option<std::sync::Arc<str>>,
+    ) -> Result<Store, StoreError> {
         let migrator = match backend {
             Backend::Sqlite => &SQLITE_MIGRATIONS,
             Backend::Postgres => &POSTGRES_MIGRATIONS,
@@ -136,7 +144,7 @@ impl Store {
                 path: shown,
                 source,
             })?;
-        Ok(Store { pool, backend })
+        Ok(Store { pool, backend, url })
     }
 
     /// The raw pool, for tests that inspect or rearrange rows.

@@ -11,6 +11,7 @@
 use sqlx::{AnyConnection, Row};
 
 use super::evaluations::insert_evaluation;
+use super::events::notify_work;
 use super::labels::insert_label;
 use super::{Backend, EvaluationRow, LabelRow, Store, StoreError, now_ms};
 
@@ -241,6 +242,7 @@ impl Store {
             .bind(error)
             .execute(&mut *tx)
             .await?;
+            notify_work(&mut tx, self.backend).await?;
         } else {
             let error = format!("{error} (attempt {})", claim.attempt);
             fail_item(
@@ -260,15 +262,21 @@ impl Store {
     /// Hands an unfinished item back to the queue without counting the attempt (shutdown): the
     /// item's count goes back down, and with it its job's (the sum over its items).
     pub async fn release(&self, claim: &Claim, owner: &str) -> Result<(), StoreError> {
-        sqlx::query(
+        let mut tx = self.begin_write().await?;
+        let released = sqlx::query(
             "UPDATE work_items SET state = 'pending', lease_owner = NULL, lease_expires_at = NULL, \
              attempts = CASE WHEN attempts > 0 THEN attempts - 1 ELSE 0 END \
              WHERE id = $1 AND lease_owner = $2 AND state = 'leased'",
         )
         .bind(claim.item_id)
         .bind(owner)
-        .execute(&self.pool)
-        .await?;
+        .execute(&mut *tx)
+        .await?
+        .rows_affected();
+        if released > 0 {
+            notify_work(&mut tx, self.backend).await?;
+        }
+        tx.commit().await?;
         Ok(())
     }
 
@@ -311,14 +319,20 @@ impl Store {
 
     /// Returns every item leased by `owner` to the queue (the attempt stays counted); how many.
     pub async fn release_owner(&self, owner: &str) -> Result<u64, StoreError> {
-        Ok(sqlx::query(
+        let mut tx = self.begin_write().await?;
+        let released = sqlx::query(
             "UPDATE work_items SET state = 'pending', lease_owner = NULL, lease_expires_at = NULL \
              WHERE state = 'leased' AND lease_owner = $1",
         )
         .bind(owner)
-        .execute(&self.pool)
+        .execute(&mut *tx)
         .await?
-        .rows_affected())
+        .rows_affected();
+        if released > 0 {
+            notify_work(&mut tx, self.backend).await?;
+        }
+        tx.commit().await?;
+        Ok(released)
     }
 
     /// Item counts of a job by state: (pending, leased, done, failed, cancelled).
