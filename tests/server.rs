@@ -944,29 +944,28 @@ async fn worker_processes_survive_kill_and_sigterm_with_every_frame_labelled_onc
         .unwrap()
     };
 
-    let pids = || workers.iter().map(Child::id).collect::<Vec<_>>();
-    let (victim, owner) = held(store.clone(), pids()).await;
+    let (victim, owner) = held(store.clone(), workers.iter().map(Child::id).collect()).await;
+    let mut victim = workers.remove(victim);
     Command::new("kill")
-        .args(["-KILL", &workers[victim].id().to_string()])
+        .args(["-KILL", &victim.id().to_string()])
         .status()
         .unwrap();
-    workers[victim].wait().unwrap();
+    victim.wait().unwrap();
     let killed = leased_items(store.clone(), owner).await;
     assert_eq!(
         killed.len(),
         1,
         "the killed worker held one item: {killed:?}"
     );
-    workers.remove(victim);
     workers.push(start_worker());
 
     let (stopped, owner) = held(store.clone(), workers.iter().map(Child::id).collect()).await;
+    let mut stopped = workers.remove(stopped);
     Command::new("kill")
-        .args(["-TERM", &workers[stopped].id().to_string()])
+        .args(["-TERM", &stopped.id().to_string()])
         .status()
         .unwrap();
-    assert!(workers[stopped].wait().unwrap().success());
-    workers.remove(stopped);
+    assert!(stopped.wait().unwrap().success());
     assert_eq!(
         leased_items(store.clone(), owner).await,
         Vec::<i64>::new(),
@@ -980,7 +979,7 @@ async fn worker_processes_survive_kill_and_sigterm_with_every_frame_labelled_onc
     .await;
     assert_eq!(done["state"], "succeeded", "{done}");
     let labels = store.list_labels(id, None, 1000).await.unwrap();
-    let mut frames: Vec<i64> = labels.iter().map(|l| l.frame as i64).collect();
+    let mut frames: Vec<i64> = labels.iter().map(|l| l.frame).collect();
     frames.sort_unstable();
     frames.dedup();
     assert_eq!((labels.len() as i64, frames.len() as i64), (total, total));
