@@ -31,7 +31,7 @@ ORT_VERSION := 1.31.1
 ORT_LIB     := .ort/libonnxruntime.so.$(ORT_VERSION)
 export ORT_DYLIB_PATH ?= $(CURDIR)/$(ORT_LIB)
 
-.PHONY: run test lint bench bench-claims bench-native demo simulate onnxruntime fixtures loadtest soak fuzz default-models model-report table3 table3-wheel texture-scale FORCE
+.PHONY: run test lint bench bench-claims bench-workers bench-native demo simulate onnxruntime fixtures loadtest soak fuzz default-models model-report table3 table3-wheel texture-scale FORCE
 
 onnxruntime: $(ORT_LIB)
 
@@ -148,6 +148,12 @@ test: lint $(ORT_LIB) $(VENV_STAMP)
 
 bench:
 	SCANCOV_TEST_PG=$${SCANCOV_TEST_PG:-postgres://root@127.0.0.1:5432} $(CARGO) bench --locked
+
+# Frames per minute with 1, 2, 3 worker processes on the local PostgreSQL, and a killed worker's
+# recovery time (benches/workers.sh).
+bench-workers:
+	$(CARGO) build --release --locked --quiet
+	benches/workers.sh
 
 # Queue claims per second and claim latency, 1 and 8 claimers, SQLite and the local PostgreSQL.
 bench-claims:
