@@ -129,13 +129,41 @@ pub enum EvaluationError {
 }
 
 impl EvaluationError {
-    /// Errors that a retry cannot fix (everything but an unreadable file or cancellation).
+    /// Errors that a retry cannot fix: everything but an unreadable file, cancellation, and this
+    /// worker's copy of the pinned model — missing, another sha256 than the pinned one, or no
+    /// ONNX Runtime here — which another worker (issue 17) or a later attempt may have right.
     pub fn is_permanent(&self) -> bool {
         !matches!(
             self,
             EvaluationError::Format(_)
                 | EvaluationError::Cancelled
                 | EvaluationError::Odometry(OdometryError::Format(_))
+                | EvaluationError::Model(
+                    PinnedError::Runtime(_) | PinnedError::Model(_) | PinnedError::Changed { .. }
+                )
         )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_worker_without_the_pinned_model_file_fails_retryably_naming_it() {
+        let e = EvaluationError::Model(PinnedError::Changed {
+            name: "slam".into(),
+            version: 3,
+            pinned: "e3f1308987cc".into(),
+            found: "0ac61efe30b5".into(),
+        });
+        assert!(!e.is_permanent());
+        assert!(e.to_string().contains("pinned e3f1308987cc"), "{e}");
+        let bad_scan = EvaluationError::Model(PinnedError::Output {
+            index: 4,
+            message: "NaN".into(),
+        });
+        assert!(bad_scan.is_permanent());
+        assert!(EvaluationError::Invalid("window".into()).is_permanent());
     }
 }
