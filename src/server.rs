@@ -12,7 +12,7 @@ use anyhow::Context;
 use tokio::net::TcpListener;
 use tokio::sync::Notify;
 
-use crate::api::auth::{AuthLayer, Guard, watch_keys};
+use crate::api::auth::{AuthLayer, Guard, KeyFileStamp, key_file_stamp, watch_keys};
 use crate::api::grpc::FILE_DESCRIPTOR_SET;
 use crate::api::grpc::pb::covariance_service_server::CovarianceServiceServer;
 use crate::api::grpc::pb::evaluation_service_server::EvaluationServiceServer;
@@ -38,6 +38,8 @@ use crate::store::Store;
 /// A built server: listeners bound, database migrated, models loaded; nothing served yet.
 pub struct Server {
     settings: Settings,
+    /// The key file's stamp when the guard's keys were read (see [`key_file_stamp`]).
+    key_stamp: KeyFileStamp,
     store: Store,
     grpc_listener: TcpListener,
     http_listener: TcpListener,
@@ -56,8 +58,10 @@ impl Server {
     /// Everything that can fail at start-up fails here, with a message naming the fix: a
     /// missing ONNX Runtime library, an unopenable database, a taken port.
     pub async fn build(settings: Settings) -> anyhow::Result<Server> {
+        let mut key_stamp = None;
         let guard = match settings.api_keys_file() {
             Some(path) => {
+                key_stamp = key_file_stamp(path);
                 let keys = KeySet::load(path)?;
                 tracing::info!(keys = keys.entries().len(), path = %path.display(),
                                "API keys required (reloaded on change and SIGHUP)");
@@ -149,6 +153,7 @@ impl Server {
         };
         Ok(Server {
             settings,
+            key_stamp,
             store,
             grpc_listener,
             http_listener,
@@ -202,6 +207,7 @@ impl Server {
             tokio::spawn(watch_keys(
                 self.guard.clone(),
                 path.to_path_buf(),
+                self.key_stamp,
                 KEY_FILE_POLL,
                 shutdown.clone(),
             ))

@@ -9,7 +9,7 @@
 //! a file that no longer parses leaves the previous keys in force.
 
 use std::future::Future;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::pin::Pin;
 use std::sync::Arc;
 use std::task::{Context, Poll};
@@ -258,15 +258,29 @@ where
     }
 }
 
-/// Reloads `path` into `guard` when its modification time or length changes (checked every
-/// `poll`) and on SIGHUP, until `shutdown`. A file that cannot be read or parsed is logged and
-/// the keys in force stay: a bad edit never opens the server or locks everyone out.
-pub async fn watch_keys(guard: Guard, path: PathBuf, poll: Duration, shutdown: Shutdown) {
-    let stamp = |path: &PathBuf| -> Option<(SystemTime, u64)> {
-        let meta = std::fs::metadata(path).ok()?;
-        Some((meta.modified().ok()?, meta.len()))
-    };
-    let mut last = stamp(&path);
+/// A key file's modification time and length: what [`watch_keys`] compares.
+pub type KeyFileStamp = Option<(SystemTime, u64)>;
+
+/// `path`'s [`KeyFileStamp`] now. Take it *before* loading the keys the guard starts with, and
+/// hand it to [`watch_keys`]: an edit landing between that load and the watcher's start is then
+/// seen as a change (a stamp taken when the watcher starts would hide it for good).
+pub fn key_file_stamp(path: &Path) -> KeyFileStamp {
+    let meta = std::fs::metadata(path).ok()?;
+    Some((meta.modified().ok()?, meta.len()))
+}
+
+/// Reloads `path` into `guard` when its modification time or length differs from `loaded` (the
+/// stamp of the keys in force; checked every `poll`) and on SIGHUP, until `shutdown`. A file
+/// that cannot be read or parsed is logged and the keys in force stay: a bad edit never opens the
+/// server or locks everyone out.
+pub async fn watch_keys(
+    guard: Guard,
+    path: PathBuf,
+    loaded: KeyFileStamp,
+    poll: Duration,
+    shutdown: Shutdown,
+) {
+    let mut last = loaded;
     #[cfg(unix)]
     let mut hangup = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::hangup()).ok();
     loop {
@@ -282,7 +296,7 @@ pub async fn watch_keys(guard: Guard, path: PathBuf, poll: Duration, shutdown: S
             _ = shutdown.wait() => return,
             _ = signalled => "SIGHUP",
             _ = tokio::time::sleep(poll) => {
-                let now = stamp(&path);
+                let now = key_file_stamp(&path);
                 if now == last { continue; }
                 last = now;
                 "file changed"
@@ -304,6 +318,47 @@ pub async fn watch_keys(guard: Guard, path: PathBuf, poll: Duration, shutdown: S
 mod tests {
     use super::*;
     use crate::auth::key_line;
+
+    /// A key added right after the server read the file, before its watcher started (a test
+    /// running `scancov keys add` at once, on a loaded machine), is picked up: the watcher
+    /// compares with the stamp of the keys in force, not with the file as it first sees it.
+    #[tokio::test]
+    async fn an_edit_between_the_first_load_and_the_watcher_is_not_missed() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("keys.txt");
+        let old = key_line("old-key", Role::Admin, "ops") + "\n";
+        std::fs::write(&path, &old).unwrap();
+        let loaded = key_file_stamp(&path);
+        let guard = Guard::with_keys(KeySet::load(&path).unwrap());
+        std::fs::write(&path, old + &key_line("new-key", Role::Jobs, "ci") + "\n").unwrap();
+
+        let shutdown = Shutdown::new();
+        let watcher = tokio::spawn(watch_keys(
+            guard.clone(),
+            path,
+            loaded,
+            Duration::from_millis(20),
+            shutdown.clone(),
+        ));
+        let mut headers = HeaderMap::new();
+        headers.insert(
+            axum::http::header::AUTHORIZATION,
+            "Bearer new-key".parse().unwrap(),
+        );
+        let started = std::time::Instant::now();
+        while guard
+            .check(Access::Role(Role::Jobs), &headers, "GET /v1/jobs")
+            .is_err()
+        {
+            assert!(
+                started.elapsed() < Duration::from_secs(5),
+                "the new key never loaded"
+            );
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+        shutdown.trigger();
+        watcher.await.unwrap();
+    }
 
     #[test]
     fn every_rpc_in_the_protos_has_its_own_role() {
