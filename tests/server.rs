@@ -743,7 +743,8 @@ async fn two_api_nodes_on_one_postgres_database_share_jobs_and_idempotency() {
 }
 
 /// `scancov worker` (issue 17): an API node with no workers queues a job on PostgreSQL, a worker
-/// process on the same database labels every frame, and SIGTERM stops it cleanly.
+/// process on the same database — its data root mounted at another path — labels every frame,
+/// and SIGTERM stops it cleanly.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_worker_process_labels_what_an_api_node_queues_on_postgres() {
     use std::io::{BufRead, BufReader};
@@ -753,10 +754,22 @@ async fn a_worker_process_labels_what_an_api_node_queues_on_postgres() {
         return;
     };
     let url = pg.postgres_url().unwrap();
-    let (_dir, root, _) = setup();
+    let (dir, root, _) = setup();
     let api = Server::start(Path::new(&url), &root, &["--workers", "0"]);
+    let client = reqwest::Client::new();
+    let body = json!({ "labelling": labelling(json!({"frame_end": 3})) });
+    let (status, job) = post(&client, api.url("/v1/jobs"), body).await;
+    assert_eq!(status, StatusCode::CREATED, "{job}");
+    let id = job["id"].as_i64().unwrap();
+
+    // The worker's host mounts the data root elsewhere: the API node's copy is gone, so the job
+    // succeeds only if the worker reads DIR/<sequence> under its own --data-root.
+    let elsewhere = dir.path().join("mounted-here");
+    room_sequence(&elsewhere.join("room"), FRAMES);
+    std::fs::remove_dir_all(root.join("room")).unwrap();
     let mut worker = Command::new(env!("CARGO_BIN_EXE_scancov"))
-        .args(["worker", "--db", &url, "--threads", "1"])
+        .args(["worker", "--db", &url, "--threads", "1", "--data-root"])
+        .arg(&elsewhere)
         .stdout(Stdio::piped())
         .stderr(Stdio::null())
         .spawn()
@@ -769,12 +782,6 @@ async fn a_worker_process_labels_what_an_api_node_queues_on_postgres() {
         line.starts_with("scancov worker workers=1 db=postgres://"),
         "{line}"
     );
-
-    let client = reqwest::Client::new();
-    let body = json!({ "labelling": labelling(json!({"frame_end": 3})) });
-    let (status, job) = post(&client, api.url("/v1/jobs"), body).await;
-    assert_eq!(status, StatusCode::CREATED, "{job}");
-    let id = job["id"].as_i64().unwrap();
     let done = wait_for(
         Duration::from_secs(120),
         "the worker to finish the job",

@@ -48,10 +48,11 @@ enum Command {
     /// Claim and run the queue's labelling and evaluation items, with no API (issue 17).
     ///
     /// For many hosts on one PostgreSQL queue: run `scancov serve --workers 0` (or with workers)
-    /// as the API nodes and `scancov worker --db postgres://…` on every host that labels. Job specs
-    /// hold absolute sequence and model paths as the API node resolved them, so the data root and
-    /// the model repository must be mounted at the same paths on every worker (a shared
-    /// filesystem); an item whose sequence is missing here fails retryably, naming the path.
+    /// as the API nodes and `scancov worker --db postgres://…` on every host that labels. Every
+    /// worker reads the same data root and model repository (a shared filesystem): at the paths
+    /// the API node resolved, or where --data-root and --models say this host mounts them. An
+    /// item whose sequence is missing here fails retryably, naming the path; an evaluation whose
+    /// pinned model this host lacks (or has with another sha256) too, naming the sha256.
     /// Prints `scancov worker workers=N db=…` once running; Ctrl-C or SIGTERM hands running items
     /// back (not counted as attempts) and exits; after `kill -9` another worker takes them over
     /// when their lease expires.

@@ -10,7 +10,9 @@ use clap::Args;
 use tokio::sync::Notify;
 
 use scancov::jobs::queue::InFlight;
-use scancov::jobs::worker::{WorkerConfig, WorkerPool, host_identity, release_dead_local_leases};
+use scancov::jobs::worker::{
+    Executor, WorkerConfig, WorkerPool, host_identity, release_dead_local_leases,
+};
 use scancov::shutdown::Shutdown;
 use scancov::store::{Store, redact_url};
 
@@ -20,6 +22,14 @@ pub struct WorkerArgs {
     /// this host)
     #[arg(long, value_name = "URL|FILE")]
     db: PathBuf,
+    /// Where this host mounts the data root: a job's sequence is read from DIR/<sequence>
+    /// (default: the directory the API node resolved, which must then exist here)
+    #[arg(long, value_name = "DIR")]
+    data_root: Option<PathBuf>,
+    /// Where this host keeps the model repository an evaluation's pinned model is read from
+    /// (its sha256 is checked; default: the API node's path)
+    #[arg(long, value_name = "DIR")]
+    models: Option<PathBuf>,
     /// Items worked on at once (each labelling item already uses every core)
     #[arg(long, default_value_t = 1)]
     workers: usize,
@@ -64,6 +74,7 @@ pub fn run(args: WorkerArgs) -> anyhow::Result<()> {
             workers: args.workers,
             lease: Duration::from_secs_f64(args.lease_seconds),
             max_attempts: args.max_attempts,
+            executor: Executor::relocated(absolute(args.data_root)?, absolute(args.models)?),
             ..WorkerConfig::default()
         };
         let pool = WorkerPool::start(
@@ -83,4 +94,10 @@ pub fn run(args: WorkerArgs) -> anyhow::Result<()> {
         tracing::info!("worker stopped");
         Ok(())
     })
+}
+
+/// A root as an absolute path (specs are resolved against it from any working directory).
+fn absolute(dir: Option<PathBuf>) -> anyhow::Result<Option<PathBuf>> {
+    dir.map(|d| std::path::absolute(&d).with_context(|| format!("{}", d.display())))
+        .transpose()
 }

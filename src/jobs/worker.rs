@@ -1,6 +1,7 @@
 //! Workers: claim a work item with a lease, keep the lease alive while it runs, record the
 //! outcome. A killed worker's items are taken over once their lease expires.
 
+use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
@@ -105,6 +106,23 @@ impl Executor {
     pub fn new(run: impl ExecuteItem + 'static) -> Self {
         Executor(Arc::new(run))
     }
+
+    /// [`execute`] with every spec's paths re-rooted ([`JobSpec::relocated`]): for a worker whose
+    /// data root or model repository is mounted elsewhere than the API node's.
+    pub fn relocated(data_root: Option<PathBuf>, models: Option<PathBuf>) -> Self {
+        Executor::new(
+            move |job_id,
+                  spec: &JobSpec,
+                  item,
+                  cancel: &AtomicBool,
+                  progress: &(dyn Fn(String) + Sync)| {
+                let spec = spec
+                    .relocated(data_root.as_deref(), models.as_deref())
+                    .map_err(ItemError::Relocate)?;
+                execute(job_id, &spec, item, cancel, progress)
+            },
+        )
+    }
 }
 
 impl Default for Executor {
@@ -125,6 +143,9 @@ pub enum ItemError {
     /// The cancel flag was raised (job cancelled or deleted, lease lost, shutdown).
     #[error("cancelled")]
     Cancelled,
+    /// The spec's paths cannot be re-rooted on this worker ([`JobSpec::relocated`]).
+    #[error("{0}")]
+    Relocate(String),
     #[error("sequence: {0}")]
     Sequence(#[from] crate::cloud::io::FormatError),
     #[error("frame {0} is negative")]
@@ -142,6 +163,7 @@ impl ItemError {
     pub fn is_retryable(&self) -> bool {
         match self {
             ItemError::Cancelled => false,
+            ItemError::Relocate(_) => false,
             ItemError::Sequence(_) => true,
             ItemError::NegativeFrame(_) => false,
             ItemError::Label(e) => match e {
