@@ -59,6 +59,37 @@ fn labelling_request(key: &str, spec: pb::LabellingSpec) -> pb::SubmitJobRequest
     }
 }
 
+/// A `scancov worker` child process on database `db` with `extra` flags, once it has printed
+/// that it runs.
+fn worker_process(db: &str, extra: &[&str]) -> std::process::Child {
+    use std::io::{BufRead, BufReader};
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_scancov"))
+        .args(["worker", "--db", db])
+        .args(extra)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let mut line = String::new();
+    BufReader::new(child.stdout.take().unwrap())
+        .read_line(&mut line)
+        .unwrap();
+    assert!(
+        line.starts_with("scancov worker workers=") && line.contains(" db="),
+        "{line}"
+    );
+    child
+}
+
+/// Sends `signal` (`-TERM`, `-KILL`) to `child` and waits for it to exit.
+fn signal(mut child: std::process::Child, signal: &str) -> std::process::ExitStatus {
+    std::process::Command::new("kill")
+        .args([signal, &child.id().to_string()])
+        .status()
+        .unwrap();
+    child.wait().unwrap()
+}
+
 /// Every (state, frames done) a WatchJob stream of job `id` reports, until it ends.
 async fn watch_states(
     grpc: &mut LabellingServiceClient<tonic::transport::Channel>,
@@ -747,9 +778,6 @@ async fn two_api_nodes_on_one_postgres_database_share_jobs_and_idempotency() {
 /// and SIGTERM stops it cleanly.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_worker_process_labels_what_an_api_node_queues_on_postgres() {
-    use std::io::{BufRead, BufReader};
-    use std::process::{Command, Stdio};
-
     let Some((pg, store)) = db::postgres().await else {
         return;
     };
@@ -767,20 +795,9 @@ async fn a_worker_process_labels_what_an_api_node_queues_on_postgres() {
     let elsewhere = dir.path().join("mounted-here");
     room_sequence(&elsewhere.join("room"), FRAMES);
     std::fs::remove_dir_all(root.join("room")).unwrap();
-    let mut worker = Command::new(env!("CARGO_BIN_EXE_scancov"))
-        .args(["worker", "--db", &url, "--threads", "1", "--data-root"])
-        .arg(&elsewhere)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
-    let mut line = String::new();
-    BufReader::new(worker.stdout.take().unwrap())
-        .read_line(&mut line)
-        .unwrap();
-    assert!(
-        line.starts_with("scancov worker workers=1 db=postgres://"),
-        "{line}"
+    let worker = worker_process(
+        &url,
+        &["--threads", "1", "--data-root", elsewhere.to_str().unwrap()],
     );
     let done = wait_for(
         Duration::from_secs(120),
@@ -799,12 +816,36 @@ async fn a_worker_process_labels_what_an_api_node_queues_on_postgres() {
     );
     assert_eq!(store.lease_owners().await.unwrap(), Vec::<String>::new());
 
-    Command::new("kill")
-        .args(["-TERM", &worker.id().to_string()])
-        .status()
-        .unwrap();
-    let status = worker.wait().unwrap();
+    let status = signal(worker, "-TERM");
     assert!(status.success(), "the worker exited with {status}");
+}
+
+/// `scancov worker` refuses bad flags and an unreachable database with a message naming the
+/// problem (the password redacted), before claiming anything.
+#[test]
+fn a_worker_refuses_bad_flags_and_an_unreachable_database() {
+    let run = |args: &[&str]| {
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_scancov"))
+            .arg("worker")
+            .args(args)
+            .output()
+            .unwrap();
+        assert!(!out.status.success(), "{args:?} was accepted");
+        String::from_utf8_lossy(&out.stderr).into_owned()
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let db = dir.path().join("q.db");
+    let db = db.to_str().unwrap();
+    assert!(run(&["--db", db, "--workers", "0"]).contains("--workers must be at least 1"));
+    assert!(run(&["--db", db, "--lease-seconds", "NaN"]).contains("--lease-seconds must be in"));
+    assert!(run(&["--db", db, "--max-attempts", "0"]).contains("--max-attempts must be"));
+    // Port 1 refuses connections: the error names the database, never its password.
+    let err = run(&["--db", "postgres://scancov:s3cret@127.0.0.1:1/queue"]);
+    assert!(
+        err.contains("postgres://scancov:***@127.0.0.1:1/queue"),
+        "{err}"
+    );
+    assert!(!err.contains("s3cret"), "{err}");
 }
 
 /// A cancel on an API node reaches a worker process on another connection through PostgreSQL's
@@ -812,25 +853,13 @@ async fn a_worker_process_labels_what_an_api_node_queues_on_postgres() {
 /// heartbeat (lease 30 s: every 10 s) could have told it, and takes the next job.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_cancel_on_an_api_node_stops_a_remote_worker_at_once() {
-    use std::io::{BufRead, BufReader};
-    use std::process::{Command, Stdio};
-
     let Some((pg, _store)) = db::postgres().await else {
         return;
     };
     let url = pg.postgres_url().unwrap();
     let (_dir, root, _) = setup();
     let api = Server::start(Path::new(&url), &root, &["--workers", "0"]);
-    let mut worker = Command::new(env!("CARGO_BIN_EXE_scancov"))
-        .args(["worker", "--db", &url, "--lease-seconds", "30"])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
-    let mut line = String::new();
-    BufReader::new(worker.stdout.take().unwrap())
-        .read_line(&mut line)
-        .unwrap();
+    let worker = worker_process(&url, &["--lease-seconds", "30"]);
     let client = reqwest::Client::new();
     let big =
         json!({ "labelling": labelling(json!({"samples": 10000, "scenario": "localization"})) });
@@ -867,11 +896,7 @@ async fn a_cancel_on_an_api_node_stops_a_remote_worker_at_once() {
     .await;
     assert!(cancelled_at.elapsed() < Duration::from_secs(3));
     assert_eq!(job_state(&client, &api, id).await["progress"]["done"], 0);
-    Command::new("kill")
-        .args(["-TERM", &worker.id().to_string()])
-        .status()
-        .unwrap();
-    assert!(worker.wait().unwrap().success());
+    assert!(signal(worker, "-TERM").success());
 }
 
 /// Many worker processes on one PostgreSQL queue (issue 17): three workers label a 32-frame job;
@@ -881,8 +906,7 @@ async fn a_cancel_on_an_api_node_stops_a_remote_worker_at_once() {
 /// item is left leased.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn worker_processes_survive_kill_and_sigterm_with_every_frame_labelled_once() {
-    use std::io::{BufRead, BufReader};
-    use std::process::{Child, Command, Stdio};
+    use std::process::Child;
 
     const JOB_FRAMES: usize = 32;
     let Some((pg, store)) = db::postgres().await else {
@@ -893,28 +917,7 @@ async fn worker_processes_survive_kill_and_sigterm_with_every_frame_labelled_onc
     let root = dir.path().join("data");
     room_sequence(&root.join("room"), JOB_FRAMES);
     let api = Server::start(Path::new(&url), &root, &["--workers", "0"]);
-    let start_worker = || -> Child {
-        let mut child = Command::new(env!("CARGO_BIN_EXE_scancov"))
-            .args([
-                "worker",
-                "--db",
-                &url,
-                "--lease-seconds",
-                "2",
-                "--threads",
-                "1",
-            ])
-            .stdout(Stdio::piped())
-            .stderr(Stdio::null())
-            .spawn()
-            .unwrap();
-        let mut line = String::new();
-        BufReader::new(child.stdout.take().unwrap())
-            .read_line(&mut line)
-            .unwrap();
-        assert!(line.starts_with("scancov worker"), "{line}");
-        child
-    };
+    let start_worker = || worker_process(&url, &["--lease-seconds", "2", "--threads", "1"]);
     let mut workers: Vec<Child> = (0..3).map(|_| start_worker()).collect();
     let client = reqwest::Client::new();
     let body = json!({ "labelling": labelling(json!({"frame_end": JOB_FRAMES, "samples": 20})) });
@@ -952,12 +955,7 @@ async fn worker_processes_survive_kill_and_sigterm_with_every_frame_labelled_onc
     };
 
     let (victim, owner) = held(store.clone(), workers.iter().map(Child::id).collect()).await;
-    let mut victim = workers.remove(victim);
-    Command::new("kill")
-        .args(["-KILL", &victim.id().to_string()])
-        .status()
-        .unwrap();
-    victim.wait().unwrap();
+    signal(workers.remove(victim), "-KILL");
     let killed = leased_items(store.clone(), owner).await;
     assert_eq!(
         killed.len(),
@@ -967,12 +965,7 @@ async fn worker_processes_survive_kill_and_sigterm_with_every_frame_labelled_onc
     workers.push(start_worker());
 
     let (stopped, owner) = held(store.clone(), workers.iter().map(Child::id).collect()).await;
-    let mut stopped = workers.remove(stopped);
-    Command::new("kill")
-        .args(["-TERM", &stopped.id().to_string()])
-        .status()
-        .unwrap();
-    assert!(stopped.wait().unwrap().success());
+    assert!(signal(workers.remove(stopped), "-TERM").success());
     assert_eq!(
         leased_items(store.clone(), owner).await,
         Vec::<i64>::new(),
@@ -1000,12 +993,8 @@ async fn worker_processes_survive_kill_and_sigterm_with_every_frame_labelled_onc
     let job = store.get_job(id).await.unwrap().unwrap();
     assert_eq!(job.attempts, total + 1);
     assert_eq!(store.lease_owners().await.unwrap(), Vec::<String>::new());
-    for mut w in workers {
-        Command::new("kill")
-            .args(["-TERM", &w.id().to_string()])
-            .status()
-            .unwrap();
-        assert!(w.wait().unwrap().success());
+    for w in workers {
+        assert!(signal(w, "-TERM").success());
     }
 }
 

@@ -17,7 +17,7 @@ use std::path::{Path, PathBuf};
 use std::str::FromStr;
 
 use sqlx::any::{AnyConnectOptions, AnyPoolOptions};
-use sqlx::{AnyPool, Executor};
+use sqlx::{AnyPool, Connection, Executor};
 
 pub use evaluations::EvaluationRow;
 pub use jobs::JobRow;
@@ -119,6 +119,14 @@ impl Store {
             source,
         };
         let options = AnyConnectOptions::from_str(url).map_err(open_error)?;
+        // One direct connection first: a refused or misnamed server fails at once with its own
+        // error, not after the pool's 30 s wait for a connection.
+        sqlx::AnyConnection::connect_with(&options)
+            .await
+            .map_err(open_error)?
+            .close()
+            .await
+            .map_err(open_error)?;
         let pool = AnyPoolOptions::new()
             .max_connections(8)
             .connect_with(options)
