@@ -11,6 +11,7 @@ const PROTOS: &[&str] = &[
     "proto/scancov/v1/covariance.proto",
     "proto/scancov/v1/filter.proto",
     "proto/scancov/v1/evaluation.proto",
+    "proto/inference/grpc_service.proto",
 ];
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {

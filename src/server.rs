@@ -18,6 +18,7 @@ use crate::api::grpc::pb::covariance_service_server::CovarianceServiceServer;
 use crate::api::grpc::pb::evaluation_service_server::EvaluationServiceServer;
 use crate::api::grpc::pb::filter_service_server::FilterServiceServer;
 use crate::api::grpc::pb::labelling_service_server::LabellingServiceServer;
+use crate::api::grpc::pb::oip::grpc_inference_service_server::GrpcInferenceServiceServer;
 use crate::api::http;
 use crate::api::observe::ObserveLayer;
 use crate::api::tls::Tls;
@@ -30,6 +31,7 @@ use crate::model::runtime;
 use crate::service::covariance::CovarianceService;
 use crate::service::evaluation::EvaluationService;
 use crate::service::filter::FilterService;
+use crate::service::inference::InferenceService;
 use crate::service::labelling::LabellingService;
 use crate::service::pools;
 use crate::shutdown::Shutdown;
@@ -232,6 +234,14 @@ impl Server {
             .register_encoded_file_descriptor_set(FILE_DESCRIPTOR_SET)
             .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
             .build_v1()?;
+        // Many clients (grpcurl, Python's grpcio-reflection) still speak only v1alpha.
+        let reflection_v1alpha = tonic_reflection::server::Builder::configure()
+            .register_encoded_file_descriptor_set(FILE_DESCRIPTOR_SET)
+            .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+            .build_v1alpha()?;
+        let inference = InferenceService {
+            covariance: self.covariance.clone(),
+        };
 
         // Scans are megabytes: HTTP/2's default 64 KiB flow-control window would make every
         // request wait for a dozen window updates. One scan fits the stream window.
@@ -249,6 +259,12 @@ impl Server {
             .layer(AuthLayer::grpc(self.guard.clone()))
             .add_service(health)
             .add_service(reflection)
+            .add_service(reflection_v1alpha)
+            .add_service(
+                GrpcInferenceServiceServer::new(inference)
+                    .max_decoding_message_size(limit)
+                    .max_encoding_message_size(limit),
+            )
             .add_service(
                 LabellingServiceServer::new(self.labelling.clone())
                     .max_decoding_message_size(limit)
@@ -280,13 +296,19 @@ impl Server {
                 },
             );
         let router = http::router(
-            self.labelling,
-            self.covariance,
-            self.filter,
-            self.evaluations,
+            http::Services {
+                labelling: self.labelling,
+                covariance: self.covariance.clone(),
+                filter: self.filter,
+                evaluations: self.evaluations,
+                inference: InferenceService {
+                    covariance: self.covariance,
+                },
+            },
             self.guard.clone(),
             settings.request_timeout(),
             settings.lease(),
+            limit,
         );
         let stop = {
             let s = shutdown.clone();

@@ -108,6 +108,35 @@ async fn watch_states(
     seen
 }
 
+/// The services gRPC reflection lists, asked in reflection version `$v` (`v1` or `v1alpha`).
+macro_rules! reflection_services {
+    ($server:expr, $v:ident) => {{
+        use tonic_reflection::pb::$v::ServerReflectionRequest;
+        use tonic_reflection::pb::$v::server_reflection_client::ServerReflectionClient;
+        use tonic_reflection::pb::$v::server_reflection_request::MessageRequest;
+        use tonic_reflection::pb::$v::server_reflection_response::MessageResponse;
+        let mut client = ServerReflectionClient::new(channel($server).await);
+        let request = ServerReflectionRequest {
+            host: String::new(),
+            message_request: Some(MessageRequest::ListServices(String::new())),
+        };
+        let mut responses = client
+            .server_reflection_info(tokio_stream::iter([request]))
+            .await
+            .unwrap()
+            .into_inner();
+        let response = responses.next().await.unwrap().unwrap();
+        match response.message_response {
+            Some(MessageResponse::ListServicesResponse(list)) => list
+                .service
+                .into_iter()
+                .map(|s| s.name)
+                .collect::<Vec<String>>(),
+            other => panic!("unexpected reflection response {other:?}"),
+        }
+    }};
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn grpc_and_rest_label_a_sequence_end_to_end() {
     let (_dir, root, db) = setup();
@@ -264,15 +293,20 @@ async fn grpc_and_rest_label_a_sequence_end_to_end() {
     assert_eq!(status, StatusCode::OK);
     let r = client.get(server.url("/readyz")).send().await.unwrap();
     assert_eq!(r.status(), StatusCode::OK);
-    let services = reflection_services(&server).await;
-    assert!(
-        services.contains(&"scancov.v1.LabellingService".to_string()),
-        "{services:?}"
-    );
-    assert!(
-        services.contains(&"grpc.health.v1.Health".to_string()),
-        "{services:?}"
-    );
+    // Both reflection versions list every service, the Open Inference Protocol's included
+    // (grpcurl and Python's grpcio-reflection speak only v1alpha).
+    for services in [
+        reflection_services!(&server, v1),
+        reflection_services!(&server, v1alpha),
+    ] {
+        for name in [
+            "scancov.v1.LabellingService",
+            "grpc.health.v1.Health",
+            "inference.GRPCInferenceService",
+        ] {
+            assert!(services.contains(&name.to_string()), "{name}: {services:?}");
+        }
+    }
 
     // `start = odometry` travels in the typed spec and is labelled like any job.
     let spec = pb::LabellingSpec {
@@ -303,30 +337,6 @@ async fn channel(server: &impl Endpoint) -> tonic::transport::Channel {
         .connect()
         .await
         .unwrap()
-}
-
-async fn reflection_services(server: &impl Endpoint) -> Vec<String> {
-    use tonic_reflection::pb::v1::ServerReflectionRequest;
-    use tonic_reflection::pb::v1::server_reflection_client::ServerReflectionClient;
-    use tonic_reflection::pb::v1::server_reflection_request::MessageRequest;
-    use tonic_reflection::pb::v1::server_reflection_response::MessageResponse;
-    let mut client = ServerReflectionClient::new(channel(server).await);
-    let request = ServerReflectionRequest {
-        host: String::new(),
-        message_request: Some(MessageRequest::ListServices(String::new())),
-    };
-    let mut responses = client
-        .server_reflection_info(tokio_stream::iter([request]))
-        .await
-        .unwrap()
-        .into_inner();
-    let response = responses.next().await.unwrap().unwrap();
-    match response.message_response {
-        Some(MessageResponse::ListServicesResponse(list)) => {
-            list.service.into_iter().map(|s| s.name).collect()
-        }
-        other => panic!("unexpected reflection response {other:?}"),
-    }
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -34,13 +34,21 @@ pub enum Access {
     AnyKey,
 }
 
+/// The Open Inference Protocol's gRPC service.
+const OIP: &str = "inference.GRPCInferenceService";
+
 /// What each gRPC method needs, by its path `/package.Service/Method`.
 pub fn grpc_access(path: &str) -> Access {
     let Some((service, method)) = path.strip_prefix('/').and_then(|p| p.split_once('/')) else {
         return Access::AnyKey;
     };
     match (service, method) {
-        ("grpc.health.v1.Health", _) | ("grpc.reflection.v1.ServerReflection", _) => Access::Open,
+        ("grpc.health.v1.Health", _)
+        | ("grpc.reflection.v1.ServerReflection", _)
+        | ("grpc.reflection.v1alpha.ServerReflection", _) => Access::Open,
+        (OIP, "ServerLive" | "ServerReady" | "ModelReady") => Access::Open,
+        (OIP, "RepositoryModelLoad" | "RepositoryModelUnload") => Access::Role(Role::Admin),
+        (OIP, _) => Access::Role(Role::Predict),
         ("scancov.v1.CovarianceService", "ReloadModel") => Access::Role(Role::Admin),
         ("scancov.v1.CovarianceService", _) | ("scancov.v1.FilterService", _) => {
             Access::Role(Role::Predict)
@@ -58,6 +66,11 @@ pub fn rest_access(method: &Method, path: &str) -> Access {
     let segments: Vec<&str> = path.trim_start_matches('/').split('/').collect();
     match segments[..] {
         ["healthz"] | ["readyz"] | ["metrics"] | ["v1", "openapi.json"] => Access::Open,
+        // The Open Inference Protocol: health and readiness open, load / unload admin.
+        ["v2", "health", ..] => Access::Open,
+        ["v2", "models", _, "ready"] | ["v2", "models", _, "versions", _, "ready"] => Access::Open,
+        ["v2", "repository", "models", _, "load" | "unload"] => Access::Role(Role::Admin),
+        ["v2", ..] => Access::Role(Role::Predict),
         ["v1", "models", _, "reload"] if method == Method::POST => Access::Role(Role::Admin),
         ["v1", "models", ..] | ["v1", "filter"] => Access::Role(Role::Predict),
         ["v1", "jobs", _] if method == Method::DELETE => Access::Role(Role::Admin),
@@ -162,7 +175,7 @@ fn bearer(value: &str) -> Option<&str> {
 pub struct AuthLayer<B> {
     guard: Guard,
     policy: fn(&Method, &str) -> Access,
-    refuse: fn(ServiceError) -> Response<B>,
+    refuse: fn(&str, ServiceError) -> Response<B>,
 }
 
 impl<B> Clone for AuthLayer<B> {
@@ -181,18 +194,25 @@ impl AuthLayer<tonic::body::Body> {
         AuthLayer {
             guard,
             policy: |_, path| grpc_access(path),
-            refuse: |e| tonic::Status::from(e).into_http(),
+            refuse: |_, e| tonic::Status::from(e).into_http(),
         }
     }
 }
 
 impl AuthLayer<axum::body::Body> {
-    /// For the axum router: refusals are the `{"error"}` JSON of every other REST error.
+    /// For the axum router: refusals are the `{"error"}` JSON of every other REST error (the
+    /// Open Inference Protocol's form under `/v2`).
     pub fn rest(guard: Guard) -> Self {
         AuthLayer {
             guard,
             policy: rest_access,
-            refuse: axum::response::IntoResponse::into_response,
+            refuse: |path, e| {
+                if path == "/v2" || path.starts_with("/v2/") {
+                    super::oip_http::error_response(e)
+                } else {
+                    axum::response::IntoResponse::into_response(e)
+                }
+            },
         }
     }
 }
@@ -251,7 +271,7 @@ where
                 Box::pin(self.inner.call(request))
             }
             Err(e) => {
-                let response = (self.layer.refuse)(e);
+                let response = (self.layer.refuse)(request.uri().path(), e);
                 Box::pin(async move { Ok(response) })
             }
         }
@@ -403,6 +423,58 @@ mod tests {
         assert_eq!(grpc_access("/grpc.health.v1.Health/Check"), Access::Open);
         assert_eq!(grpc_access("/scancov.v1.Nope/X"), Access::AnyKey);
         assert_eq!(grpc_access("garbage"), Access::AnyKey);
+    }
+
+    #[test]
+    fn every_open_inference_protocol_rpc_has_its_access() {
+        let text = include_str!("../../proto/inference/grpc_service.proto");
+        let mut seen = 0;
+        for line in text.lines() {
+            let Some(rest) = line.trim().strip_prefix("rpc ") else {
+                continue;
+            };
+            let method = rest.split('(').next().unwrap().trim();
+            let expected = match method {
+                "ServerLive" | "ServerReady" | "ModelReady" => Access::Open,
+                "RepositoryModelLoad" | "RepositoryModelUnload" => Access::Role(Role::Admin),
+                _ => Access::Role(Role::Predict),
+            };
+            assert_eq!(
+                grpc_access(&format!("/inference.GRPCInferenceService/{method}")),
+                expected,
+                "{method}"
+            );
+            seen += 1;
+        }
+        assert_eq!(seen, 10);
+        assert_eq!(
+            grpc_access("/grpc.reflection.v1alpha.ServerReflection/ServerReflectionInfo"),
+            Access::Open
+        );
+        let r = |m: Method, p: &str| rest_access(&m, p);
+        assert_eq!(r(Method::GET, "/v2/health/ready"), Access::Open);
+        assert_eq!(r(Method::GET, "/v2/models/slam/ready"), Access::Open);
+        assert_eq!(
+            r(Method::GET, "/v2/models/slam/versions/2/ready"),
+            Access::Open
+        );
+        assert_eq!(r(Method::GET, "/v2"), Access::Role(Role::Predict));
+        assert_eq!(
+            r(Method::POST, "/v2/models/slam/infer"),
+            Access::Role(Role::Predict)
+        );
+        assert_eq!(
+            r(Method::POST, "/v2/repository/index"),
+            Access::Role(Role::Predict)
+        );
+        assert_eq!(
+            r(Method::POST, "/v2/repository/models/slam/unload"),
+            Access::Role(Role::Admin)
+        );
+        assert_eq!(
+            r(Method::POST, "/v1/models/slam/predict"),
+            Access::Role(Role::Predict)
+        );
     }
 
     #[test]

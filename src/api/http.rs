@@ -25,12 +25,13 @@ use crate::geometry::{Cov6, Se3};
 use crate::labelling::Scenario;
 use crate::model::repository::ModelStatus;
 use crate::service::ServiceError;
-use crate::service::covariance::{CovarianceService, ModelRef};
+use crate::service::covariance::{CovarianceService, ModelRef, PredictInput, PredictionReport};
 use crate::service::evaluation::{EvaluationRequest, EvaluationService, EvaluationView};
 use crate::service::filter::{
     Covariances, FilterInput, FilterOutput, FilterService, FilterSettings, covariance_from_values,
     pose_from_row, pose_row,
 };
+use crate::service::inference::InferenceService;
 use crate::service::labelling::{JobView, LabelView, LabellingRequest, LabellingService};
 
 /// Largest accepted request body (a job submission is a few hundred bytes).
@@ -316,6 +317,77 @@ pub(super) async fn reload_model(
     Path(name): Path<String>,
 ) -> Result<Response, ServiceError> {
     Ok(Json(s.reload_model(&name).await?).into_response())
+}
+
+/// `POST /v1/models/{name}/predict`'s query.
+#[derive(Debug, Default, Deserialize, IntoParams)]
+#[serde(deny_unknown_fields)]
+#[into_params(parameter_in = Query)]
+pub(super) struct PredictQuery {
+    /// `xyzi` (default: 4 floats a point, a KITTI `.bin`), `xyz`, or `strided` with `stride`.
+    layout: Option<String>,
+    /// Floats per point for `layout=strided` (x, y, z first; a 4th is the intensity).
+    stride: Option<usize>,
+}
+
+#[utoipa::path(post, path = "/v1/models/{name}/predict", tag = "models",
+    params(("name" = String, Path, description = "Model name"), PredictQuery),
+    request_body(content = Vec<u8>, content_type = "application/octet-stream",
+        description = "The scan: packed little-endian float32, `layout` floats a point"),
+    responses(
+        (status = 200, description = "The prediction, as `scancov predict --json` prints it", body = Object),
+        (status = 400, description = "Malformed scan or query", body = ErrorBody),
+        (status = 404, description = "No such model", body = ErrorBody),
+        (status = 413, description = "Larger than max_message_bytes", body = ErrorBody),
+        (status = 503, description = "The model is not ready", body = ErrorBody),
+    ))]
+pub(super) async fn predict_raw(
+    State((s, limit, timeout)): State<(CovarianceService, usize, Duration)>,
+    Path(name): Path<String>,
+    query: Result<Query<PredictQuery>, QueryRejection>,
+    request: axum::extract::Request,
+) -> Result<Response, ServiceError> {
+    let received = std::time::Instant::now();
+    let Query(q) = query.map_err(|e| ServiceError::InvalidArgument(e.body_text()))?;
+    let stride = match (q.layout.as_deref().unwrap_or("xyzi"), q.stride) {
+        ("xyzi", None) => 4,
+        ("xyz", None) => 3,
+        ("strided", Some(n)) => n,
+        ("strided", None) => {
+            return Err(ServiceError::InvalidArgument(
+                "layout=strided needs stride=N (floats per point)".into(),
+            ));
+        }
+        ("xyz" | "xyzi", Some(_)) => {
+            return Err(ServiceError::InvalidArgument(
+                "stride is only for layout=strided".into(),
+            ));
+        }
+        (other, _) => {
+            return Err(ServiceError::InvalidArgument(format!(
+                "unknown layout {other:?}: use xyzi (a KITTI .bin), xyz or strided&stride=N"
+            )));
+        }
+    };
+    let body = axum::body::to_bytes(request.into_body(), limit)
+        .await
+        .map_err(|_| {
+            ServiceError::TooLarge(format!(
+                "the scan could not be read whole: it is larger than max_message_bytes \
+                 ({limit} bytes) or was cut off"
+            ))
+        })?;
+    let scan = crate::model::scan::decode(&body, stride).map_err(ServiceError::InvalidArgument)?;
+    let prediction = s
+        .predict(PredictInput {
+            model: name,
+            scan,
+            pose: None,
+            deadline: Some(received + timeout),
+            scan_diagnostics: true,
+        })
+        .await?;
+    Ok(Json(PredictionReport::from(&prediction)).into_response())
 }
 
 /// A matrix in JSON: flat row-major numbers or a list of rows.
@@ -752,15 +824,36 @@ fn error_body(code: &str, message: String) -> Json<serde_json::Value> {
     Json(serde_json::json!({ "error": { "code": code, "message": message } }))
 }
 
+/// The use cases REST serves.
+pub struct Services {
+    pub labelling: LabellingService,
+    pub covariance: CovarianceService,
+    pub filter: FilterService,
+    pub evaluations: EvaluationService,
+    pub inference: InferenceService,
+}
+
+/// Every REST route behind the API-key layer; `max_message_bytes` bounds the scan bodies
+/// (`/v1/models/{name}/predict`, `/v2/…/infer`) as it bounds gRPC messages.
 pub fn router(
-    service: LabellingService,
-    covariance: CovarianceService,
-    filter_service: FilterService,
-    evaluations: EvaluationService,
+    services: Services,
     guard: Guard,
     timeout: Duration,
     lease: Duration,
+    max_message_bytes: usize,
 ) -> Router {
+    let Services {
+        labelling: service,
+        covariance,
+        filter: filter_service,
+        evaluations,
+        inference,
+    } = services;
+    let predicting = Router::new()
+        .route("/v1/models/{name}/predict", post(predict_raw))
+        .layer(axum::extract::DefaultBodyLimit::disable())
+        .with_state((covariance.clone(), max_message_bytes, timeout));
+    let oip = super::oip_http::router(inference, max_message_bytes, timeout);
     let scrape = Router::new()
         .route("/metrics", get(observe::scrape))
         .with_state((
@@ -801,6 +894,8 @@ pub fn router(
         .layer(RequestBodyLimitLayer::new(MAX_BODY_BYTES))
         .merge(evaluations)
         .merge(filtering)
+        .merge(predicting)
+        .merge(oip)
         .merge(scrape)
         .fallback(no_route)
         .layer(AuthLayer::rest(guard))

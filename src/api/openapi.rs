@@ -33,7 +33,7 @@ const BEARER: &str = "api_key";
     ),
     paths(
         http::submit, http::list, http::get_job, http::cancel, http::delete, http::labels,
-        http::list_models, http::get_model, http::reload_model, http::filter,
+        http::list_models, http::get_model, http::reload_model, http::predict_raw, http::filter,
         http::submit_evaluation, http::list_evaluations, http::get_evaluation,
         http::evaluation_plot, http::healthz, http::readyz, observe::scrape, openapi_json,
     ),

@@ -6,7 +6,6 @@ use std::time::Instant;
 
 use anyhow::{Context, bail};
 use clap::Args;
-use serde_json::json;
 
 use scancov::cloud::io::read_cloud;
 use scancov::cloud::preprocess::MIN_SCAN_POINTS;
@@ -14,6 +13,7 @@ use scancov::icp::ScanAnalysis;
 use scancov::model::onnx::{self, SessionOptions};
 use scancov::model::repository::MODEL_FILE;
 use scancov::model::runtime;
+use scancov::service::covariance::{PredictionReport, ReportModel, Timings};
 
 #[derive(Args, Debug)]
 pub struct PredictArgs {
@@ -117,19 +117,28 @@ pub fn run(args: PredictArgs) -> anyhow::Result<()> {
     let rows: Vec<Vec<f64>> = (0..6)
         .map(|i| (0..6).map(|j| sigma[(i, j)]).collect())
         .collect();
-    let ms = |d: std::time::Duration| d.as_secs_f64() * 1e3;
     if args.json {
-        let out = json!({
-            "covariance": rows,
-            "model": { "name": info.name, "version": info.version, "sha256": info.sha256,
-                       "arch": info.arch, "trained_on": info.trained_on },
-            "outlier_probability": answer.outlier_probability,
-            "scan_diagnostics": scan_constraints,
-            "points_used": prepared.counts.distinct,
-            "counts": prepared.counts,
-            "timings_ms": { "preprocess": ms(preprocessed), "queue": 0.0,
-                            "inference": ms(inference), "total": ms(total) },
-        });
+        let out = PredictionReport {
+            covariance: std::array::from_fn(|i| std::array::from_fn(|j| sigma[(i, j)])),
+            model: ReportModel {
+                name: info.name.clone(),
+                version: info.version,
+                sha256: info.sha256.clone(),
+                arch: info.arch.clone(),
+                trained_on: info.trained_on.clone(),
+            },
+            outlier_probability: answer.outlier_probability,
+            scan_diagnostics: scan_constraints,
+            points_used: prepared.counts.distinct,
+            counts: prepared.counts,
+            timings_ms: Timings {
+                preprocess: preprocessed,
+                queue: std::time::Duration::ZERO,
+                inference,
+                total,
+            }
+            .into(),
+        };
         println!("{}", serde_json::to_string_pretty(&out)?);
         return Ok(());
     }
@@ -181,8 +190,8 @@ pub fn run(args: PredictArgs) -> anyhow::Result<()> {
     }
     println!(
         "preprocess {:.2} ms, inference {:.2} ms",
-        ms(preprocessed),
-        ms(inference)
+        preprocessed.as_secs_f64() * 1e3,
+        inference.as_secs_f64() * 1e3
     );
     Ok(())
 }

@@ -164,6 +164,8 @@ struct Record {
 struct Entry {
     serving: ArcSwapOption<Served>,
     versions: Mutex<BTreeMap<u64, Record>>,
+    /// Unloaded through the API: polls leave it unloaded until a reload (an explicit load).
+    unloaded: AtomicBool,
 }
 
 /// The repository, its loaded versions and their states.
@@ -178,6 +180,10 @@ pub struct Repository {
 }
 
 use crate::time::now_ms;
+
+/// Why an unloaded model does not answer.
+const UNLOADED: &str = "it was unloaded through the repository API (load or reload it to serve \
+                        again)";
 
 /// `<root>/<name>/<version>/model.onnx` files: hidden names and non-integer versions are skipped.
 pub(crate) fn scan(root: &Path) -> BTreeMap<String, BTreeMap<u64, PathBuf>> {
@@ -254,6 +260,35 @@ impl Repository {
         self.status(name)
     }
 
+    /// Stops serving `name` (empty → the default model): requests for it answer UNAVAILABLE, and
+    /// polls leave it unloaded, until [`Repository::reload`] loads it again. Requests already
+    /// holding the serving version finish on it.
+    pub fn unload(&self, name: &str) -> Result<ModelStatus, LookupError> {
+        let name = self.resolve(name);
+        let _guard = self.load_lock.lock().expect("load lock");
+        let entry = self.entries.lock().expect("entries").get(name).cloned();
+        let Some(entry) = entry else {
+            if name == self.config.default_model {
+                return self.status(name);
+            }
+            return Err(self.unknown(name));
+        };
+        entry.unloaded.store(true, Ordering::Release);
+        if let Some(served) = entry.serving.swap(None) {
+            tracing::info!(
+                model = name,
+                version = served.info.version,
+                "model unloaded"
+            );
+        }
+        for rec in entry.versions.lock().expect("versions").values_mut() {
+            if rec.status.state == VersionState::Serving {
+                rec.status.state = VersionState::Standby;
+            }
+        }
+        self.status(name)
+    }
+
     fn entry(&self, name: &str) -> Arc<Entry> {
         self.entries
             .lock()
@@ -274,6 +309,11 @@ impl Repository {
 
     fn sync_with(&self, name: &str, files: &BTreeMap<u64, PathBuf>, initial: bool, force: bool) {
         let entry = self.entry(name);
+        if force {
+            entry.unloaded.store(false, Ordering::Release);
+        } else if entry.unloaded.load(Ordering::Acquire) {
+            return;
+        }
         let serving_version = entry.serving.load().as_ref().map(|s| s.info.version);
         // Update what is on disk, then decide what to load (without holding the lock).
         let order: Vec<(u64, PathBuf, Fingerprint, bool)> = {
@@ -468,6 +508,12 @@ impl Repository {
         if let Some(served) = entry.serving.load_full() {
             return Ok(served);
         }
+        if entry.unloaded.load(Ordering::Acquire) {
+            return Err(LookupError::NotReady {
+                name: name.into(),
+                reason: UNLOADED.into(),
+            });
+        }
         let versions = entry.versions.lock().expect("versions").clone();
         Err(LookupError::NotReady {
             name: name.into(),
@@ -520,9 +566,13 @@ impl Repository {
         };
         let served = entry.serving.load_full();
         let records = entry.versions.lock().expect("versions").clone();
-        let message = served
-            .is_none()
-            .then(|| self.not_ready_reason(name, &records));
+        let message = served.is_none().then(|| {
+            if entry.unloaded.load(Ordering::Acquire) {
+                UNLOADED.to_string()
+            } else {
+                self.not_ready_reason(name, &records)
+            }
+        });
         Ok(ModelStatus {
             name: name.to_string(),
             ready: served.is_some(),

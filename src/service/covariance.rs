@@ -11,6 +11,7 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
 
+use nalgebra::{Quaternion, Rotation3, UnitQuaternion, Vector3};
 use tokio::sync::oneshot;
 
 use super::error::ServiceError;
@@ -23,6 +24,29 @@ use crate::model::batcher::InferError;
 use crate::model::repository::{ModelStatus, Repository};
 
 use crate::cloud::preprocess::MIN_SCAN_POINTS;
+
+/// A unit quaternion may be off by this much in norm (it is normalised); more is an error.
+const QUATERNION_TOLERANCE: f64 = 1e-3;
+
+/// `world_from_sensor` from `[tx, ty, tz, qx, qy, qz, qw]`: finite, the quaternion of unit norm
+/// (within 1e-3, then normalised).
+pub fn pose_from_values(values: [f64; 7]) -> Result<Se3, ServiceError> {
+    if !values.iter().all(|v| v.is_finite()) {
+        return Err(ServiceError::InvalidArgument(
+            "pose has a non-finite value".into(),
+        ));
+    }
+    let [x, y, z, qx, qy, qz, qw] = values;
+    let q = Quaternion::new(qw, qx, qy, qz);
+    let norm = q.norm();
+    if (norm - 1.0).abs() > QUATERNION_TOLERANCE {
+        return Err(ServiceError::InvalidArgument(format!(
+            "pose quaternion (qx, qy, qz, qw) has norm {norm}, expected a unit quaternion"
+        )));
+    }
+    let rotation: Rotation3<f64> = UnitQuaternion::from_quaternion(q).into();
+    Ok(Se3::new(rotation, Vector3::new(x, y, z)))
+}
 
 /// One request.
 #[derive(Debug, Clone)]
@@ -64,9 +88,75 @@ pub struct Prediction {
     /// What the scan alone says about its constraints (`None`: too few planar points).
     pub scan_diagnostics: Option<ScanDiagnostics>,
     pub model: ModelRef,
+    /// The serving version's `scancov.arch` and `scancov.trained_on`.
+    pub arch: String,
+    pub trained_on: String,
     pub counts: PointCounts,
     pub timings: Timings,
     pub batch_size: usize,
+}
+
+/// A prediction as JSON: what `scancov predict --json` prints and `POST
+/// /v1/models/{name}/predict` answers, field for field.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct PredictionReport {
+    /// Sensor frame, rows of Σ (x y z m, roll pitch yaw rad).
+    pub covariance: [[f64; 6]; 6],
+    pub model: ReportModel,
+    pub outlier_probability: Option<f64>,
+    pub scan_diagnostics: Option<ScanDiagnostics>,
+    pub points_used: usize,
+    pub counts: PointCounts,
+    pub timings_ms: ReportTimings,
+}
+
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct ReportModel {
+    pub name: String,
+    pub version: u64,
+    pub sha256: String,
+    pub arch: String,
+    pub trained_on: String,
+}
+
+#[derive(Debug, Clone, Copy, serde::Serialize)]
+pub struct ReportTimings {
+    pub preprocess: f64,
+    pub queue: f64,
+    pub inference: f64,
+    pub total: f64,
+}
+
+impl From<Timings> for ReportTimings {
+    fn from(t: Timings) -> Self {
+        let ms = |d: Duration| d.as_secs_f64() * 1e3;
+        ReportTimings {
+            preprocess: ms(t.preprocess),
+            queue: ms(t.queue),
+            inference: ms(t.inference),
+            total: ms(t.total),
+        }
+    }
+}
+
+impl From<&Prediction> for PredictionReport {
+    fn from(p: &Prediction) -> Self {
+        PredictionReport {
+            covariance: std::array::from_fn(|i| std::array::from_fn(|j| p.covariance[(i, j)])),
+            model: ReportModel {
+                name: p.model.name.clone(),
+                version: p.model.version,
+                sha256: p.model.sha256.clone(),
+                arch: p.arch.clone(),
+                trained_on: p.trained_on.clone(),
+            },
+            outlier_probability: p.outlier_probability,
+            scan_diagnostics: p.scan_diagnostics,
+            points_used: p.counts.distinct,
+            counts: p.counts,
+            timings_ms: p.timings.into(),
+        }
+    }
 }
 
 /// Shared by every connection.
@@ -270,6 +360,8 @@ impl CovarianceService {
                 version: served.info.version,
                 sha256: served.info.sha256.clone(),
             },
+            arch: served.info.arch.clone(),
+            trained_on: served.info.trained_on.clone(),
             counts: prepared.counts,
             timings,
             batch_size: inference.batch_size,
@@ -291,6 +383,16 @@ impl CovarianceService {
         tokio::task::spawn_blocking(move || repo.reload(&name))
             .await
             .map_err(|e| ServiceError::Internal(format!("reload task: {e}")))?
+            .map_err(ServiceError::from)
+    }
+
+    /// Stops serving `name` until it is reloaded ([`Repository::unload`]).
+    pub async fn unload_model(&self, name: &str) -> Result<ModelStatus, ServiceError> {
+        let repo = self.repository.clone();
+        let name = name.to_string();
+        tokio::task::spawn_blocking(move || repo.unload(&name))
+            .await
+            .map_err(|e| ServiceError::Internal(format!("unload task: {e}")))?
             .map_err(ServiceError::from)
     }
 }

@@ -10,38 +10,7 @@ from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[2]
-BINARY = ROOT / "target" / "release" / "scancov"
-
-
-@pytest.fixture(scope="module")
-def pb(tmp_path_factory):
-    """scancov.v1's messages and stubs, compiled from proto/ now."""
-    from grpc_tools import protoc
-
-    out = tmp_path_factory.mktemp("stubs")
-    include = Path(protoc.__file__).parent / "_proto"
-    protos = sorted(str(p.relative_to(ROOT / "proto")) for p in (ROOT / "proto").rglob("*.proto"))
-    code = protoc.main(
-        ["protoc", f"-I{ROOT / 'proto'}", f"-I{include}", f"--python_out={out}",
-         f"--grpc_python_out={out}", *protos]
-    )
-    assert code == 0, f"protoc failed on {protos}"
-    sys.path.insert(0, str(out))
-    from scancov.v1 import covariance_pb2, covariance_pb2_grpc  # noqa: E402
-    from scancov.v1 import filter_pb2, filter_pb2_grpc, labelling_pb2, labelling_pb2_grpc
-    from scancov.v1 import types_pb2
-
-    class Modules:
-        pass
-
-    m = Modules()
-    for name, mod in dict(covariance_pb2=covariance_pb2, covariance_pb2_grpc=covariance_pb2_grpc,
-                          filter_pb2=filter_pb2, filter_pb2_grpc=filter_pb2_grpc,
-                          labelling_pb2=labelling_pb2, labelling_pb2_grpc=labelling_pb2_grpc,
-                          types_pb2=types_pb2).items():
-        setattr(m, name, mod)
-    return m
+from support import BINARY, serve
 
 
 @pytest.fixture(scope="module")
@@ -53,20 +22,9 @@ def server(tmp_path_factory):
     data = work / "data"
     subprocess.run([str(BINARY), "simulate", "--world", "urban", "--frames", "3", "--seed", "1",
                     "--out", str(data / "urban")], check=True, capture_output=True)
-    log = open(work / "server.log", "w")
-    proc = subprocess.Popen(
-        [str(BINARY), "serve", "--grpc-addr", "127.0.0.1:0", "--http-addr", "127.0.0.1:0",
-         "--db", str(work / "scancov.db"), "--data-root", str(data), "--models",
-         str(ROOT / "models")],
-        cwd=ROOT, stdout=subprocess.PIPE, stderr=log, text=True)
-    line = proc.stdout.readline()
-    if "scancov serving" not in line:
-        proc.kill()
-        pytest.fail(f"the server did not start: {line!r}; log: {(work / 'server.log').read_text()}")
-    fields = dict(w.split("=", 1) for w in line.split() if "=" in w)
-    yield fields["grpc"]
-    proc.terminate()
-    assert proc.wait(timeout=30) == 0, (work / "server.log").read_text()
+    served = serve(work, "--data-root", str(data))
+    yield served.grpc
+    served.stop()
 
 
 @pytest.fixture(scope="module")

@@ -13,8 +13,8 @@ from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[2]
-BINARY = ROOT / "target" / "release" / "scancov"
+from support import add_key, serve
+
 SCHEMATHESIS = Path(sys.executable).parent / "schemathesis"
 
 # Bounded for 2 cores: examples per operation and a time budget for the whole run.
@@ -29,28 +29,14 @@ CHECKS = ",".join([
 
 @pytest.fixture(scope="module")
 def server(tmp_path_factory):
-    if not BINARY.exists():
-        pytest.skip(f"{BINARY} is not built (make test builds it first)")
     work = tmp_path_factory.mktemp("contract")
     (work / "data").mkdir()
     keys = work / "keys.txt"
-    key = subprocess.run([str(BINARY), "keys", "add", "--file", str(keys), "--role", "admin",
-                          "--name", "schemathesis"], check=True, capture_output=True,
-                         text=True).stdout.strip()
-    log = open(work / "server.log", "w")
-    proc = subprocess.Popen(
-        [str(BINARY), "serve", "--grpc-addr", "127.0.0.1:0", "--http-addr", "127.0.0.1:0",
-         "--db", str(work / "scancov.db"), "--data-root", str(work / "data"), "--models",
-         str(ROOT / "models"), "--workers", "0", "--api-keys", str(keys)],
-        cwd=ROOT, stdout=subprocess.PIPE, stderr=log, text=True)
-    line = proc.stdout.readline()
-    if "scancov serving" not in line:
-        proc.kill()
-        pytest.fail(f"the server did not start: {line!r}; log: {(work / 'server.log').read_text()}")
-    fields = dict(w.split("=", 1) for w in line.split() if "=" in w)
-    yield f"http://{fields['http']}", key, work
-    proc.terminate()
-    assert proc.wait(timeout=30) == 0, (work / "server.log").read_text()
+    key = add_key(keys, "admin", "schemathesis")
+    served = serve(work, "--data-root", str(work / "data"), "--workers", "0", "--api-keys",
+                   str(keys))
+    yield f"http://{served.http}", key, work
+    served.stop()
 
 
 def test_the_server_keeps_its_openapi_contract(server):

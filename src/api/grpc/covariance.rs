@@ -3,7 +3,6 @@
 use std::pin::Pin;
 use std::time::{Duration, Instant};
 
-use nalgebra::{Quaternion, Rotation3, UnitQuaternion, Vector3};
 use tokio_stream::wrappers::ReceiverStream;
 use tokio_stream::{Stream, StreamExt};
 use tonic::{Request, Response, Status};
@@ -13,12 +12,9 @@ use crate::geometry::{Cov6, Se3};
 use crate::model::repository::ModelStatus;
 use crate::model::scan;
 use crate::service::ServiceError;
-use crate::service::covariance::{CovarianceService, PredictInput, Prediction};
+use crate::service::covariance::{CovarianceService, PredictInput, Prediction, pose_from_values};
 
 use pb::covariance_service_server::CovarianceService as Grpc;
-
-/// A unit quaternion may be off by this much in norm (it is normalised); more is an error.
-const QUATERNION_TOLERANCE: f64 = 1e-3;
 
 /// Requests of one `PredictStream` in flight at once; the next message is read when one
 /// finishes, so a client sending faster than the server answers is slowed by HTTP/2 flow control
@@ -26,7 +22,9 @@ const QUATERNION_TOLERANCE: f64 = 1e-3;
 const STREAM_IN_FLIGHT: usize = 16;
 
 /// The request's `grpc-timeout` (e.g. `250m`, `1S`), if any.
-fn grpc_timeout(metadata: &tonic::metadata::MetadataMap) -> Result<Option<Duration>, ServiceError> {
+pub(super) fn grpc_timeout(
+    metadata: &tonic::metadata::MetadataMap,
+) -> Result<Option<Duration>, ServiceError> {
     let Some(v) = metadata.get("grpc-timeout") else {
         return Ok(None);
     };
@@ -52,26 +50,12 @@ fn grpc_timeout(metadata: &tonic::metadata::MetadataMap) -> Result<Option<Durati
 /// The deadline this service works to: a little before the client's (10%, at most 10 ms), so that
 /// the client hears DEADLINE_EXCEEDED from here rather than from tonic's timers, which answer
 /// CANCELLED.
-fn deadline(received: Instant, timeout: Option<Duration>) -> Option<Instant> {
+pub(super) fn deadline(received: Instant, timeout: Option<Duration>) -> Option<Instant> {
     timeout.map(|t| received + t.saturating_sub((t / 10).min(Duration::from_millis(10))))
 }
 
 fn pose(p: &pb::Pose) -> Result<Se3, ServiceError> {
-    let values = [p.x, p.y, p.z, p.qx, p.qy, p.qz, p.qw];
-    if !values.iter().all(|v| v.is_finite()) {
-        return Err(ServiceError::InvalidArgument(
-            "pose has a non-finite value".into(),
-        ));
-    }
-    let q = Quaternion::new(p.qw, p.qx, p.qy, p.qz);
-    let norm = q.norm();
-    if (norm - 1.0).abs() > QUATERNION_TOLERANCE {
-        return Err(ServiceError::InvalidArgument(format!(
-            "pose quaternion (qx, qy, qz, qw) has norm {norm}, expected a unit quaternion"
-        )));
-    }
-    let rotation: Rotation3<f64> = UnitQuaternion::from_quaternion(q).into();
-    Ok(Se3::new(rotation, Vector3::new(p.x, p.y, p.z)))
+    pose_from_values([p.x, p.y, p.z, p.qx, p.qy, p.qz, p.qw])
 }
 
 /// A request as the covariance service takes it: every field checked (the fuzz target

@@ -5,6 +5,7 @@ pub mod convert;
 pub mod covariance;
 pub mod evaluation;
 pub mod filter;
+pub mod inference;
 pub mod labelling;
 
 /// The generated wire types ([`crate::proto`]).
