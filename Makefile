@@ -47,13 +47,17 @@ $(ORT_LIB):
 	mv $(ORT_LIB).partial $(ORT_LIB)
 	rm -rf .ort/wheel
 
-# The Python side (training/, and the gRPC client test in tests/python/): a project-local virtual
-# environment.
+# The Python side (training/, the Python client in clients/python/ — its stubs generated from
+# proto/ when it is installed — and the tests in tests/python/): a project-local virtual
+# environment, reinstalled when any of them (or a .proto) changes.
 VENV       := .venv
 VENV_STAMP := $(VENV)/.installed
-$(VENV_STAMP): training/pyproject.toml tests/python/requirements.txt
+CLIENT_SRC := $(wildcard clients/python/pyproject.toml clients/python/setup.py clients/python/scancov/*.py) \
+              $(wildcard proto/scancov/v1/*.proto)
+$(VENV_STAMP): training/pyproject.toml tests/python/requirements.txt $(CLIENT_SRC)
 	$(PYTHON) -m venv $(VENV)
 	$(VENV)/bin/pip install --quiet -e 'training[test]' -r tests/python/requirements.txt
+	$(VENV)/bin/pip install --quiet ./clients/python
 	touch $@
 
 # Resumable: each stage keeps its output in out/default-models/ (knobs: training/default_models.sh).

@@ -65,6 +65,7 @@ fn request(model: &str, cloud: &PointCloud) -> pb::PredictRequest {
             data: pack(cloud, false),
             layout: pb::PointLayout::Xyz as i32,
             stride: 0,
+            ..Default::default()
         }),
         pose: None,
         request_id: String::new(),
@@ -156,6 +157,7 @@ async fn predictions_and_every_bad_input() {
         data: pack(&scan, true),
         layout: pb::PointLayout::Xyzi as i32,
         stride: 0,
+        ..Default::default()
     });
     let r4 = c.predict(xyzi).await.unwrap().into_inner();
     assert_eq!(r4.covariance, r.covariance);
@@ -164,11 +166,55 @@ async fn predictions_and_every_bad_input() {
         data: pack(&scan, true),
         layout: pb::PointLayout::Strided as i32,
         stride: 4,
+        ..Default::default()
     });
     assert_eq!(
         c.predict(strided).await.unwrap().into_inner().covariance,
         r.covariance
     );
+    // PointCloud2 records as a ROS driver lays them out (big-endian, padding, a u16 ring) give
+    // the same answer; a field list without z is refused naming it.
+    let mut records = Vec::new();
+    for p in scan.points() {
+        for v in [p.x, p.y, p.z] {
+            records.extend(v.to_be_bytes());
+        }
+        records.extend([0u8; 4]);
+        records.extend(7u16.to_be_bytes());
+        records.extend([0u8; 2]);
+    }
+    let field = |name: &str, offset: u32, datatype: u32| pb::PointField {
+        name: name.into(),
+        offset,
+        datatype,
+        count: 1,
+    };
+    let mut ros = request("slam", &scan);
+    ros.scan = Some(pb::Scan {
+        data: records,
+        layout: pb::PointLayout::Pointcloud2 as i32,
+        point_step: 20,
+        fields: vec![
+            field("x", 0, 7),
+            field("y", 4, 7),
+            field("z", 8, 7),
+            field("ring", 16, 4),
+        ],
+        is_bigendian: true,
+        ..Default::default()
+    });
+    assert_eq!(
+        c.predict(ros.clone())
+            .await
+            .unwrap()
+            .into_inner()
+            .covariance,
+        r.covariance
+    );
+    ros.scan.as_mut().unwrap().fields.remove(2);
+    let e = c.predict(ros).await.unwrap_err();
+    assert_eq!(e.code(), tonic::Code::InvalidArgument);
+    assert!(e.message().contains("no `z`"), "{}", e.message());
 
     // Bad inputs: each gets its own code and a message that says what is wrong.
     let mut odd = request("slam", &scan);
@@ -692,6 +738,7 @@ async fn predicts_on_a_real_riverside02_scan() {
         data: pack(&scan, true),
         layout: pb::PointLayout::Xyzi as i32,
         stride: 0,
+        ..Default::default()
     });
     let p = c.predict(r).await.unwrap().into_inner();
     let sigma = matrix(&p.covariance);

@@ -77,6 +77,7 @@ async fn metrics_count_what_the_server_did() {
                 data: pack(&box_scan(1.0, 2000), false),
                 layout: pb::PointLayout::Xyz as i32,
                 stride: 0,
+                ..Default::default()
             }),
             ..Default::default()
         });

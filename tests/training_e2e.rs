@@ -195,6 +195,7 @@ async fn simulate_label_export_train_serve() {
                     data: pack(&scan, false),
                     layout: pb::PointLayout::Xyz as i32,
                     stride: 0,
+                    ..Default::default()
                 }),
                 pose: None,
                 request_id: String::new(),

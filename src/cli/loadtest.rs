@@ -351,7 +351,7 @@ pub fn run(args: LoadtestArgs) -> anyhow::Result<()> {
         scan: Some(pb::Scan {
             data,
             layout: pb::PointLayout::Xyz as i32,
-            stride: 0,
+            ..Default::default()
         }),
         pose: None,
         request_id: String::new(),

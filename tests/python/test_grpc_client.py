@@ -1,5 +1,5 @@
-"""The gRPC contract checked from outside Rust: stubs generated from proto/ with grpcio-tools at
-test time, a real `scancov serve` (the release binary `make test` builds) on free ports, and only
+"""The gRPC contract checked from outside Rust: stubs generated from proto/ with grpcio-tools when
+`make test` installs the Python client (clients/python), a real `scancov serve` (the release binary `make test` builds) on free ports, and only
 the typed proto fields read — no JSON parser. Run by `make test` (issue 14)."""
 
 import os

@@ -8,6 +8,7 @@ use tokio_stream::{Stream, StreamExt};
 use tonic::{Request, Response, Status};
 
 use super::{convert, pb};
+use crate::cloud::io::pointcloud2;
 use crate::geometry::{Cov6, Se3};
 use crate::model::repository::ModelStatus;
 use crate::model::scan;
@@ -68,20 +69,36 @@ pub fn input(
     let s = r
         .scan
         .ok_or_else(|| invalid("the request has no scan".into()))?;
-    let stride = match pb::PointLayout::try_from(s.layout) {
-        Ok(pb::PointLayout::Xyz) => 3,
-        Ok(pb::PointLayout::Xyzi) => 4,
-        Ok(pb::PointLayout::Strided) => s.stride as usize,
+    let cloud = match pb::PointLayout::try_from(s.layout) {
+        Ok(pb::PointLayout::Xyz) => scan::decode(&s.data, 3),
+        Ok(pb::PointLayout::Xyzi) => scan::decode(&s.data, 4),
+        Ok(pb::PointLayout::Strided) => scan::decode(&s.data, s.stride as usize),
+        Ok(pb::PointLayout::Pointcloud2) => pointcloud2::Layout {
+            fields: s
+                .fields
+                .iter()
+                .map(|f| pointcloud2::Field {
+                    name: f.name.clone(),
+                    offset: f.offset as usize,
+                    datatype: u8::try_from(f.datatype).unwrap_or(u8::MAX),
+                    count: f.count as usize,
+                })
+                .collect(),
+            point_step: s.point_step as usize,
+            is_bigendian: s.is_bigendian,
+        }
+        .decode(&s.data),
         Ok(pb::PointLayout::Unspecified) => {
             return Err(invalid(
-                "scan.layout is unset: use POINT_LAYOUT_XYZ, POINT_LAYOUT_XYZI (a KITTI .bin) \
-                 or POINT_LAYOUT_STRIDED with scan.stride"
+                "scan.layout is unset: use POINT_LAYOUT_XYZ, POINT_LAYOUT_XYZI (a KITTI .bin), \
+                 POINT_LAYOUT_STRIDED with scan.stride, or POINT_LAYOUT_POINTCLOUD2 with \
+                 scan.point_step and scan.fields"
                     .into(),
             ));
         }
         Err(_) => return Err(invalid(format!("unknown scan.layout {}", s.layout))),
-    };
-    let cloud = scan::decode(&s.data, stride).map_err(invalid)?;
+    }
+    .map_err(invalid)?;
     Ok(PredictInput {
         model: r.model,
         scan: cloud,

@@ -7,8 +7,10 @@ use std::path::{Path, PathBuf};
 
 pub mod calib;
 pub mod kitti_bin;
+mod lzf;
 pub mod pcd;
 pub mod ply;
+pub mod pointcloud2;
 pub mod poses;
 mod record;
 pub mod sequence;

@@ -1,4 +1,5 @@
-//! PCD v0.7 (Point Cloud Library) reader for `DATA ascii` and `DATA binary`, and writer.
+//! PCD v0.7 (Point Cloud Library) reader for `DATA ascii`, `DATA binary` and `DATA
+//! binary_compressed` (LZF, what PCL writes by default in many tools), and writer.
 //!
 //! Fields `x y z` are required; `intensity` (or `i`) and `normal_x normal_y normal_z` are kept
 //! when present; every other field (`_` padding, `rgb`, `ring`, `time`, ...) is skipped. Field
@@ -15,6 +16,7 @@ use std::io::{BufWriter, Write};
 use std::path::Path;
 
 use super::FormatError;
+use super::lzf;
 use super::record::{Layout, Scalar, header_lines, write_records};
 use crate::cloud::PointCloud;
 
@@ -27,7 +29,7 @@ pub enum PcdEncoding {
     Binary,
 }
 
-/// Reads a PCD file (`DATA ascii` or `DATA binary`).
+/// Reads a PCD file (`DATA ascii`, `binary` or `binary_compressed`).
 pub fn read(path: &Path) -> Result<PointCloud, FormatError> {
     let bytes = fs::read(path).map_err(|e| FormatError::io(path, e))?;
     parse(path, &bytes)
@@ -59,17 +61,10 @@ pub fn parse(path: &Path, bytes: &[u8]) -> Result<PointCloud, FormatError> {
     })?;
     let data = data_values.first().map(|v| v.to_ascii_lowercase());
     match data.as_deref() {
-        Some("ascii" | "binary") => {}
-        Some("binary_compressed") => {
-            return Err(FormatError::unsupported(
-                path,
-                "DATA binary_compressed (LZF-compressed PCD); re-save the cloud with DATA binary \
-                 or ascii, e.g. `pcl_convert_pcd_ascii_binary in.pcd out.pcd 1`",
-            ));
-        }
+        Some("ascii" | "binary" | "binary_compressed") => {}
         other => {
             let found = other.unwrap_or("nothing");
-            let r = format!("DATA must be ascii or binary, found {found}");
+            let r = format!("DATA must be ascii, binary or binary_compressed, found {found}");
             return Err(bad(data_line, r));
         }
     }
@@ -106,6 +101,8 @@ pub fn parse(path: &Path, bytes: &[u8]) -> Result<PointCloud, FormatError> {
         }
     }
     let mut fields = Vec::with_capacity(names.len());
+    // Bytes of each field in a record (SIZE × COUNT), for binary_compressed's field-major data.
+    let mut widths = Vec::with_capacity(names.len());
     for (((name, ty), size), count) in names.iter().zip(types).zip(sizes).zip(counts) {
         let scalar = Scalar::from_pcd(ty, size).ok_or_else(|| {
             let r = format!(
@@ -124,6 +121,7 @@ pub fn parse(path: &Path, bytes: &[u8]) -> Result<PointCloud, FormatError> {
                     format!("field '{name}' has COUNT '{count}'; expected ≥ 1"),
                 )
             })?;
+        widths.push(size.parse::<usize>().unwrap_or(0).saturating_mul(count));
         fields.push((*name, scalar, count));
     }
     let (width, height, points) = (number("WIDTH")?, number("HEIGHT")?, number("POINTS")?);
@@ -136,8 +134,56 @@ pub fn parse(path: &Path, bytes: &[u8]) -> Result<PointCloud, FormatError> {
     let bytes_after = bytes.get(data_offset..).unwrap_or_default();
     match data.as_deref() {
         Some("ascii") => layout.decode_ascii(path, bytes_after, data_line + 1, points, true),
+        Some("binary_compressed") => {
+            let records = uncompress(path, bytes_after, &widths, points)?;
+            layout.decode_binary(path, &records, points)
+        }
         _ => layout.decode_binary(path, bytes_after, points),
     }
+}
+
+/// `DATA binary_compressed` as PCL writes it: u32 compressed size, u32 uncompressed size, then
+/// the LZF-compressed data, which holds the fields one after another (every point's first field,
+/// then every point's second, …). Answers the packed records `DATA binary` would hold.
+fn uncompress(
+    path: &Path,
+    data: &[u8],
+    widths: &[usize],
+    points: usize,
+) -> Result<Vec<u8>, FormatError> {
+    let bad = |r: String| FormatError::malformed(path, format!("binary_compressed data: {r}"));
+    let word = |at: usize| {
+        data.get(at..at + 4)
+            .map(|b| u32::from_le_bytes(b.try_into().expect("4")) as usize)
+            .ok_or_else(|| bad("the 8-byte size header is cut short (truncated file?)".into()))
+    };
+    let (packed, unpacked) = (word(0)?, word(4)?);
+    let record: usize = widths.iter().sum();
+    let needed = points.saturating_mul(record);
+    if unpacked != needed {
+        return Err(bad(format!(
+            "the block says it holds {unpacked} bytes, but {points} points of {record} bytes \
+             are {needed}"
+        )));
+    }
+    let body = data.get(8..8 + packed).ok_or_else(|| {
+        bad(format!(
+            "the block says {packed} compressed bytes, but {} follow its header (truncated file?)",
+            data.len().saturating_sub(8)
+        ))
+    })?;
+    let fields = lzf::decompress(body, unpacked).map_err(bad)?;
+    // Field-major to record-major.
+    let mut records = vec![0u8; needed];
+    let mut offset = 0;
+    for &w in widths {
+        let column = &fields[points * offset..points * (offset + w)];
+        for (i, value) in column.chunks_exact(w.max(1)).enumerate().take(points) {
+            records[i * record + offset..i * record + offset + w].copy_from_slice(value);
+        }
+        offset += w;
+    }
+    Ok(records)
 }
 
 /// Writes `x y z [intensity] [normal_x normal_y normal_z]` as `F 4` fields, `HEIGHT 1`.
@@ -273,11 +319,62 @@ mod tests {
         }
     }
 
+    /// `records` (packed, `widths` bytes per field) as PCL's binary_compressed block.
+    fn compressed_block(records: &[u8], widths: &[usize], points: usize) -> Vec<u8> {
+        let record: usize = widths.iter().sum();
+        let mut columns = Vec::new();
+        let mut offset = 0;
+        for &w in widths {
+            for i in 0..points {
+                columns.extend_from_slice(&records[i * record + offset..i * record + offset + w]);
+            }
+            offset += w;
+        }
+        let packed = super::lzf::tests::compress(&columns);
+        let mut block = (packed.len() as u32).to_le_bytes().to_vec();
+        block.extend((columns.len() as u32).to_le_bytes());
+        block.extend(packed);
+        block
+    }
+
     #[test]
-    fn binary_compressed_is_unsupported() {
-        let err = parse_err(&pcd(XYZ, 1, "binary_compressed"), &[0; 64]);
-        assert!(matches!(err, FormatError::Unsupported { .. }));
-        assert!(err.to_string().contains("binary_compressed"));
+    fn binary_compressed_reads_like_binary() {
+        // Padding, a double x and an intensity: the columns have different widths.
+        let spec = "x y z _ intensity|8 4 4 1 2|F F F U U|1 1 1 3 1";
+        let widths = [8, 4, 4, 3, 2];
+        let n = 500;
+        let mut records = Vec::new();
+        for k in 0..n {
+            records.extend((k as f64 * 0.25 - 40.0).to_le_bytes());
+            records.extend((2.0f32 + (k % 7) as f32).to_le_bytes());
+            records.extend((-1.5f32).to_le_bytes());
+            records.extend([0xAA, 0xBB, 0xCC]);
+            records.extend(((k % 256) as u16).to_le_bytes());
+        }
+        let binary = parse(
+            Path::new("t.pcd"),
+            &[pcd(spec, n, "binary").as_bytes(), &records].concat(),
+        )
+        .unwrap();
+        let block = compressed_block(&records, &widths, n);
+        assert!(block.len() < records.len(), "the test data should compress");
+        let text = pcd(spec, n, "binary_compressed");
+        let compressed = parse(Path::new("t.pcd"), &[text.as_bytes(), &block].concat()).unwrap();
+        assert_eq!(compressed.points(), binary.points());
+        assert_eq!(compressed.intensities(), binary.intensities());
+        assert_eq!(compressed.points()[3], Point3::new(-39.25, 5.0, -1.5));
+        assert_eq!(compressed.intensities().unwrap()[300], 44.0);
+
+        // Truncated, resized or corrupt blocks are errors naming what is wrong.
+        let err = |data: &[u8]| parse_err(&text, data).to_string();
+        assert!(err(&block[..5]).contains("size header is cut short"));
+        assert!(err(&block[..block.len() - 3]).contains("truncated"));
+        let mut wrong = block.clone();
+        wrong[4..8].copy_from_slice(&100u32.to_le_bytes());
+        assert!(err(&wrong).contains("are 10500"), "{}", err(&wrong));
+        let mut corrupt = block.clone();
+        corrupt[8] = 0xFF;
+        assert!(err(&corrupt).contains("binary_compressed data"));
     }
 
     #[test]
