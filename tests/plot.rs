@@ -429,6 +429,46 @@ fn the_trajectory_keeps_equal_aspect() {
 }
 
 #[test]
+fn the_trajectory_view_fits_the_path_not_the_map() {
+    // A 29 m path in a 250 m map (what a new user saw: a stub in a big frame).
+    let path: Vec<[f64; 2]> = (0..30).map(|k| [100.0 + k as f64, 50.0]).collect();
+    let reference: Vec<[f64; 2]> = path.iter().map(|p| [p[0], p[1] + 0.5]).collect();
+    let map: Vec<[f64; 2]> = (0..2500)
+        .map(|k| [(k % 50) as f64 * 5.0, (k / 50) as f64 * 5.0])
+        .collect();
+    let plot = TrajectoryPlot {
+        path: &path,
+        reference: Some(&reference),
+        outline: &map,
+        ..Default::default()
+    };
+    let (sx, _) = scales(&plot).unwrap();
+    // ~600 user units over ~29 m (+ padding): over 15 per metre; the map's 250 m would give 2.4.
+    assert!(sx > 15.0, "{sx}");
+    let doc = trajectory(&plot);
+    check_svg(&doc).unwrap();
+    // The reference is drawn after (over) the estimate's coloured path.
+    let dashed = doc
+        .find("stroke-dasharray=\"6 4\"")
+        .expect("a dashed reference");
+    let start = doc.find("<circle").expect("the start marker");
+    let estimate = doc
+        .find("stroke-width=\"2.6\"")
+        .expect("the estimate's path");
+    assert!(
+        estimate < dashed && dashed < start,
+        "{estimate} {dashed} {start}"
+    );
+    // Only a map without a path or reference decides the view itself.
+    let (map_only, _) = scales(&TrajectoryPlot {
+        outline: &map,
+        ..Default::default()
+    })
+    .unwrap();
+    assert!(map_only < 4.0, "{map_only}");
+}
+
+#[test]
 fn large_inputs_stay_under_a_megabyte() {
     let d = drive(10_000, 100_000);
     let doc = fig3(&d);

@@ -12,7 +12,7 @@ pub enum Plot {
     Trajectory,
     /// Histograms of the predicted σ²x and σ²y.
     Variances,
-    /// Histogram of the predicted σ²yaw.
+    /// Histogram of the predicted σ²yaw, in deg².
     VarianceYaw,
     /// Fixed vs per-frame APE per window.
     ApeWindows,
@@ -115,13 +115,18 @@ pub fn plot(plot: Plot, sequence: &str, series: &EvaluationSeries) -> String {
             bins: 0,
             log_x: true,
         }),
-        Plot::VarianceYaw => histogram(&HistogramPlot {
-            title: &format!("{sequence}: predicted yaw variance"),
-            x_label: "σ²yaw (rad²)",
-            series: &[("σ²yaw", series.variance_yaw.as_slice())],
-            bins: 0,
-            log_x: true,
-        }),
+        Plot::VarianceYaw => {
+            // deg²: a yaw variance of 3e-10 rad² says little to a reader; 1e-6 deg² does.
+            let deg2 = (180.0 / std::f64::consts::PI).powi(2);
+            let yaw: Vec<f64> = series.variance_yaw.iter().map(|v| v * deg2).collect();
+            histogram(&HistogramPlot {
+                title: &format!("{sequence}: predicted yaw variance"),
+                x_label: "σ²yaw (deg²)",
+                series: &[("σ²yaw", yaw.as_slice())],
+                bins: 0,
+                log_x: true,
+            })
+        }
         Plot::ApeWindows => bars(
             &format!("{sequence}: APE per window (aligned at each window's origin)"),
             &series.window_ape,

@@ -29,35 +29,61 @@ pub enum QueueError {
     Store(#[from] StoreError),
 }
 
-/// Frames done out of total, with the rate since the job started and the time left at it.
+/// Frames done out of total, the rate and the time left.
+///
+/// The rate is measured up to the latest item done (not up to now), so it holds still between
+/// completions instead of sagging; the time left counts down from that moment at that rate (at
+/// least 1 s while items are left). Both are rounded: the rate to 4 significant digits, the time
+/// left to whole seconds.
 #[derive(Debug, Clone, PartialEq, Serialize, utoipa::ToSchema)]
 pub struct Progress {
     pub total: u64,
     pub done: u64,
     pub failed: u64,
-    /// Items per second since the job started (0 before the first is done).
+    /// Items per second from the job's start to its latest item done (0 before the first).
     pub rate: f64,
-    /// Seconds left at `rate`; `None` until it is known, 0 once finished.
+    /// Seconds left at `rate`, counted down since the latest item done; `None` until it is
+    /// known, 0 once finished.
     pub eta_seconds: Option<f64>,
     /// What the running item is doing (an evaluation's stage and frame), while it runs.
     pub detail: Option<String>,
 }
 
+/// `x` to 4 significant digits.
+fn significant(x: f64) -> f64 {
+    if x == 0.0 || !x.is_finite() {
+        return x;
+    }
+    let scale = 10f64.powi(3 - x.abs().log10().floor() as i32);
+    (x * scale).round() / scale
+}
+
 impl Progress {
     pub fn of(job: &JobRow) -> Progress {
+        Self::at(job, now_ms())
+    }
+
+    /// The progress as of `now` (Unix ms).
+    pub fn at(job: &JobRow, now: i64) -> Progress {
         let total = job.total_items.max(0) as u64;
         let done = job.done_items.max(0) as u64;
         let failed = job.failed_items.max(0) as u64;
-        let end = job.finished_at.unwrap_or_else(now_ms);
+        let end = job.finished_at.unwrap_or(now);
+        // Up to the latest item done: between completions nothing new is known.
+        let measured_to = job.last_done_at.unwrap_or(end).min(end);
         let rate = match job.started_at {
-            Some(start) if done > 0 && end > start => done as f64 / ((end - start) as f64 / 1e3),
+            Some(start) if done > 0 && measured_to > start => {
+                done as f64 / ((measured_to - start) as f64 / 1e3)
+            }
             _ => 0.0,
         };
         let left = total.saturating_sub(done + failed);
         let eta_seconds = if job.state.is_finished() {
             Some(0.0)
         } else if rate > 0.0 {
-            Some(left as f64 / rate)
+            let since = (now - measured_to).max(0) as f64 / 1e3;
+            let eta = left as f64 / rate - since;
+            Some(if left > 0 { eta.max(1.0) } else { 0.0 }.round())
         } else {
             None
         };
@@ -65,10 +91,64 @@ impl Progress {
             total,
             done,
             failed,
-            rate,
+            rate: significant(rate),
             eta_seconds,
             detail: job.detail.clone().filter(|_| !job.state.is_finished()),
         }
+    }
+}
+
+#[cfg(test)]
+mod progress_tests {
+    use super::*;
+    use crate::store::jobs::JobState;
+
+    fn running(done: i64, last_done_at: Option<i64>) -> JobRow {
+        JobRow {
+            id: 1,
+            kind: "labelling".into(),
+            spec: "{}".into(),
+            state: JobState::Running,
+            idempotency_key: None,
+            total_items: 5,
+            done_items: done,
+            failed_items: 0,
+            attempts: done,
+            error: None,
+            created_at: 0,
+            started_at: Some(0),
+            finished_at: None,
+            updated_at: 0,
+            detail: None,
+            last_done_at,
+        }
+    }
+
+    #[test]
+    fn eta_counts_down_between_completions_and_is_rounded() {
+        // 2 of 5 done, the second at 30 s: 1/15 items/s, 45 s left at that moment.
+        let job = running(2, Some(30_000));
+        let at = |s: i64| Progress::at(&job, s * 1000);
+        assert_eq!(at(30).eta_seconds, Some(45.0));
+        assert_eq!(at(40).eta_seconds, Some(35.0));
+        assert_eq!(at(60).eta_seconds, Some(15.0));
+        // Overdue: at least 1 s while items are left, never negative or growing.
+        assert_eq!(at(200).eta_seconds, Some(1.0));
+        // The rate holds still between completions (the old since-start rate sagged).
+        assert_eq!(at(31).rate, at(59).rate);
+        assert_eq!(at(31).rate, 0.06667);
+        // The third item at 45 s: 1/15 items/s again, 30 s left from then.
+        let next = running(3, Some(45_000));
+        assert_eq!(Progress::at(&next, 45_000).eta_seconds, Some(30.0));
+        // Nothing done yet: unknown.
+        assert_eq!(Progress::at(&running(0, None), 10_000).eta_seconds, None);
+    }
+
+    #[test]
+    fn four_significant_digits() {
+        assert_eq!(significant(0.223363859727496), 0.2234);
+        assert_eq!(significant(1234.5678), 1235.0);
+        assert_eq!(significant(0.0), 0.0);
     }
 }
 

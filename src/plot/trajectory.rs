@@ -1,9 +1,11 @@
 //! A top-down trajectory coloured by a per-pose value (the paper's Fig. 3: each pose coloured by
 //! tr(Σ_xy) = σ_x² + σ_y²), over the map's points, with the reference path dashed.
 //!
-//! Equal aspect: one metre is the same length in x and y. The view is the bounding box of every
-//! finite point drawn (path, reference, map), padded, then widened along one axis so the plot
-//! area is filled. Size stays bounded (see `decimate`): the path is merged to vertices a pixel or
+//! Equal aspect: one metre is the same length in x and y. The view is the bounding box of the
+//! finite path and reference points (the map's only when there is neither), padded, then widened
+//! along one axis so the plot area is filled; map points outside it are left out — a 29 m path is
+//! not a stub in a 250 m map. The reference is drawn over the estimate, dashed, so it shows where
+//! the two coincide. Size stays bounded (see `decimate`): the path is merged to vertices a pixel or
 //! so apart and drawn as one `<path>` per colour bin; the map is reduced to one dot per occupied
 //! grid cell.
 
@@ -17,7 +19,7 @@ use super::svg::{HEIGHT, Num, PathData, Svg, WIDTH};
 pub const COLOUR_BINS: usize = 32;
 
 const GREY_VALUE: Rgb = Rgb([0x9a, 0x9a, 0x9a]);
-const REFERENCE: Rgb = Rgb([0x70, 0x70, 0x70]);
+const REFERENCE: Rgb = Rgb([0x22, 0x22, 0x22]);
 const MAP_DOT: Rgb = Rgb([0xc8, 0xc8, 0xc8]);
 const PATH_WIDTH: f64 = 2.6;
 
@@ -53,20 +55,26 @@ pub fn trajectory(plot: &TrajectoryPlot<'_>) -> String {
     frame::grid_x(&mut svg, rect, x);
     frame::grid_y(&mut svg, rect, y);
     let to_px = |p: &[f64; 2]| [x.scale.map(p[0]), y.scale.map(p[1])];
+    let inside =
+        |p: &[f64; 2]| (rect.x0..=rect.x1).contains(&p[0]) && (rect.y0..=rect.y1).contains(&p[1]);
     map_dots(
         &mut svg,
         rect,
-        plot.outline.iter().filter(|p| finite(p)).map(to_px),
+        plot.outline
+            .iter()
+            .filter(|p| finite(p))
+            .map(to_px)
+            .filter(inside),
     );
+    colour_path(&mut svg, plot, &plan.colours, to_px);
     if let Some(reference) = plot.reference {
         let mut d = PathData::default();
         polylines(
             &mut d,
             reference.iter().map(|p| finite(p).then(|| to_px(p))),
         );
-        svg.path(&d, &frame::dashed_attrs(REFERENCE));
+        svg.path(&d, &reference_attrs());
     }
-    colour_path(&mut svg, plot, &plan.colours, to_px);
     if let Some(first) = plot.path.iter().find(|p| finite(p)) {
         frame::start_marker(&mut svg, to_px(first));
     }
@@ -172,8 +180,10 @@ impl Plan {
             x1: WIDTH - right,
             y1: HEIGHT - bottom,
         };
-        let axes =
-            bounding_box(plot.path.iter().chain(reference).chain(plot.outline)).map(|bbox| {
+        // The path and the reference decide the view; the map only when there is neither.
+        let axes = bounding_box(plot.path.iter().chain(reference))
+            .or_else(|| bounding_box(plot.outline.iter()))
+            .map(|bbox| {
                 // Two passes: the left margin depends on the y tick labels, which depend on the view.
                 rect.x0 = 72.0;
                 let (mut x, mut y) = fit_axes(bbox, rect);
@@ -373,6 +383,14 @@ fn colour_path(
 }
 
 /// The map as one dot per occupied grid cell.
+/// The reference path: dark, dashed, over the estimate.
+fn reference_attrs() -> String {
+    format!(
+        "fill=\"none\" stroke=\"{REFERENCE}\" stroke-width=\"1.6\" stroke-dasharray=\"6 4\" \
+         stroke-linecap=\"butt\""
+    )
+}
+
 fn map_dots(svg: &mut Svg, rect: Rect, points: impl Iterator<Item = [f64; 2]> + Clone) {
     let (cell, centres) = grid_cells(rect, points);
     let mut d = PathData::default();

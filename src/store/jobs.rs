@@ -30,6 +30,8 @@ pub struct JobRow {
     pub updated_at: i64,
     /// What the running item is doing now (evaluations: "odometry 120/281").
     pub detail: Option<String>,
+    /// When its latest item was done (Unix ms), from the work items.
+    pub last_done_at: Option<i64>,
 }
 
 /// A job's attempts are the sum of its items' (a claim writes the item only).
@@ -37,7 +39,9 @@ const COLUMNS: &str = "id, kind, spec, state, idempotency_key, total_items, done
                        failed_items, \
                        (SELECT CAST(COALESCE(SUM(w.attempts), 0) AS BIGINT) FROM work_items w \
                         WHERE w.job_id = jobs.id) AS attempts, \
-                       error, created_at, started_at, finished_at, updated_at, detail";
+                       error, created_at, started_at, finished_at, updated_at, detail, \
+                       (SELECT MAX(w.finished_at) FROM work_items w \
+                        WHERE w.job_id = jobs.id AND w.state = 'done') AS last_done_at";
 
 fn from_row(row: &AnyRow) -> Result<JobRow, StoreError> {
     let state: String = row.try_get("state")?;
@@ -57,6 +61,7 @@ fn from_row(row: &AnyRow) -> Result<JobRow, StoreError> {
         finished_at: row.try_get("finished_at")?,
         updated_at: row.try_get("updated_at")?,
         detail: row.try_get("detail")?,
+        last_done_at: row.try_get("last_done_at")?,
     })
 }
 
