@@ -45,7 +45,8 @@ fn every_route_is_described() {
         .map(String::as_str)
         .collect();
     // The router's routes (src/api/http.rs), written out: a route added without an annotation
-    // fails here.
+    // fails here. The Open Inference Protocol's `/v2/…` (src/api/oip_http.rs) is described by
+    // that protocol's own specification, not here.
     let routes: BTreeSet<&str> = [
         "/v1/jobs",
         "/v1/jobs/{id}",
@@ -54,6 +55,7 @@ fn every_route_is_described() {
         "/v1/models",
         "/v1/models/{name}",
         "/v1/models/{name}/reload",
+        "/v1/models/{name}/predict",
         "/v1/filter",
         "/v1/evaluations",
         "/v1/evaluations/{id}",
