@@ -144,11 +144,19 @@ lint:
 	$(CARGO) fmt --all -- --check
 	$(CARGO) clippy --all-targets --locked -- -D warnings
 
-test: lint $(ORT_LIB) $(VENV_STAMP)
+# The dashboard's browser tests drive Debian's chromium (tests/python/test_dashboard.py);
+# Playwright never downloads a browser of its own.
+CHROMIUM ?= /usr/bin/chromium
+SUDO := $(if $(filter 0,$(shell id -u)),,sudo)
+$(CHROMIUM):
+	$(SUDO) apt-get install -y --no-install-recommends chromium || \
+		{ $(SUDO) apt-get update && $(SUDO) apt-get install -y --no-install-recommends chromium; }
+
+test: lint $(ORT_LIB) $(VENV_STAMP) $(CHROMIUM)
 	@[ -n "$$SCANCOV_REAL_DATA" ] || echo "note: SCANCOV_REAL_DATA is not set: the real-data tests pass without checking anything (see README)"
 	SCANCOV_TEST_PG=$${SCANCOV_TEST_PG:-postgres://root@127.0.0.1:5432} \
 		$(CARGO) test --release --all-targets --locked
-	$(VENV)/bin/python -m pytest training/tests tests/python -q
+	SCANCOV_CHROMIUM=$(CHROMIUM) $(VENV)/bin/python -m pytest training/tests tests/python -q
 
 bench:
 	SCANCOV_TEST_PG=$${SCANCOV_TEST_PG:-postgres://root@127.0.0.1:5432} $(CARGO) bench --locked

@@ -912,3 +912,107 @@ fn loadtest_reports_every_request_and_the_reloads() {
     );
     assert_eq!(v["scan_points"], 3000);
 }
+
+/// `POST /v1/models/{name}/predict` with raw bytes: floats, a PCD or PLY file (the same points
+/// give the same covariance), the preview, and each bad query or body refused with its reason.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_raw_rest_predict_takes_files_and_names_bad_queries() {
+    use scancov::cloud::io::{pcd, ply};
+    let dir = tempfile::tempdir().unwrap();
+    let models = dir.path().join("models");
+    put_model(&models, "localization", 1, "linear.onnx");
+    let server = start(dir.path(), &models, &["--max-message-bytes", "2000000"]);
+    let scan = box_scan(1.5, 3000);
+    let want = expected_linear(&scan);
+    let pcd_file = dir.path().join("scan.pcd");
+    pcd::write(&pcd_file, &scan, pcd::PcdEncoding::Binary).unwrap();
+    let ply_file = dir.path().join("scan.ply");
+    ply::write(&ply_file, &scan, ply::PlyEncoding::BinaryLittleEndian).unwrap();
+    let http = reqwest::Client::new();
+    let post = |query: &str, body: Vec<u8>| {
+        let request = http
+            .post(server.url(&format!("/v1/models/localization/predict{query}")))
+            .header("content-type", "application/octet-stream")
+            .body(body);
+        async move {
+            let r = request.send().await.unwrap();
+            let status = r.status().as_u16();
+            (status, r.json::<serde_json::Value>().await.unwrap())
+        }
+    };
+    let covariance =
+        |v: &serde_json::Value| Matrix6::from_fn(|i, j| v["covariance"][i][j].as_f64().unwrap());
+    let (status, floats) = post("?layout=xyz", pack(&scan, false)).await;
+    assert_eq!(status, 200, "{floats}");
+    assert_close(&covariance(&floats), &want, 1e-5);
+    assert!(
+        floats.get("preview").is_none(),
+        "a preview only when asked: {floats}"
+    );
+    for (query, file) in [("?layout=pcd", &pcd_file), ("?layout=ply", &ply_file)] {
+        let (status, v) = post(query, std::fs::read(file).unwrap()).await;
+        assert_eq!(status, 200, "{query}: {v}");
+        assert_eq!(covariance(&v), covariance(&floats), "{query}");
+    }
+    let (status, v) = post("?layout=xyz&preview=1000", pack(&scan, false)).await;
+    assert_eq!(status, 200, "{v}");
+    let xs = v["preview"]["x"].as_array().unwrap();
+    assert!(xs.len() <= 1000 && xs.len() >= 900, "{}", xs.len());
+    assert_eq!(v["preview"]["y"].as_array().unwrap().len(), xs.len());
+    assert_eq!(v["preview"]["of"], 3000);
+    assert_eq!(xs[1].as_f64().unwrap() as f32, scan.points()[3].x);
+
+    for (query, body, code, needle) in [
+        ("?layout=nope", vec![0; 12], 400, "unknown layout \"nope\""),
+        ("?layout=strided", vec![0; 12], 400, "needs stride=N"),
+        (
+            "?layout=xyz&stride=3",
+            vec![0; 12],
+            400,
+            "only for layout=strided",
+        ),
+        (
+            "?layout=strided&stride=2",
+            vec![0; 8],
+            400,
+            "at least 3 floats",
+        ),
+        (
+            "?layout=xyzi",
+            vec![0; 20],
+            400,
+            "not a multiple of the point size 16",
+        ),
+        ("?layout=xyzi", vec![], 400, "empty"),
+        (
+            "?layout=pcd",
+            b"VERSION .7\nFIELDS x y\n".to_vec(),
+            400,
+            "not a readable PCD",
+        ),
+        (
+            "?layout=ply",
+            b"ply\nformat nonsense\n".to_vec(),
+            400,
+            "not a readable PLY",
+        ),
+        (
+            "?layout=xyz&preview=50001",
+            pack(&scan, false),
+            400,
+            "more than 50000",
+        ),
+        ("?colour=red", pack(&scan, false), 400, "colour"),
+        (
+            "?layout=xyz",
+            vec![0; 2_000_012],
+            413,
+            "larger than the limit (2000000 bytes)",
+        ),
+    ] {
+        let (status, v) = post(query, body).await;
+        let message = v["error"]["message"].as_str().unwrap_or_default();
+        assert_eq!(status, code, "{query}: {v}");
+        assert!(message.contains(needle), "{query}: {message}");
+    }
+}

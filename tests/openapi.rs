@@ -46,7 +46,8 @@ fn every_route_is_described() {
         .collect();
     // The router's routes (src/api/http.rs), written out: a route added without an annotation
     // fails here. The Open Inference Protocol's `/v2/…` (src/api/oip_http.rs) is described by
-    // that protocol's own specification, not here.
+    // that protocol's own specification, not here; the dashboard's `/` and `/ui/{file}`
+    // (src/api/dashboard.rs) are pages, not API.
     let routes: BTreeSet<&str> = [
         "/v1/jobs",
         "/v1/jobs/{id}",

@@ -66,6 +66,8 @@ pub fn rest_access(method: &Method, path: &str) -> Access {
     let segments: Vec<&str> = path.trim_start_matches('/').split('/').collect();
     match segments[..] {
         ["healthz"] | ["readyz"] | ["metrics"] | ["v1", "openapi.json"] => Access::Open,
+        // The dashboard's static pages hold no data; what they fetch needs its key.
+        [""] | ["ui", _] if method == Method::GET => Access::Open,
         // The Open Inference Protocol: health and readiness open, load / unload admin.
         ["v2", "health", ..] => Access::Open,
         ["v2", "models", _, "ready"] | ["v2", "models", _, "versions", _, "ready"] => Access::Open,
@@ -481,6 +483,9 @@ mod tests {
     fn rest_routes_need_their_roles() {
         let r = |m: Method, p: &str| rest_access(&m, p);
         assert_eq!(r(Method::GET, "/healthz"), Access::Open);
+        assert_eq!(r(Method::GET, "/"), Access::Open);
+        assert_eq!(r(Method::GET, "/ui/app.js"), Access::Open);
+        assert_eq!(r(Method::POST, "/"), Access::AnyKey);
         assert_eq!(r(Method::GET, "/metrics"), Access::Open);
         assert_eq!(r(Method::GET, "/v1/models"), Access::Role(Role::Predict));
         assert_eq!(

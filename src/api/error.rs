@@ -7,6 +7,28 @@ use axum::response::{IntoResponse, Response};
 
 use crate::service::ServiceError;
 
+/// Reads a request body whole, at most `limit` bytes. Over the limit is RESOURCE_EXHAUSTED
+/// (413); a body that is cut off or cannot be read is INVALID_ARGUMENT (400). `what` names the
+/// body and its limit in the message ("the scan (max_message_bytes)").
+pub async fn read_body(
+    body: axum::body::Body,
+    limit: usize,
+    what: &str,
+) -> Result<axum::body::Bytes, ServiceError> {
+    axum::body::to_bytes(body, limit).await.map_err(|e| {
+        let mut cause: Option<&(dyn std::error::Error + 'static)> = Some(&e);
+        while let Some(c) = cause {
+            if c.is::<http_body_util::LengthLimitError>() {
+                return ServiceError::TooLarge(format!(
+                    "{what} is larger than the limit ({limit} bytes)"
+                ));
+            }
+            cause = c.source();
+        }
+        ServiceError::invalid(format!("{what} could not be read whole: {e}"))
+    })
+}
+
 impl From<ServiceError> for tonic::Status {
     fn from(e: ServiceError) -> Self {
         let message = e.to_string();

@@ -16,6 +16,7 @@ use tower_http::trace::TraceLayer;
 use utoipa::{IntoParams, ToSchema};
 
 use crate::api::auth::{AuthLayer, Guard};
+use crate::api::error::read_body;
 use crate::api::observe::{self, ObserveLayer};
 use crate::auth::Caller;
 use crate::evaluation::Plot;
@@ -25,7 +26,9 @@ use crate::geometry::{Cov6, Se3};
 use crate::labelling::Scenario;
 use crate::model::repository::ModelStatus;
 use crate::service::ServiceError;
-use crate::service::covariance::{CovarianceService, ModelRef, PredictInput, PredictionReport};
+use crate::service::covariance::{
+    CovarianceService, ModelRef, PredictInput, PredictionReport, ScanPreview,
+};
 use crate::service::evaluation::{EvaluationRequest, EvaluationService, EvaluationView};
 use crate::service::filter::{
     Covariances, FilterInput, FilterOutput, FilterService, FilterSettings, covariance_from_values,
@@ -324,22 +327,81 @@ pub(super) async fn reload_model(
 #[serde(deny_unknown_fields)]
 #[into_params(parameter_in = Query)]
 pub(super) struct PredictQuery {
-    /// `xyzi` (default: 4 floats a point, a KITTI `.bin`), `xyz`, or `strided` with `stride`.
+    /// `xyzi` (default: 4 floats a point, a KITTI `.bin`), `xyz`, `strided` with `stride`, or a
+    /// whole file: `pcd` (ascii, binary, binary_compressed) or `ply`.
     layout: Option<String>,
     /// Floats per point for `layout=strided` (x, y, z first; a 4th is the intensity).
     stride: Option<usize>,
+    /// Also answer up to this many of the scan's points, x and y in the sensor frame (m), as
+    /// `preview`, evenly thinned: what the dashboard draws (default 0: none; at most 50000).
+    #[param(maximum = 50000)]
+    preview: Option<usize>,
+}
+
+/// The most points `preview` answers.
+const MAX_PREVIEW_POINTS: usize = 50_000;
+
+/// How a raw predict body holds its scan (the query's `layout` and `stride`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum RawLayout {
+    /// Packed little-endian float32, this many a point.
+    Floats(usize),
+    Pcd,
+    Ply,
+}
+
+impl RawLayout {
+    /// Checked before the body is read, so a bad query is refused at once.
+    fn of(q: &PredictQuery) -> Result<RawLayout, ServiceError> {
+        match (q.layout.as_deref().unwrap_or("xyzi"), q.stride) {
+            ("xyzi", None) => Ok(RawLayout::Floats(4)),
+            ("xyz", None) => Ok(RawLayout::Floats(3)),
+            ("strided", Some(n)) => Ok(RawLayout::Floats(n)),
+            ("pcd", None) => Ok(RawLayout::Pcd),
+            ("ply", None) => Ok(RawLayout::Ply),
+            ("strided", None) => Err(ServiceError::invalid(
+                "layout=strided needs stride=N (floats per point)",
+            )),
+            ("xyz" | "xyzi" | "pcd" | "ply", Some(_)) => {
+                Err(ServiceError::invalid("stride is only for layout=strided"))
+            }
+            (other, _) => Err(ServiceError::invalid(format!(
+                "unknown layout {other:?}: use xyzi (a KITTI .bin), xyz, strided&stride=N, pcd or ply"
+            ))),
+        }
+    }
+
+    fn decode(self, body: &[u8]) -> Result<crate::cloud::PointCloud, ServiceError> {
+        use crate::cloud::io::{pcd, ply};
+        let file = |what: &str, e: crate::cloud::io::FormatError| {
+            ServiceError::invalid(format!("the body is not a readable {what} file: {e}"))
+        };
+        match self {
+            RawLayout::Floats(stride) => {
+                crate::model::scan::decode(body, stride).map_err(ServiceError::invalid)
+            }
+            RawLayout::Pcd => {
+                pcd::parse(std::path::Path::new("body.pcd"), body).map_err(|e| file("PCD", e))
+            }
+            RawLayout::Ply => {
+                ply::parse(std::path::Path::new("body.ply"), body).map_err(|e| file("PLY", e))
+            }
+        }
+    }
 }
 
 #[utoipa::path(post, path = "/v1/models/{name}/predict", tag = "models",
     params(("name" = String, Path, description = "Model name"), PredictQuery),
     request_body(content = Vec<u8>, content_type = "application/octet-stream",
-        description = "The scan: packed little-endian float32, `layout` floats a point"),
+        description = "The scan: packed little-endian float32, `layout` floats a point, or a PCD / PLY file"),
     responses(
         (status = 200, description = "The prediction, as `scancov predict --json` prints it", body = Object),
         (status = 400, description = "Malformed scan or query", body = ErrorBody),
         (status = 404, description = "No such model", body = ErrorBody),
         (status = 413, description = "Larger than max_message_bytes", body = ErrorBody),
+        (status = 429, description = "The model's queue is full (queue_capacity)", body = ErrorBody),
         (status = 503, description = "The model is not ready", body = ErrorBody),
+        (status = 504, description = "Not answered within request_timeout_seconds", body = ErrorBody),
     ))]
 pub(super) async fn predict_raw(
     State((s, limit, timeout)): State<(CovarianceService, usize, Duration)>,
@@ -349,35 +411,16 @@ pub(super) async fn predict_raw(
 ) -> Result<Response, ServiceError> {
     let received = std::time::Instant::now();
     let Query(q) = query.map_err(|e| ServiceError::InvalidArgument(e.body_text()))?;
-    let stride = match (q.layout.as_deref().unwrap_or("xyzi"), q.stride) {
-        ("xyzi", None) => 4,
-        ("xyz", None) => 3,
-        ("strided", Some(n)) => n,
-        ("strided", None) => {
-            return Err(ServiceError::InvalidArgument(
-                "layout=strided needs stride=N (floats per point)".into(),
-            ));
-        }
-        ("xyz" | "xyzi", Some(_)) => {
-            return Err(ServiceError::InvalidArgument(
-                "stride is only for layout=strided".into(),
-            ));
-        }
-        (other, _) => {
-            return Err(ServiceError::InvalidArgument(format!(
-                "unknown layout {other:?}: use xyzi (a KITTI .bin), xyz or strided&stride=N"
-            )));
-        }
-    };
-    let body = axum::body::to_bytes(request.into_body(), limit)
-        .await
-        .map_err(|_| {
-            ServiceError::TooLarge(format!(
-                "the scan could not be read whole: it is larger than max_message_bytes \
-                 ({limit} bytes) or was cut off"
-            ))
-        })?;
-    let scan = crate::model::scan::decode(&body, stride).map_err(ServiceError::InvalidArgument)?;
+    let preview = q.preview.unwrap_or(0);
+    if preview > MAX_PREVIEW_POINTS {
+        return Err(ServiceError::invalid(format!(
+            "preview={preview} is more than {MAX_PREVIEW_POINTS} points"
+        )));
+    }
+    let layout = RawLayout::of(&q)?;
+    let body = read_body(request.into_body(), limit, "the scan (max_message_bytes)").await?;
+    let scan = layout.decode(&body)?;
+    let preview = (preview > 0).then(|| ScanPreview::of(&scan, preview));
     let prediction = s
         .predict(PredictInput {
             model: name,
@@ -387,7 +430,9 @@ pub(super) async fn predict_raw(
             scan_diagnostics: true,
         })
         .await?;
-    Ok(Json(PredictionReport::from(&prediction)).into_response())
+    let mut report = PredictionReport::from(&prediction);
+    report.preview = preview;
+    Ok(Json(report).into_response())
 }
 
 /// A matrix in JSON: flat row-major numbers or a list of rows.
@@ -897,6 +942,7 @@ pub fn router(
         .merge(predicting)
         .merge(oip)
         .merge(scrape)
+        .merge(super::dashboard::router())
         .fallback(no_route)
         .layer(AuthLayer::rest(guard))
         // Outside the key check: refusals have a request id and are measured too.

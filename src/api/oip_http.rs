@@ -21,7 +21,7 @@ use axum::{Json, Router};
 use serde::Deserialize;
 use serde_json::{Value, json};
 
-use super::error::http_status;
+use super::error::{http_status, read_body};
 use super::http::MAX_BODY_BYTES;
 use crate::service::ServiceError;
 use crate::service::inference::{
@@ -185,13 +185,9 @@ struct IndexBody {
 
 /// A small request body (index, load): at most [`MAX_BODY_BYTES`].
 async fn small_body(request: Request) -> Result<axum::body::Bytes, OipError> {
-    axum::body::to_bytes(request.into_body(), MAX_BODY_BYTES)
+    read_body(request.into_body(), MAX_BODY_BYTES, "the request body")
         .await
-        .map_err(|_| {
-            OipError(ServiceError::TooLarge(format!(
-                "the request body is larger than {MAX_BODY_BYTES} bytes or was cut off"
-            )))
-        })
+        .map_err(OipError)
 }
 
 async fn index(State(s): State<OipState>, request: Request) -> Answer {
@@ -335,15 +331,13 @@ async fn infer(State(s): State<OipState>, Path(name): Path<String>, request: Req
 async fn infer_request(s: OipState, model: String, version: String, request: Request) -> Answer {
     let received = Instant::now();
     let headers = request.headers().clone();
-    let body = axum::body::to_bytes(request.into_body(), s.limit)
-        .await
-        .map_err(|_| {
-            OipError(ServiceError::TooLarge(format!(
-                "the request body could not be read whole: it is larger than \
-                 max_message_bytes ({} bytes) or was cut off",
-                s.limit
-            )))
-        })?;
+    let body = read_body(
+        request.into_body(),
+        s.limit,
+        "the request body (max_message_bytes)",
+    )
+    .await
+    .map_err(OipError)?;
     let json_len = header_length(&headers, body.len())?;
     let (head, mut binary) = match json_len {
         Some(n) => (&body[..n], &body[n..]),

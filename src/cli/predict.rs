@@ -138,6 +138,7 @@ pub fn run(args: PredictArgs) -> anyhow::Result<()> {
                 total,
             }
             .into(),
+            preview: None,
         };
         println!("{}", serde_json::to_string_pretty(&out)?);
         return Ok(());

@@ -108,6 +108,36 @@ pub struct PredictionReport {
     pub points_used: usize,
     pub counts: PointCounts,
     pub timings_ms: ReportTimings,
+    /// Some of the scan's points, for drawing; only when the REST predict is asked for them.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub preview: Option<ScanPreview>,
+}
+
+/// At most `limit` of a scan's finite points, evenly thinned, x and y in the sensor frame (m).
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct ScanPreview {
+    pub x: Vec<f32>,
+    pub y: Vec<f32>,
+    /// The scan's points (finite or not), of which these are a thinned subset.
+    pub of: usize,
+}
+
+impl ScanPreview {
+    pub fn of(scan: &PointCloud, limit: usize) -> ScanPreview {
+        let points = scan.points();
+        let step = points.len().div_ceil(limit.max(1)).max(1);
+        let (x, y) = points
+            .iter()
+            .step_by(step)
+            .filter(|p| p.x.is_finite() && p.y.is_finite() && p.z.is_finite())
+            .map(|p| (p.x, p.y))
+            .unzip();
+        ScanPreview {
+            x,
+            y,
+            of: points.len(),
+        }
+    }
 }
 
 #[derive(Debug, Clone, serde::Serialize)]
@@ -155,6 +185,7 @@ impl From<&Prediction> for PredictionReport {
             points_used: p.counts.distinct,
             counts: p.counts,
             timings_ms: p.timings.into(),
+            preview: None,
         }
     }
 }

@@ -40,6 +40,11 @@ pub enum ServiceError {
 }
 
 impl ServiceError {
+    /// A request the caller must change: [`ServiceError::InvalidArgument`].
+    pub fn invalid(message: impl Into<String>) -> Self {
+        ServiceError::InvalidArgument(message.into())
+    }
+
     /// The gRPC status code name, also the REST body's `error.code`.
     pub fn code(&self) -> &'static str {
         match self {

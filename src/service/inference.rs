@@ -78,7 +78,6 @@ pub struct ModelView {
     pub name: String,
     /// Every version in the repository (the serving one answers).
     pub versions: Vec<String>,
-    pub serving_version: Option<String>,
     pub inputs: Vec<TensorSpec>,
     pub outputs: Vec<TensorSpec>,
     /// The model's `scancov.*` properties (JSON text where structured) and its sha256.
@@ -161,10 +160,6 @@ pub struct InferenceService {
     pub covariance: CovarianceService,
 }
 
-fn invalid(message: String) -> ServiceError {
-    ServiceError::InvalidArgument(message)
-}
-
 fn shape_text(shape: &[i64]) -> String {
     let dims: Vec<String> = shape.iter().map(i64::to_string).collect();
     format!("[{}]", dims.join(", "))
@@ -174,13 +169,13 @@ fn shape_text(shape: &[i64]) -> String {
 fn elements(name: &str, shape: &[i64]) -> Result<usize, ServiceError> {
     shape.iter().try_fold(1usize, |n, &d| {
         let d = usize::try_from(d).map_err(|_| {
-            invalid(format!(
+            ServiceError::invalid(format!(
                 "input `{name}` has a negative dimension in its shape {}",
                 shape_text(shape)
             ))
         })?;
         n.checked_mul(d).ok_or_else(|| {
-            invalid(format!(
+            ServiceError::invalid(format!(
                 "input `{name}`: shape {} overflows",
                 shape_text(shape)
             ))
@@ -191,7 +186,7 @@ fn elements(name: &str, shape: &[i64]) -> Result<usize, ServiceError> {
 /// Checks `t`'s type and that its data holds exactly its shape's elements.
 fn checked(t: &Tensor, want: DataType) -> Result<&[u8], ServiceError> {
     if DataType::parse(&t.datatype) != Some(want) {
-        return Err(invalid(format!(
+        return Err(ServiceError::invalid(format!(
             "input `{}` must be {}, got datatype {:?}",
             t.name,
             want.as_str(),
@@ -201,7 +196,7 @@ fn checked(t: &Tensor, want: DataType) -> Result<&[u8], ServiceError> {
     let n = elements(&t.name, &t.shape)?;
     let bytes = n.saturating_mul(want.size());
     if t.data.len() != bytes {
-        return Err(invalid(format!(
+        return Err(ServiceError::invalid(format!(
             "input `{}`: shape {} of {} needs {bytes} bytes of data, got {}",
             t.name,
             shape_text(&t.shape),
@@ -216,7 +211,7 @@ impl InferenceService {
     /// `name` (empty is refused: the protocol names every model).
     fn status(&self, name: &str) -> Result<ModelStatus, ServiceError> {
         if name.is_empty() {
-            return Err(invalid("the model name is empty".into()));
+            return Err(ServiceError::invalid("the model name is empty"));
         }
         self.covariance.get_model(name)
     }
@@ -227,7 +222,7 @@ impl InferenceService {
             return Ok(());
         }
         let v: u64 = version.parse().map_err(|_| {
-            invalid(format!(
+            ServiceError::invalid(format!(
                 "model version {version:?} is not a number (versions are the repository's \
                  integer directories)"
             ))
@@ -322,7 +317,6 @@ impl InferenceService {
                 .iter()
                 .map(|v| v.version.to_string())
                 .collect(),
-            serving_version: status.serving_version.map(|v| v.to_string()),
             inputs: vec![
                 TensorSpec {
                     name: INPUT_POINTS,
@@ -422,10 +416,13 @@ impl InferenceService {
                 INPUT_POINTS if points.is_none() => points = Some(t),
                 INPUT_POSE if pose.is_none() => pose = Some(t),
                 INPUT_POINTS | INPUT_POSE => {
-                    return Err(invalid(format!("input `{}` is given twice", t.name)));
+                    return Err(ServiceError::invalid(format!(
+                        "input `{}` is given twice",
+                        t.name
+                    )));
                 }
                 other => {
-                    return Err(invalid(format!(
+                    return Err(ServiceError::invalid(format!(
                         "model `{}` has no input `{other}` (its inputs: {INPUT_POINTS}, \
                          {INPUT_POSE})",
                         status.name
@@ -434,7 +431,7 @@ impl InferenceService {
             }
         }
         let points = points.ok_or_else(|| {
-            invalid(format!(
+            ServiceError::invalid(format!(
                 "the request has no `{INPUT_POINTS}` input (FP32 [1, P, 3] or [1, P, 4])"
             ))
         })?;
@@ -442,7 +439,7 @@ impl InferenceService {
         let stride = match points.shape[..] {
             [1, _, c @ (3 | 4)] => c as usize,
             _ => {
-                return Err(invalid(format!(
+                return Err(ServiceError::invalid(format!(
                     "input `{INPUT_POINTS}` has shape {}; expected [1, P, 3] (x y z) or \
                      [1, P, 4] (x y z intensity)",
                     shape_text(&points.shape)
@@ -450,13 +447,13 @@ impl InferenceService {
             }
         };
         let cloud = scan::decode(data, stride)
-            .map_err(|e| invalid(format!("input `{INPUT_POINTS}`: {e}")))?;
+            .map_err(|e| ServiceError::invalid(format!("input `{INPUT_POINTS}`: {e}")))?;
         let pose = match pose {
             None => None,
             Some(t) => {
                 let data = checked(t, DataType::Fp64)?;
                 if t.shape != [1, 7] {
-                    return Err(invalid(format!(
+                    return Err(ServiceError::invalid(format!(
                         "input `{INPUT_POSE}` has shape {}; expected [1, 7] \
                          ([tx, ty, tz, qx, qy, qz, qw])",
                         shape_text(&t.shape)
@@ -487,7 +484,7 @@ impl InferenceService {
             for name in &r.outputs {
                 let name = name.as_str();
                 if !available.contains(&name) {
-                    return Err(invalid(match name {
+                    return Err(ServiceError::invalid(match name {
                         OUTPUT_WORLD_AXES => {
                             format!("output `{OUTPUT_WORLD_AXES}` needs the `{INPUT_POSE}` input")
                         }

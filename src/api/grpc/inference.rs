@@ -18,10 +18,6 @@ use crate::service::inference::{
 
 use pb::grpc_inference_service_server::GrpcInferenceService as Grpc;
 
-fn invalid(message: String) -> ServiceError {
-    ServiceError::InvalidArgument(message)
-}
-
 /// Typed contents as little-endian bytes of `datatype`.
 fn typed_bytes(
     name: &str,
@@ -39,7 +35,7 @@ fn typed_bytes(
             .iter()
             .flat_map(|v| v.to_le_bytes())
             .collect()),
-        None => Err(invalid(format!(
+        None => Err(ServiceError::invalid(format!(
             "input `{name}` has datatype {datatype:?}; scancov's inputs are FP32 (points) and \
              FP64 (pose)"
         ))),
@@ -53,7 +49,7 @@ pub fn infer_request(
 ) -> Result<InferRequest, ServiceError> {
     let raw = r.raw_input_contents;
     if !raw.is_empty() && raw.len() != r.inputs.len() {
-        return Err(invalid(format!(
+        return Err(ServiceError::invalid(format!(
             "raw_input_contents has {} entries for {} inputs (one per input, in order)",
             raw.len(),
             r.inputs.len()
@@ -64,7 +60,7 @@ pub fn infer_request(
     for t in r.inputs {
         let data = match (raw.next(), &t.contents) {
             (Some(_), Some(_)) => {
-                return Err(invalid(format!(
+                return Err(ServiceError::invalid(format!(
                     "input `{}` has both raw_input_contents and contents",
                     t.name
                 )));
@@ -72,7 +68,10 @@ pub fn infer_request(
             (Some(bytes), None) => bytes,
             (None, Some(c)) => typed_bytes(&t.name, &t.datatype, c)?,
             (None, None) => {
-                return Err(invalid(format!("input `{}` has no data", t.name)));
+                return Err(ServiceError::invalid(format!(
+                    "input `{}` has no data",
+                    t.name
+                )));
             }
         };
         inputs.push(Tensor {
@@ -259,7 +258,7 @@ impl Grpc for InferenceService {
         let r = r.into_inner();
         if !r.parameters.is_empty() {
             let names: Vec<&String> = r.parameters.keys().collect();
-            return Err(invalid(format!(
+            return Err(ServiceError::invalid(format!(
                 "load parameters are not supported (got {names:?}): scancov loads the model \
                  files of its repository, never an uploaded config or file"
             ))
