@@ -39,6 +39,18 @@ def serve(work, *args):
     return Served(proc, dict(w.split("=", 1) for w in line.split() if "=" in w), work)
 
 
+def simulate(work, frames, seed):
+    """A simulated urban sequence `work/data/urban` (the release binary's `scancov simulate`);
+    answers the data root. Skips when the binary is not built."""
+    if not BINARY.exists():
+        pytest.skip(f"{BINARY} is not built (make test builds it first)")
+    data = work / "data"
+    subprocess.run([str(BINARY), "simulate", "--world", "urban", "--frames", str(frames),
+                    "--seed", str(seed), "--out", str(data / "urban")], check=True,
+                   capture_output=True)
+    return data
+
+
 def add_key(keys, role, name):
     """A new API key of `role` in the key file `keys`."""
     return subprocess.run([str(BINARY), "keys", "add", "--file", str(keys), "--role", role,

@@ -3,24 +3,19 @@ predict from an array and from a file, predict_many in order, a labelling job fo
 progress bar to its labels as arrays, the EKF, an evaluation, and errors as ScancovError."""
 
 import io
-import subprocess
 
 import numpy as np
 import pytest
 
-from support import BINARY, add_key, serve
+from support import add_key, serve, simulate
 
 scancov = pytest.importorskip("scancov")
 
 
 @pytest.fixture(scope="module")
 def server(tmp_path_factory):
-    if not BINARY.exists():
-        pytest.skip(f"{BINARY} is not built (make test builds it first)")
     work = tmp_path_factory.mktemp("client")
-    data = work / "data"
-    subprocess.run([str(BINARY), "simulate", "--world", "urban", "--frames", "12", "--seed", "3",
-                    "--out", str(data / "urban")], check=True, capture_output=True)
+    data = simulate(work, frames=12, seed=3)
     keys = work / "keys.txt"
     key = add_key(keys, "admin", "client")
     served = serve(work, "--data-root", str(data), "--api-keys", str(keys))

@@ -8,7 +8,6 @@ ellipse the page draws is the one the REST predict's covariance gives. Screensho
 import json
 import os
 import shutil
-import subprocess
 import time
 import urllib.request
 from pathlib import Path
@@ -16,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from support import BINARY, ROOT, add_key, serve
+from support import ROOT, add_key, serve, simulate
 
 sync_api = pytest.importorskip("playwright.sync_api")
 
@@ -30,12 +29,8 @@ CHI2_2D_95 = 5.991
 
 @pytest.fixture(scope="module")
 def server(tmp_path_factory):
-    if not BINARY.exists():
-        pytest.skip(f"{BINARY} is not built (make test builds it first)")
     work = tmp_path_factory.mktemp("dashboard")
-    data = work / "data"
-    subprocess.run([str(BINARY), "simulate", "--world", "urban", "--frames", "12", "--seed", "3",
-                    "--out", str(data / "urban")], check=True, capture_output=True)
+    data = simulate(work, frames=12, seed=3)
     keys = work / "keys.txt"
     admin = add_key(keys, "admin", "dashboard")
     predict = add_key(keys, "predict", "vehicle")

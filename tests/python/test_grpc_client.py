@@ -3,25 +3,20 @@
 the typed proto fields read — no JSON parser. Run by `make test` (issue 14)."""
 
 import os
-import subprocess
 import sys
 import time
 from pathlib import Path
 
 import pytest
 
-from support import BINARY, serve
+from support import serve, simulate
 
 
 @pytest.fixture(scope="module")
 def server(tmp_path_factory):
     """`scancov serve` with the shipped models and a 3-frame simulated sequence `urban`."""
-    if not BINARY.exists():
-        pytest.skip(f"{BINARY} is not built (make test builds it first)")
     work = tmp_path_factory.mktemp("server")
-    data = work / "data"
-    subprocess.run([str(BINARY), "simulate", "--world", "urban", "--frames", "3", "--seed", "1",
-                    "--out", str(data / "urban")], check=True, capture_output=True)
+    data = simulate(work, frames=3, seed=1)
     served = serve(work, "--data-root", str(data))
     yield served.grpc
     served.stop()
