@@ -1016,3 +1016,23 @@ async fn the_raw_rest_predict_takes_files_and_names_bad_queries() {
         assert!(message.contains(needle), "{query}: {message}");
     }
 }
+
+/// A scan body that ends before its Content-Length is a 400 naming it, not a 413.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_cut_off_raw_predict_body_is_a_bad_request() {
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    let dir = tempfile::tempdir().unwrap();
+    let server = serve_one(dir.path(), "localization", "linear.onnx");
+    let mut socket = tokio::net::TcpStream::connect(server.http_addr())
+        .await
+        .unwrap();
+    let head = "POST /v1/models/localization/predict?layout=xyz HTTP/1.1\r\nhost: scancov\r\n\
+                content-type: application/octet-stream\r\ncontent-length: 1200\r\n\r\n";
+    socket.write_all(head.as_bytes()).await.unwrap();
+    socket.write_all(&[0; 120]).await.unwrap();
+    socket.shutdown().await.unwrap();
+    let mut answer = String::new();
+    socket.read_to_string(&mut answer).await.unwrap();
+    assert!(answer.starts_with("HTTP/1.1 400"), "{answer}");
+    assert!(answer.contains("could not be read whole"), "{answer}");
+}
