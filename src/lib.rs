@@ -6,7 +6,7 @@
 //! (point-to-plane ICP), [`labelling`] (Monte Carlo labels, Algorithm 1), [`dataset`] (the
 //! training export), [`metrics`] (APE/RPE as evo, the KITTI devkit, covariance metrics, NEES),
 //! [`sim`] (synthetic LiDAR), [`odometry`] (scan-to-local-map ICP), [`filter`] (the SE(3) EKF
-//! over ICP poses), [`evaluation`] (odometry → covariances → EKF → metrics, paper Table III) and
+//! over ICP poses), [`ros`] (ROS 2 bags imported as sequences), [`evaluation`] (odometry → covariances → EKF → metrics, paper Table III) and
 //! [`plot`] (the evaluation plots as standalone SVG); [`model`] runs ONNX models on threads.
 //! Around it, async and thin: [`store`] (SQLite), [`jobs`] (the durable queue and its workers),
 //! [`service`] (the use cases, one `ServiceError`), [`api`] (gRPC and REST render them),
@@ -30,6 +30,7 @@ pub mod model;
 pub mod odometry;
 pub mod plot;
 pub mod proto;
+pub mod ros;
 pub mod server;
 pub mod service;
 pub mod shutdown;

@@ -4,6 +4,7 @@ mod evaluate;
 mod export;
 mod filter;
 mod icp;
+mod import;
 mod keys;
 mod label;
 mod loadtest;
@@ -89,6 +90,19 @@ enum Command {
     /// Write the training dataset (points.npy, covariance.npy, hessian_covariance.npy,
     /// index.json, manifest.json) from labelling jobs.
     Export(export::ExportArgs),
+    /// Import a ROS 2 bag as a sequence directory: OUT/velodyne/NNNNNN.bin (x y z intensity,
+    /// sensor frame, non-finite points dropped), poses.txt (world_from_sensor, KITTI 3×4 rows)
+    /// and times.txt (s since the first cloud, from header stamps).
+    ///
+    /// The bag is a .mcap file or a rosbag2 directory (MCAP or SQLite3 storage, CDR messages).
+    /// The sensor is each sensor_msgs/PointCloud2's header.frame_id. With --pose-topic, a
+    /// nav_msgs/Odometry (the pose of child_frame_id) or a geometry_msgs/PoseStamped (of
+    /// --pose-child) is composed with child_from_sensor from /tf_static or --extrinsic. With
+    /// --tf PARENT, the /tf + /tf_static tree is composed from PARENT to the sensor. Poses are
+    /// interpolated at each cloud stamp (linear translation, slerp rotation) and extrapolated
+    /// by at most 50 ms: a cloud further outside is refused, or skipped with --skip-unposed.
+    /// OUT is written under a temporary name and renamed when complete.
+    Import(import::ImportArgs),
     /// LiDAR odometry: register each scan to a local map of the previous --map-frames scans
     /// (placed with estimated poses) by point-to-plane ICP from a constant-velocity guess.
     ///
@@ -128,6 +142,7 @@ impl Cli {
             | Command::Simulate(_)
             | Command::Label(_)
             | Command::Export(_)
+            | Command::Import(_)
             | Command::Predict(_)
             | Command::Metrics(_)
             | Command::Odometry(_)
@@ -146,6 +161,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Worker(args) => worker::run(args),
         Command::Label(args) => label::run(args),
         Command::Export(args) => export::run(args),
+        Command::Import(args) => import::run(args),
         Command::Predict(args) => predict::run(args),
         Command::Loadtest(args) => loadtest::run(args),
         Command::Metrics(args) => metrics::run(args),
