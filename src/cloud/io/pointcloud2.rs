@@ -25,6 +25,7 @@ pub struct Field {
     /// Bytes from the start of the record.
     pub offset: usize,
     pub datatype: u8,
+    /// Elements in the field; x, y, z and intensity must have one (0, proto3's unset, reads as 1).
     pub count: usize,
 }
 
@@ -95,6 +96,12 @@ impl Layout {
                 f.name, f.datatype
             )
         })?;
+        if f.count > 1 {
+            return Err(format!(
+                "field `{}` has count {}; x, y, z and intensity must be one value each",
+                f.name, f.count
+            ));
+        }
         if coordinate && !matches!(f.datatype, FLOAT32 | FLOAT64) {
             return Err(format!(
                 "field `{}` has datatype {}; coordinates must be FLOAT32 (7) or FLOAT64 (8)",
@@ -278,5 +285,17 @@ mod tests {
             ..layout
         };
         assert!(zero.decode(&data).unwrap_err().contains("0"));
+    }
+
+    #[test]
+    fn a_coordinate_of_several_elements_is_refused() {
+        let (mut layout, data) = ouster(false);
+        layout.fields[2].count = 3;
+        let e = layout.decode(&data).unwrap_err();
+        assert!(e.contains("`z` has count 3"), "{e}");
+        // Unset (proto3's 0) reads as one element.
+        let (mut layout, data) = ouster(false);
+        layout.fields.iter_mut().for_each(|f| f.count = 0);
+        assert_eq!(layout.decode(&data).unwrap().len(), 3);
     }
 }
