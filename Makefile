@@ -4,6 +4,7 @@
 #   make demo   ICP on a scan pair the repository generates, with the known answer
 #   make test   every check CI runs: formatting, clippy, all tests
 #   make bench  criterion benchmarks (set SCANCOV_REAL_DATA for the real-data figures)
+#   make bench-icp-peers  ICP on the real small_gicp pair beside small_gicp (benches/icp_peers.py)
 #   make bench-native  the labelling benchmark built for this CPU with kiddo's SIMD kernels
 #   make simulate  a 100-frame mixed-world sequence in out/sim-mixed, with a preview PNG
 #   make loadtest  the covariance service under load (benches/loadtest.sh), figures in the README
@@ -31,7 +32,7 @@ ORT_VERSION := 1.31.1
 ORT_LIB     := .ort/libonnxruntime.so.$(ORT_VERSION)
 export ORT_DYLIB_PATH ?= $(CURDIR)/$(ORT_LIB)
 
-.PHONY: run test lint bench bench-claims bench-workers bench-native demo simulate onnxruntime fixtures loadtest soak fuzz default-models model-report table3 table3-wheel texture-scale FORCE
+.PHONY: run test lint bench bench-claims bench-workers bench-icp-peers bench-native demo simulate onnxruntime fixtures loadtest soak fuzz default-models model-report table3 table3-wheel texture-scale FORCE
 
 onnxruntime: $(ORT_LIB)
 
@@ -173,6 +174,12 @@ bench-claims:
 		$(CARGO) bench --locked --bench claims
 
 # The labelling benchmark built for this machine's CPU with kiddo's SIMD kernels (not portable).
+# ICP on the real small_gicp pair: scancov's presets beside small_gicp 1.0.1 (PyPI), interleaved
+# (benches/icp_peers.py; needs SCANCOV_REAL_DATA).
+bench-icp-peers: $(VENV_STAMP) $(SCANCOV)
+	$(VENV)/bin/pip install --quiet small_gicp==1.0.1
+	$(VENV)/bin/python benches/icp_peers.py
+
 bench-native:
 	RUSTFLAGS="-C target-cpu=native" CARGO_TARGET_DIR=target/native \
 		$(CARGO) bench --locked --features simd --bench labelling

@@ -2,7 +2,9 @@
 //! 0.25 m, normals k = 20, max correspondence distance 1.0 m, Huber δ = 0.1 m), on one thread and
 //! on all: to convergence from identity (default tolerances), and exactly 30 iterations.
 //! Preprocessing is outside the timed loop. Without `$SCANCOV_REAL_DATA`, a synthetic room pair.
-//! A last case keeps only target points with surface variation ≤ 0.03 (default 0.1).
+//! A last case is the `accurate` preset (`IcpPreset::Accurate`: the same voxels and k, target
+//! points of surface variation ≤ 0.03 only) on one thread; its distance from the reference is
+//! printed with the real pair. `benches/icp_peers.py` times small_gicp beside it.
 
 use std::hint::black_box;
 use std::path::PathBuf;
@@ -11,10 +13,11 @@ use criterion::{Criterion, criterion_group, criterion_main};
 use nalgebra::Point3;
 use scancov::cloud::PointCloud;
 use scancov::cloud::io::read_cloud;
+use scancov::cloud::io::transform::read_transform;
 use scancov::cloud::normals::NormalConfig;
 use scancov::cloud::synthetic::{room, sample};
 use scancov::geometry::{Se3, Tangent};
-use scancov::icp::{IcpConfig, RobustKernel, prepare_source, prepare_target, register};
+use scancov::icp::{IcpConfig, IcpPreset, RobustKernel, prepare_source, prepare_target, register};
 
 fn pair() -> (PointCloud, PointCloud) {
     match std::env::var_os("SCANCOV_REAL_DATA").map(PathBuf::from) {
@@ -79,23 +82,41 @@ fn benches(c: &mut Criterion) {
             });
         }
     }
-    let strict = NormalConfig {
-        max_surface_variation: 0.03,
-        ..NormalConfig::default()
-    };
-    let tgt = prepare_target(&target, Some(0.25), &strict, &Point3::origin()).unwrap();
+    let preset = IcpPreset::Accurate;
+    let prep = preset.prepare();
+    let accurate = preset.icp();
+    let src = prepare_source(&source, prep.source_voxel).unwrap();
+    let tgt = prepare_target(&target, prep.target_voxel, &prep.normals, &Point3::origin()).unwrap();
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(1)
         .build()
         .unwrap();
-    let r = pool.install(|| register(&src, &tgt, &Se3::identity(), &converge).unwrap());
-    eprintln!("icp/converge/planarity_0.03: {} iterations", r.iterations);
-    c.bench_function("icp/real_pair/converge/planarity_0.03/threads_1", |b| {
+    let r = pool.install(|| register(&src, &tgt, &Se3::identity(), &accurate).unwrap());
+    let from_reference = reference().map(|reference| {
+        let (t, r) = (reference.inverse() * r.target_from_source).magnitude();
+        format!(
+            ", {:.2} cm / {:.3}° from the reference",
+            t * 100.0,
+            r.to_degrees()
+        )
+    });
+    eprintln!(
+        "icp/converge/preset_accurate: {} iterations{}",
+        r.iterations,
+        from_reference.unwrap_or_default()
+    );
+    c.bench_function("icp/real_pair/converge/preset_accurate/threads_1", |b| {
         b.iter(|| {
-            pool.install(|| register(black_box(&src), &tgt, &Se3::identity(), &converge))
+            pool.install(|| register(black_box(&src), &tgt, &Se3::identity(), &accurate))
                 .unwrap()
         })
     });
+}
+
+/// The real pair's reference transform, when the real data is there.
+fn reference() -> Option<Se3> {
+    let dir = PathBuf::from(std::env::var_os("SCANCOV_REAL_DATA")?);
+    Some(read_transform(&dir.join("small_gicp_pair/T_target_source.txt")).unwrap())
 }
 
 criterion_group! {

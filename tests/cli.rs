@@ -109,18 +109,58 @@ fn help_shows_every_default() {
     let out = scancov(&["icp", "--help"]);
     let help = String::from_utf8_lossy(&out.stdout);
     for expected in [
+        "--preset <PRESET>",
+        "[default: labelling]",
         "--max-correspondence-distance <MAX_CORRESPONDENCE_DISTANCE>",
-        "[default: 2]",
-        "[default: 50]",
-        "[default: 0.0001]",
-        "[default: 0.00001]",
-        "[default: none]",
-        "[default: 0.1]",
-        "[default: 0.25]",
-        "[default: 20]",
+        "labelling: 2.0, accurate: 1.0",
+        "Both presets: 50",
+        "Both presets: 1e-4",
+        "Both presets: 1e-5",
+        "labelling: none, accurate: huber:0.1",
+        "labelling: 0.1, accurate: 0.03",
+        "Both presets: 0.1",
+        "Both presets: 0.25",
+        "Both presets: 20",
     ] {
         assert!(help.contains(expected), "missing `{expected}` in:\n{help}");
     }
+}
+
+/// The accurate preset changes the registration, and flags given put over it give back the
+/// labelling preset's answer bit for bit.
+#[test]
+fn presets_are_flags_underneath() {
+    let dir = tempfile::tempdir().unwrap();
+    let (s, t) = write_pair(dir.path(), "ply");
+    let run = |extra: &[&str]| {
+        let mut args = vec!["icp", "--source", &s, "--target", &t, "--json"];
+        args.extend_from_slice(extra);
+        let v = json(&scancov(&args));
+        (
+            v["transform"].clone(),
+            v["inliers"].clone(),
+            v["hessian"].clone(),
+        )
+    };
+    let labelling = run(&[]);
+    assert_eq!(run(&["--preset", "labelling"]), labelling);
+    let accurate = run(&["--preset", "accurate"]);
+    assert_ne!(accurate, labelling);
+    let overridden = run(&[
+        "--preset",
+        "accurate",
+        "--kernel",
+        "none",
+        "--max-correspondence-distance",
+        "2",
+        "--max-surface-variation",
+        "0.1",
+    ]);
+    assert_eq!(overridden, labelling);
+    fails_with(
+        &["icp", "--source", &s, "--target", &t, "--preset", "fast"],
+        &["unknown ICP preset `fast`", "labelling, accurate"],
+    );
 }
 
 fn fails_with(args: &[&str], needles: &[&str]) {

@@ -1,6 +1,6 @@
 //! Golden ICP test on the real small_gicp scan pair (`$SCANCOV_REAL_DATA/small_gicp_pair`):
 //! source voxel 0.1 m, target voxel 0.25 m, normals k = 20, correspondences within 1.0 m, and a
-//! Huber kernel (δ = 0.1 m). Plain least squares — like Open3D, which lands 2.6 cm / 0.42° away
+//! Huber kernel (δ = 0.1 m); and the `accurate` preset. Plain least squares — like Open3D, which lands 2.6 cm / 0.42° away
 //! here — settles 2.5–2.9 cm / 0.35–0.43° from the reference, outside the 0.3° bar.
 
 use std::path::PathBuf;
@@ -104,4 +104,39 @@ fn converges_from_random_starts_around_the_reference() {
     }
     eprintln!("random starts: {good}/50 within 5 cm / 0.5°; misses: {report:?}");
     assert!(good >= 45, "{good}/50 converged; misses: {report:?}");
+}
+
+/// Issue 19's accuracy bar for the `accurate` preset: within 1 cm and 0.15° of the reference
+/// from identity (the labelling preset ends 2.5–2.9 cm / 0.35–0.43° away, see the header).
+#[test]
+fn the_accurate_preset_lands_within_1_cm_and_0_15_degrees() {
+    use scancov::icp::IcpPreset;
+    let Some(root) = std::env::var_os("SCANCOV_REAL_DATA").map(PathBuf::from) else {
+        eprintln!("SCANCOV_REAL_DATA not set; skipping the accurate preset's real-pair test");
+        return;
+    };
+    let dir = root.join("small_gicp_pair");
+    let preset = IcpPreset::Accurate;
+    let prep = preset.prepare();
+    let source = prepare_source(
+        &read_cloud(&dir.join("source.ply")).unwrap(),
+        prep.source_voxel,
+    )
+    .unwrap();
+    let target = prepare_target(
+        &read_cloud(&dir.join("target.ply")).unwrap(),
+        prep.target_voxel,
+        &prep.normals,
+        &Point3::origin(),
+    )
+    .unwrap();
+    let reference = read_transform(&dir.join("T_target_source.txt")).unwrap();
+    let r = register(&source, &target, &Se3::identity(), &preset.icp()).unwrap();
+    let (cm, deg) = error_cm_deg(&r.target_from_source, &reference);
+    eprintln!(
+        "accurate preset from identity: {cm:.2} cm, {deg:.3}°, {} iterations",
+        r.iterations
+    );
+    assert!(r.converged);
+    assert!(cm <= 1.0 && deg <= 0.15, "{cm:.2} cm, {deg:.3}°");
 }

@@ -11,19 +11,13 @@ use serde_json::json;
 use scancov::cloud::io::{read_cloud, transform::read_transform};
 use scancov::geometry::Se3;
 use scancov::icp::{
-    IcpConfig, IcpResult, PrepareConfig, RobustKernel, prepare_source, prepare_target, register,
+    IcpConfig, IcpPreset, IcpResult, PrepareConfig, RobustKernel, prepare_source, prepare_target,
+    register,
 };
 
-fn icp_defaults() -> IcpConfig {
-    IcpConfig::default()
-}
-
-fn prep_defaults() -> PrepareConfig {
-    PrepareConfig::default()
-}
-
-/// Point-to-plane ICP of SOURCE onto TARGET. Defaults are `IcpConfig::default()` (DESIGN §4
-/// labelling values) and `PrepareConfig::default()`.
+/// Point-to-plane ICP of SOURCE onto TARGET with a preset's settings (default `labelling`: DESIGN
+/// §4's labelling values; `accurate`: 1 m correspondences, Huber δ = 0.1 m, flat target patches
+/// only). A flag given overrides its preset's value.
 #[derive(Args, Debug)]
 pub struct IcpArgs {
     /// Source cloud (.bin, .pcd or .ply), in its sensor frame.
@@ -35,39 +29,82 @@ pub struct IcpArgs {
     /// Initial target_from_source: a text file with a 4×4 (or 3×4) row-major matrix. Default: identity.
     #[arg(long)]
     init: Option<PathBuf>,
-    /// Source voxel size in metres (0 keeps every point).
-    #[arg(long, default_value_t = prep_defaults().source_voxel.unwrap_or(0.0))]
-    source_voxel: f32,
-    /// Target voxel size in metres (0 keeps every point).
-    #[arg(long, default_value_t = prep_defaults().target_voxel.unwrap_or(0.0))]
-    target_voxel: f32,
-    /// Neighbours for target normal estimation (PCA).
-    #[arg(long, default_value_t = prep_defaults().normals.neighbours)]
-    normal_neighbours: usize,
-    /// Correspondences farther than this are outliers (m).
-    #[arg(long, default_value_t = icp_defaults().max_correspondence_distance)]
-    max_correspondence_distance: f64,
-    /// Gauss-Newton iterations at most.
-    #[arg(long, default_value_t = icp_defaults().max_iterations)]
-    max_iterations: usize,
-    /// Converged when the update's translation is below this (m)…
-    #[arg(long, default_value_t = icp_defaults().translation_tolerance)]
-    translation_tolerance: f64,
-    /// …and its rotation below this (rad).
-    #[arg(long, default_value_t = icp_defaults().rotation_tolerance)]
-    rotation_tolerance: f64,
-    /// Robust kernel: none, huber:DELTA or cauchy:C (metres).
-    #[arg(long, default_value_t = icp_defaults().kernel)]
-    kernel: RobustKernel,
+    /// Named settings: labelling (DESIGN §4, as the labels use) or accurate (one pair as
+    /// accurately as the scene allows; README "ICP and its defaults").
+    #[arg(long, default_value_t = IcpPreset::Labelling)]
+    preset: IcpPreset,
+    /// Source voxel size in metres (0 keeps every point). Both presets: 0.1.
+    #[arg(long)]
+    source_voxel: Option<f32>,
+    /// Target voxel size in metres (0 keeps every point). Both presets: 0.25.
+    #[arg(long)]
+    target_voxel: Option<f32>,
+    /// Neighbours for target normal estimation (PCA). Both presets: 20.
+    #[arg(long)]
+    normal_neighbours: Option<usize>,
+    /// Target points whose surface variation λ₀/(λ₀+λ₁+λ₂) is above this are not planar and
+    /// are not matched. labelling: 0.1, accurate: 0.03.
+    #[arg(long)]
+    max_surface_variation: Option<f64>,
+    /// Correspondences farther than this are outliers (m). labelling: 2.0, accurate: 1.0.
+    #[arg(long)]
+    max_correspondence_distance: Option<f64>,
+    /// Gauss-Newton iterations at most. Both presets: 50.
+    #[arg(long)]
+    max_iterations: Option<usize>,
+    /// Converged when the update's translation is below this (m)… Both presets: 1e-4.
+    #[arg(long)]
+    translation_tolerance: Option<f64>,
+    /// …and its rotation below this (rad). Both presets: 1e-5.
+    #[arg(long)]
+    rotation_tolerance: Option<f64>,
+    /// Robust kernel: none, huber:DELTA or cauchy:C (metres). labelling: none, accurate:
+    /// huber:0.1.
+    #[arg(long)]
+    kernel: Option<RobustKernel>,
     /// Flag the result degenerate when λ_min/λ_max of the range-scaled Hessian is below this.
-    #[arg(long, default_value_t = icp_defaults().degeneracy_ratio)]
-    degeneracy_ratio: f64,
+    /// Both presets: 0.01.
+    #[arg(long)]
+    degeneracy_ratio: Option<f64>,
     /// Worker threads (0: one per core). Results are identical for any count.
     #[arg(long, default_value_t = 0)]
     threads: usize,
     /// Print one JSON object instead of text.
     #[arg(long)]
     json: bool,
+}
+
+impl IcpArgs {
+    /// The preset's settings with the flags given put over them.
+    fn settings(&self) -> (PrepareConfig, IcpConfig) {
+        let mut prep = self.preset.prepare();
+        let voxel = |v: f32| (v > 0.0).then_some(v);
+        if let Some(v) = self.source_voxel {
+            prep.source_voxel = voxel(v);
+        }
+        if let Some(v) = self.target_voxel {
+            prep.target_voxel = voxel(v);
+        }
+        prep.normals.neighbours = self.normal_neighbours.unwrap_or(prep.normals.neighbours);
+        prep.normals.max_surface_variation = self
+            .max_surface_variation
+            .unwrap_or(prep.normals.max_surface_variation);
+        let preset = self.preset.icp();
+        let icp = IcpConfig {
+            max_correspondence_distance: self
+                .max_correspondence_distance
+                .unwrap_or(preset.max_correspondence_distance),
+            max_iterations: self.max_iterations.unwrap_or(preset.max_iterations),
+            translation_tolerance: self
+                .translation_tolerance
+                .unwrap_or(preset.translation_tolerance),
+            rotation_tolerance: self.rotation_tolerance.unwrap_or(preset.rotation_tolerance),
+            kernel: self.kernel.unwrap_or(preset.kernel),
+            degeneracy_ratio: self.degeneracy_ratio.unwrap_or(preset.degeneracy_ratio),
+            ..preset
+        };
+        (prep, icp)
+    }
 }
 
 pub fn run(args: IcpArgs) -> anyhow::Result<()> {
@@ -77,31 +114,16 @@ pub fn run(args: IcpArgs) -> anyhow::Result<()> {
         Some(path) => read_transform(path)?,
         None => Se3::identity(),
     };
-    let voxel = |v: f32| (v > 0.0).then_some(v);
-    let mut prep = prep_defaults();
-    prep.normals.neighbours = args.normal_neighbours;
-    let config = IcpConfig {
-        max_correspondence_distance: args.max_correspondence_distance,
-        max_iterations: args.max_iterations,
-        translation_tolerance: args.translation_tolerance,
-        rotation_tolerance: args.rotation_tolerance,
-        kernel: args.kernel,
-        degeneracy_ratio: args.degeneracy_ratio,
-        ..icp_defaults()
-    };
+    let (prep, config) = args.settings();
+    config.validate().map_err(anyhow::Error::msg)?;
 
     let (outcome, preprocess_ms, registration_ms, counts) =
         super::with_threads(args.threads, || -> anyhow::Result<_> {
             let t0 = Instant::now();
-            let src = prepare_source(&source, voxel(args.source_voxel))
+            let src = prepare_source(&source, prep.source_voxel)
                 .with_context(|| format!("preparing source {}", args.source.display()))?;
-            let tgt = prepare_target(
-                &target,
-                voxel(args.target_voxel),
-                &prep.normals,
-                &Point3::origin(),
-            )
-            .with_context(|| format!("preparing target {}", args.target.display()))?;
+            let tgt = prepare_target(&target, prep.target_voxel, &prep.normals, &Point3::origin())
+                .with_context(|| format!("preparing target {}", args.target.display()))?;
             let t1 = Instant::now();
             let result = register(&src, &tgt, &initial, &config)?;
             let t2 = Instant::now();

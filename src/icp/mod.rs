@@ -4,7 +4,8 @@
 //! (normals + tree, built once), [`correspondences`] (nearest neighbours, cached across
 //! iterations), [`linearize`] (correspondences → normal equations), [`constraints`] (how well a
 //! Hessian pins the pose: degeneracy, the labels' inlier rule, the scan-only self-Hessian),
-//! [`registration`] (the iteration and the Censi-style covariance), [`prepare`] (voxel/normals).
+//! [`registration`] (the iteration and the Censi-style covariance), [`prepare`] (voxel/normals),
+//! [`preset`] (named settings of both: `labelling`, `accurate`).
 
 pub mod config;
 pub mod constraints;
@@ -13,6 +14,7 @@ pub mod error;
 pub mod kernel;
 pub mod linearize;
 pub mod prepare;
+pub mod preset;
 pub mod registration;
 pub mod target;
 
@@ -24,5 +26,6 @@ pub use constraints::{
 pub use error::IcpError;
 pub use kernel::RobustKernel;
 pub use prepare::{PrepareConfig, prepare_source, prepare_target};
+pub use preset::IcpPreset;
 pub use registration::{HessianCovariance, IcpResult, hessian_covariance, register};
 pub use target::Target;
