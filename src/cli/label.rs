@@ -50,6 +50,11 @@ pub struct LabelArgs {
     /// increment k−1 → k; pair it with a small --sigma)
     #[arg(long, default_value = "reference")]
     start: String,
+    /// ICP settings of every run: `labelling` (DESIGN §4, plain least squares as in the paper)
+    /// or `accurate` (1 m correspondences, Huber δ = 0.1 m, flat map patches only; README "ICP
+    /// and its defaults")
+    #[arg(long, default_value = "labelling")]
+    icp_preset: String,
     /// Database to write: a SQLite file or a postgres:// URL (created or migrated if needed)
     #[arg(long, value_name = "FILE|URL")]
     db: PathBuf,
@@ -91,6 +96,7 @@ pub fn run(args: LabelArgs) -> anyhow::Result<()> {
         seed: Some(args.seed),
         sigma: args.sigma.clone(),
         start: Some(args.start.clone()),
+        icp_preset: Some(args.icp_preset.clone()),
     };
     // A local run: only the core's ceilings apply, no server's settings.
     let job = request

@@ -36,7 +36,7 @@ use crate::cloud::PointCloud;
 use crate::cloud::crop::sanitize;
 use crate::cloud::io::sequence::Sequence;
 use crate::cloud::knn::PointIndex;
-use crate::cloud::normals::{NormalConfig, estimate_with_index};
+use crate::cloud::normals::estimate_with_index;
 use crate::cloud::voxel::voxel_downsample;
 use crate::geometry::Se3;
 use crate::icp::{IcpError, Target, prepare_source};
@@ -199,11 +199,7 @@ pub fn build_frame_map(
         got: map.len(),
         min,
     }))?;
-    let normal_config = NormalConfig {
-        neighbours: spec.normal_neighbours,
-        ..NormalConfig::default()
-    };
-    let normals = estimate_with_index(map.points(), &index, &normal_config, &Point3::origin());
+    let normals = estimate_with_index(map.points(), &index, &spec.map_normals(), &Point3::origin());
     let target = Target::from_parts(&map, &normals, index);
     let normals_seconds = started.elapsed().as_secs_f64();
 

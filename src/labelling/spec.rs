@@ -5,7 +5,12 @@ use std::str::FromStr;
 
 use serde::{Deserialize, Serialize};
 
-use crate::icp::IcpConfig;
+use crate::cloud::normals::NormalConfig;
+use crate::icp::{IcpConfig, IcpPreset};
+
+fn default_map_surface_variation() -> f64 {
+    NormalConfig::default().max_surface_variation
+}
 
 /// Which scans build the map of frame k (paper §III-B).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, utoipa::ToSchema)]
@@ -152,6 +157,11 @@ pub struct LabelSpec {
     /// Point-to-plane ICP of each run (DESIGN §4 labelling defaults).
     #[schema(value_type = Object)]
     pub icp: IcpConfig,
+    /// Map points whose normal fit has a surface variation λ₀/(λ₀+λ₁+λ₂) above this are not
+    /// planar and are not matched. 0.1 (the `accurate` ICP preset: 0.03); specs stored before
+    /// the field existed read as 0.1.
+    #[serde(default = "default_map_surface_variation")]
+    pub map_surface_variation: f64,
     /// A run counts as converged when it ends within this ‖ρ‖ of the reference (m). 0.5.
     pub converged_translation: f64,
     /// … and within this ‖φ‖ (rad). 2°.
@@ -177,10 +187,28 @@ impl LabelSpec {
             samples: 100,
             sigma: DEFAULT_SIGMA,
             icp: IcpConfig::default(),
+            map_surface_variation: default_map_surface_variation(),
             converged_translation: 0.5,
             converged_rotation: 2.0_f64.to_radians(),
             seed: 0,
             start: Start::Reference,
+        }
+    }
+
+    /// The ICP settings of `preset` ([`IcpPreset::icp`] and its target planarity for the map);
+    /// the map and scan voxels and the normals' neighbours stay the spec's.
+    pub fn with_icp_preset(mut self, preset: IcpPreset) -> Self {
+        self.icp = preset.icp();
+        self.map_surface_variation = preset.prepare().normals.max_surface_variation;
+        self
+    }
+
+    /// The map normals' settings.
+    pub fn map_normals(&self) -> NormalConfig {
+        NormalConfig {
+            neighbours: self.normal_neighbours,
+            max_surface_variation: self.map_surface_variation,
+            ..NormalConfig::default()
         }
     }
 
@@ -248,6 +276,13 @@ impl LabelSpec {
                 self.normal_neighbours
             ));
         }
+        if !(self.map_surface_variation > 0.0 && self.map_surface_variation <= 1.0 / 3.0) {
+            return Err(format!(
+                "map_surface_variation must be in (0, 1/3] (1/3: any neighbourhood is planar), \
+                 got {}",
+                self.map_surface_variation
+            ));
+        }
         self.icp.validate().map_err(|e| format!("icp: {e}"))
     }
 }
@@ -255,6 +290,32 @@ impl LabelSpec {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_accurate_icp_preset_sets_the_icp_and_the_map_planarity_only() {
+        let plain = LabelSpec::new(Scenario::Slam);
+        assert_eq!(plain.clone().with_icp_preset(IcpPreset::Labelling), plain);
+        let accurate = plain.clone().with_icp_preset(IcpPreset::Accurate);
+        assert_eq!(accurate.icp, IcpPreset::Accurate.icp());
+        assert_eq!(accurate.map_normals().max_surface_variation, 0.03);
+        assert_eq!(accurate.map_normals().neighbours, plain.normal_neighbours);
+        assert_eq!(
+            (accurate.map_voxel, accurate.scan_voxel),
+            (plain.map_voxel, plain.scan_voxel)
+        );
+        accurate.validate().unwrap();
+        // A spec stored before the field existed reads as the default.
+        let mut old = serde_json::to_value(&plain).unwrap();
+        old.as_object_mut().unwrap().remove("map_surface_variation");
+        assert_eq!(serde_json::from_value::<LabelSpec>(old).unwrap(), plain);
+        let mut bad = plain;
+        bad.map_surface_variation = 0.5;
+        assert!(
+            bad.validate()
+                .unwrap_err()
+                .contains("map_surface_variation")
+        );
+    }
 
     #[test]
     fn defaults_are_design_values() {

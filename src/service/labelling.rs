@@ -13,6 +13,7 @@ use super::limits::Limits;
 use crate::auth::Caller;
 use crate::cloud::io::sequence::Sequence;
 use crate::geometry::covariance::rows;
+use crate::icp::IcpPreset;
 use crate::jobs::queue::{self, InFlight, Progress, Submitted};
 use crate::jobs::spec::{DEFAULT_STRIDE, JobKind, JobSpec, JobState, LabellingJob};
 use crate::labelling::{LabelError, LabelSpec, Scenario, Start, map_window};
@@ -47,6 +48,10 @@ pub struct LabellingRequest {
     /// `reference` (default) or `odometry` (slam only; [`crate::labelling::Start`]).
     #[schema(value_type = Option<Start>)]
     pub start: Option<String>,
+    /// ICP settings of every run: `labelling` (default: DESIGN §4, the paper's plain least
+    /// squares) or `accurate` (1 m correspondences, Huber δ = 0.1 m, flat map patches only).
+    #[schema(value_type = Option<String>, example = "labelling")]
+    pub icp_preset: Option<String>,
 }
 
 impl LabellingRequest {
@@ -56,6 +61,10 @@ impl LabellingRequest {
         let invalid = ServiceError::InvalidArgument;
         let scenario: Scenario = self.scenario.parse().map_err(invalid)?;
         let mut label = LabelSpec::new(scenario);
+        if let Some(preset) = &self.icp_preset {
+            let preset: IcpPreset = preset.parse().map_err(invalid)?;
+            label = label.with_icp_preset(preset);
+        }
         if let Some(n) = self.samples {
             label.samples = usize::try_from(n).unwrap_or(usize::MAX);
         }

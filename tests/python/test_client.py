@@ -79,6 +79,21 @@ def test_labelling_job_with_progress_and_labels(client):
         assert np.allclose(y, y.T) and np.all(np.diag(y) > 0)
 
 
+def test_the_icp_preset_reaches_the_label_spec(client):
+    job = client.submit_labelling("urban", scenario="slam", frame_start=2, frame_end=3,
+                                  samples=2, icp_preset="accurate")
+    label = client.job(job).labelling.label
+    assert label.map_surface_variation == pytest.approx(0.03)
+    assert label.icp.max_correspondence_distance == 1.0 and label.icp.kernel.parameter == 0.1
+    plain = client.job(client.submit_labelling("urban", scenario="slam", frame_start=2,
+                                               frame_end=3, samples=2)).labelling.label
+    assert plain.map_surface_variation == pytest.approx(0.1) and plain.icp.kernel.parameter == 0
+    with pytest.raises(scancov.ScancovError) as e:
+        client.submit_labelling("urban", scenario="slam", icp_preset="fast")
+    assert e.value.code == "INVALID_ARGUMENT" and "unknown ICP preset `fast`" in e.value.message
+    client.wait(job, timeout=300)
+
+
 def test_filter_and_evaluate(server, client):
     _, _, seq = server
     rows = np.loadtxt(seq / "poses.txt").reshape(-1, 3, 4)

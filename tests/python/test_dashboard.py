@@ -166,7 +166,7 @@ def test_a_reload_without_the_admin_role_says_why(browser, server):
         p.close()
 
 
-def test_a_job_submitted_from_the_page_advances_to_done(admin_page):
+def test_a_job_submitted_from_the_page_advances_to_done(admin_page, server):
     page = admin_page.open("#/jobs")
     page.fill("#job-sequence", "urban")
     page.select_option("#job-scenario", "slam")
@@ -174,9 +174,12 @@ def test_a_job_submitted_from_the_page_advances_to_done(admin_page):
     page.fill("#job-frame_end", "6")
     page.fill("#job-stride", "1")
     page.fill("#job-samples", "6")
+    page.select_option("#job-icp_preset", "accurate")
     page.click("#submit-job button[type=submit]")
     sync_api.expect(page.locator("#notice")).to_contain_text("submitted: 4 frames")
     job_id = page.locator("#notice").text_content().split()[1]
+    label = rest(server, f"/v1/jobs/{job_id}")["spec"]["label"]
+    assert label["map_surface_variation"] == 0.03 and label["icp"]["kernel"] == "huber:0.1", label
     row = page.locator(f"tr[data-job='{job_id}']")
     bar = row.locator("[role=progressbar]")
     seen = set()

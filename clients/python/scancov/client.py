@@ -255,12 +255,15 @@ class Client:
     def submit_labelling(self, sequence: str, scenario: str = "localization",
                          frame_start: Optional[int] = None, frame_end: Optional[int] = None,
                          stride: Optional[int] = None, samples: Optional[int] = None,
-                         seed: Optional[int] = None, idempotency_key: str = "") -> int:
+                         seed: Optional[int] = None, idempotency_key: str = "",
+                         icp_preset: str = "") -> int:
         """Queues a Monte Carlo labelling job over frames [frame_start, frame_end) of a sequence
-        under the server's data root; returns its id. Unset values take the server's defaults."""
+        under the server's data root; returns its id. Unset values take the server's defaults;
+        `icp_preset` is "labelling" (the default) or "accurate" (README "ICP and its defaults")."""
         if scenario not in _SCENARIOS:
             raise ValueError(f"scenario must be one of {sorted(_SCENARIOS)}, got {scenario!r}")
-        spec = L.LabellingSpec(sequence=sequence, scenario_enum=_SCENARIOS[scenario])
+        spec = L.LabellingSpec(sequence=sequence, scenario_enum=_SCENARIOS[scenario],
+                               icp_preset=icp_preset)
         for name, value in dict(frame_start=frame_start, frame_end=frame_end, stride=stride,
                                 samples=samples, seed=seed).items():
             if value is not None:

@@ -154,11 +154,13 @@ function submitForm() {
     el("label", { for: "job-frame_end" }, "end frame (exclusive)"), input("frame_end", { type: "number", min: 1, placeholder: "all" }),
     el("label", { for: "job-stride" }, "stride"), input("stride", { type: "number", min: 1, placeholder: "server default (50)" }),
     el("label", { for: "job-samples" }, "Monte Carlo samples"), input("samples", { type: "number", min: 1, placeholder: "server default" }),
+    el("label", { for: "job-icp_preset" }, "ICP preset"),
+    el("select", { name: "icp_preset", id: "job-icp_preset" }, el("option", {}, "labelling"), el("option", {}, "accurate")),
     el("button", { type: "submit" }, "Submit labelling job"));
   form.addEventListener("submit", async (ev) => {
     ev.preventDefault();
     const f = new FormData(form);
-    const labelling = { sequence: f.get("sequence"), scenario: f.get("scenario") };
+    const labelling = { sequence: f.get("sequence"), scenario: f.get("scenario"), icp_preset: f.get("icp_preset") };
     for (const k of ["frame_start", "frame_end", "stride", "samples"]) {
       if (f.get(k) !== "") labelling[k] = Number(f.get(k));
     }

@@ -126,6 +126,7 @@ pub fn label_spec(s: &LabelSpec) -> pb::LabelSpec {
         samples: s.samples as u64,
         sigma: s.sigma.to_vec(),
         icp: Some(icp(&s.icp)),
+        map_surface_variation: s.map_surface_variation,
         converged_translation: s.converged_translation,
         converged_rotation: s.converged_rotation,
         seed: s.seed,

@@ -113,6 +113,7 @@ impl Grpc for LabellingService {
             seed: spec.seed,
             sigma: (!spec.sigma.is_empty()).then_some(spec.sigma),
             start: (!spec.start.is_empty()).then_some(spec.start),
+            icp_preset: (!spec.icp_preset.is_empty()).then_some(spec.icp_preset),
         };
         let key = page_token(&r.idempotency_key);
         let (view, _) = self.submit(&request, key, caller.as_ref()).await?;
