@@ -16,7 +16,7 @@ use serde::{Deserialize, Serialize};
 pub struct Settings {
     /// gRPC listen address; port 0 picks a free port (the bound address is logged).
     pub grpc_addr: SocketAddr,
-    /// REST listen address; port 0 picks a free port.
+    /// REST (and the web dashboard at `/`) listen address; port 0 picks a free port.
     pub http_addr: SocketAddr,
     /// SQLite database file (created, and migrated, on start).
     pub db: PathBuf,
@@ -187,7 +187,7 @@ pub const SETTINGS: [Setting; 28] = [
         "http-addr",
         "ADDR",
         Text,
-        "REST listen address; port 0 picks a free port",
+        "REST (and the web dashboard at /) listen address; port 0 picks a free port",
     ),
     setting(
         "db",
