@@ -25,29 +25,44 @@ pub fn voxel_downsample(cloud: &PointCloud, size: f32) -> Result<PointCloud, Vox
         return Err(VoxelError::BadSize(size));
     }
     let inv = 1.0 / size as f64;
-    let finite: Vec<usize> = (0..cloud.len())
-        .filter(|&i| cloud.points()[i].iter().all(|c| c.is_finite()))
-        .collect();
-    if finite.is_empty() {
-        return Ok(PointCloud::default());
-    }
     // ⌊v⌋ without a libm call (baseline x86-64 has no rounding instruction): exact for the
     // finite values here; beyond ±2^62 cells the range check below refuses the grid anyway.
     let floor = |v: f64| -> i64 {
         let t = v as i64;
         if (t as f64) > v { t - 1 } else { t }
     };
-    let cell = |p: &Point3<f32>| -> [i64; 3] {
-        [
+    let points = cloud.points();
+    let intensities = cloud.intensities();
+    let normals = cloud.normals();
+    // One pass in index order: each point's voxel found through an open-addressing table of
+    // voxel numbers (first seen, first numbered), its coordinates added to that voxel's sums.
+    // Members are summed in index order, so every centroid has the bits a per-voxel sum over
+    // the points in index order gives.
+    let mut voxels = Voxels::new(points.len(), intensities.is_some(), normals.is_some());
+    let mut last: Option<([i64; 3], u32)> = None;
+    for (i, p) in points.iter().enumerate() {
+        if !p.iter().all(|c| c.is_finite()) {
+            continue;
+        }
+        let cell = [
             floor(p.x as f64 * inv),
             floor(p.y as f64 * inv),
             floor(p.z as f64 * inv),
-        ]
-    };
-    let cells: Vec<[i64; 3]> = finite.iter().map(|&i| cell(&cloud.points()[i])).collect();
+        ];
+        // Consecutive points of a scan ring often share a voxel: skip the table then.
+        let v = match last {
+            Some((c, v)) if c == cell => v,
+            _ => voxels.find_or_insert(cell),
+        };
+        last = Some((cell, v));
+        voxels.add(v, p, intensities.map(|s| s[i]), normals.map(|s| &s[i]));
+    }
+    if voxels.cells.is_empty() {
+        return Ok(PointCloud::default());
+    }
     let mut lo = [i64::MAX; 3];
     let mut hi = [i64::MIN; 3];
-    for c in &cells {
+    for c in &voxels.cells {
         for a in 0..3 {
             lo[a] = lo[a].min(c[a]);
             hi[a] = hi[a].max(c[a]);
@@ -57,59 +72,127 @@ pub fn voxel_downsample(cloud: &PointCloud, size: f32) -> Result<PointCloud, Vox
         return Err(VoxelError::TooLarge { size });
     }
     // Keys ordered as (x, y, z) cells, each field as wide as that axis's span needs, so that
-    // typical grids fit a few radix passes.
+    // typical grids fit a few radix passes. Keys are distinct: one per voxel.
     let bits = |a: usize| u64::BITS - ((hi[a] - lo[a]) as u64).leading_zeros();
     let (by, bz) = (bits(1), bits(2));
-    let mut keyed: Vec<(u64, u32)> = finite
+    let mut keyed: Vec<(u64, u32)> = voxels
+        .cells
         .iter()
-        .zip(&cells)
-        .map(|(&i, c)| {
+        .enumerate()
+        .map(|(v, c)| {
             let k = ((c[0] - lo[0]) as u64) << (by + bz)
                 | ((c[1] - lo[1]) as u64) << bz
                 | (c[2] - lo[2]) as u64;
-            (k, i as u32)
+            (k, v as u32)
         })
         .collect();
-    // (key, index) order; `keyed` is built in index order, so a stable sort by key gives it.
     radix_sort_by_key(&mut keyed, bits(0) + by + bz);
 
-    let intensities = cloud.intensities();
-    let normals = cloud.normals();
-    let mut points = Vec::new();
-    let mut out_i = intensities.map(|_| Vec::new());
-    let mut out_n = normals.map(|_| Vec::new());
-    for group in keyed.chunk_by(|a, b| a.0 == b.0) {
-        let n = group.len() as f64;
-        let mut sum = Vector3::<f64>::zeros();
-        for &(_, i) in group {
-            sum += cloud.points()[i as usize].coords.cast::<f64>();
-        }
-        points.push(Point3::from((sum / n).cast::<f32>()));
-        if let (Some(src), Some(dst)) = (intensities, out_i.as_mut()) {
-            let s: f64 = group.iter().map(|&(_, i)| src[i as usize] as f64).sum();
-            dst.push((s / n) as f32);
-        }
-        if let (Some(src), Some(dst)) = (normals, out_n.as_mut()) {
-            dst.push(average_normal(group.iter().map(|&(_, i)| &src[i as usize])));
-        }
+    let centroid = |v: usize| {
+        let n = voxels.counts[v] as f64;
+        Point3::from((voxels.sums[v] / n).cast::<f32>())
+    };
+    let mut out = PointCloud::new(keyed.iter().map(|&(_, v)| centroid(v as usize)).collect());
+    if voxels.with_intensities {
+        let mean = keyed
+            .iter()
+            .map(|&(_, v)| {
+                (voxels.intensity_sums[v as usize] / voxels.counts[v as usize] as f64) as f32
+            })
+            .collect();
+        out = out.with_intensities(mean).expect("one intensity per voxel");
     }
-    let mut out = PointCloud::new(points);
-    if let Some(v) = out_i {
-        out = out.with_intensities(v).expect("one intensity per voxel");
-    }
-    if let Some(v) = out_n {
-        out = out.with_normals(v).expect("one normal per voxel");
+    if voxels.with_normals {
+        let mean = keyed
+            .iter()
+            .map(|&(_, v)| average_normal(voxels.normal_sums[v as usize]))
+            .collect();
+        out = out.with_normals(mean).expect("one normal per voxel");
     }
     Ok(out)
 }
 
-fn average_normal<'a>(members: impl Iterator<Item = &'a Normal>) -> Normal {
-    let mut sum = Vector3::<f32>::zeros();
-    let mut planar = true;
-    for n in members {
-        sum += n.direction;
-        planar &= n.planar;
+/// The occupied voxels of one [`voxel_downsample`], numbered in the order first seen, with
+/// their members' sums.
+struct Voxels {
+    /// Power-of-two open-addressing table of voxel numbers (`EMPTY` where free).
+    table: Vec<u32>,
+    cells: Vec<[i64; 3]>,
+    counts: Vec<u32>,
+    sums: Vec<Vector3<f64>>,
+    /// Empty when the cloud has no intensities.
+    intensity_sums: Vec<f64>,
+    /// The sum of the member normals (f32) and whether all were planar; empty without normals.
+    normal_sums: Vec<(Vector3<f32>, bool)>,
+    with_intensities: bool,
+    with_normals: bool,
+}
+
+impl Voxels {
+    const EMPTY: u32 = u32::MAX;
+
+    fn new(points: usize, intensities: bool, normals: bool) -> Self {
+        // At most one voxel per point; a load factor ≤ 1/2 keeps probes short.
+        let capacity = (2 * points).next_power_of_two().max(16);
+        let guess = points / 2;
+        Self {
+            table: vec![Self::EMPTY; capacity],
+            cells: Vec::with_capacity(guess),
+            counts: Vec::with_capacity(guess),
+            sums: Vec::with_capacity(guess),
+            intensity_sums: Vec::with_capacity(if intensities { guess } else { 0 }),
+            normal_sums: Vec::with_capacity(if normals { guess } else { 0 }),
+            with_intensities: intensities,
+            with_normals: normals,
+        }
     }
+
+    fn find_or_insert(&mut self, cell: [i64; 3]) -> u32 {
+        let mask = self.table.len() - 1;
+        let h = (cell[0] as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)
+            ^ (cell[1] as u64).wrapping_mul(0xC2B2_AE3D_27D4_EB4F)
+            ^ (cell[2] as u64).wrapping_mul(0x1656_67B1_9E37_79F9);
+        let mut slot = (h ^ (h >> 29)) as usize & mask;
+        loop {
+            let v = self.table[slot];
+            if v == Self::EMPTY {
+                let v = self.cells.len() as u32;
+                self.table[slot] = v;
+                self.cells.push(cell);
+                self.counts.push(0);
+                self.sums.push(Vector3::zeros());
+                if self.with_intensities {
+                    self.intensity_sums.push(0.0);
+                }
+                if self.with_normals {
+                    self.normal_sums.push((Vector3::zeros(), true));
+                }
+                return v;
+            }
+            if self.cells[v as usize] == cell {
+                return v;
+            }
+            slot = (slot + 1) & mask;
+        }
+    }
+
+    fn add(&mut self, v: u32, p: &Point3<f32>, intensity: Option<f32>, normal: Option<&Normal>) {
+        let v = v as usize;
+        self.counts[v] += 1;
+        self.sums[v] += p.coords.cast::<f64>();
+        if let Some(i) = intensity {
+            self.intensity_sums[v] += i as f64;
+        }
+        if let Some(n) = normal {
+            let (sum, planar) = &mut self.normal_sums[v];
+            *sum += n.direction;
+            *planar &= n.planar;
+        }
+    }
+}
+
+/// The mean of a voxel's normals from their sum and whether all were planar.
+fn average_normal((sum, planar): (Vector3<f32>, bool)) -> Normal {
     let norm = sum.norm();
     if norm > 1e-6 {
         Normal {
@@ -245,6 +328,128 @@ mod tests {
             p(0.5, 0.5, 0.25),       // (0, 0, 0)
             p(1.5, -0.5, 0.0),       // (1, -1, 0)
         ]
+    }
+
+    /// The textbook definition: points grouped by voxel in sorted key order, each voxel's
+    /// members summed in index order (f64), intensities likewise, normals summed in f32.
+    fn reference(cloud: &PointCloud, size: f32) -> PointCloud {
+        let inv = 1.0 / size as f64;
+        let mut members: std::collections::BTreeMap<[i64; 3], Vec<usize>> = Default::default();
+        for (i, q) in cloud.points().iter().enumerate() {
+            if q.iter().all(|c| c.is_finite()) {
+                let c = [q.x, q.y, q.z].map(|v| (v as f64 * inv).floor() as i64);
+                members.entry(c).or_default().push(i);
+            }
+        }
+        let groups: Vec<&Vec<usize>> = members.values().collect();
+        let mut out = PointCloud::new(
+            groups
+                .iter()
+                .map(|g| {
+                    let mut sum = Vector3::<f64>::zeros();
+                    for &i in g.iter() {
+                        sum += cloud.points()[i].coords.cast::<f64>();
+                    }
+                    Point3::from((sum / g.len() as f64).cast::<f32>())
+                })
+                .collect(),
+        );
+        if let Some(src) = cloud.intensities() {
+            let v = groups
+                .iter()
+                .map(|g| {
+                    let mut s = 0.0f64;
+                    for &i in g.iter() {
+                        s += src[i] as f64;
+                    }
+                    (s / g.len() as f64) as f32
+                })
+                .collect();
+            out = out.with_intensities(v).unwrap();
+        }
+        if let Some(src) = cloud.normals() {
+            let v = groups
+                .iter()
+                .map(|g| {
+                    let mut sum = Vector3::<f32>::zeros();
+                    let mut planar = true;
+                    for &i in g.iter() {
+                        sum += src[i].direction;
+                        planar &= src[i].planar;
+                    }
+                    super::average_normal((sum, planar))
+                })
+                .collect();
+            out = out.with_normals(v).unwrap();
+        }
+        out
+    }
+
+    /// The one-pass table gives the definition's voxels, order and bits, attributes included,
+    /// on scan-like clouds (runs of points in one voxel, gaps, negative cells, NaNs).
+    #[test]
+    fn the_one_pass_table_gives_the_definitions_bits() {
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(21);
+        for (n, size) in [
+            (1usize, 0.1f32),
+            (50, 1.0),
+            (3000, 0.1),
+            (20_000, 0.37),
+            (20_000, 2.0),
+        ] {
+            let mut points = Vec::with_capacity(n);
+            let mut at = Point3::new(0.0f32, 0.0, 0.0);
+            for i in 0..n {
+                // A walk with small steps (scan rings) and jumps (the next ring, a gap).
+                if i % 97 == 0 {
+                    at = Point3::new(
+                        rng.random_range(-40.0..40.0),
+                        rng.random_range(-40.0..40.0),
+                        rng.random_range(-3.0..5.0),
+                    );
+                } else {
+                    at += Vector3::new(
+                        rng.random_range(-0.05..0.05),
+                        rng.random_range(-0.05..0.05),
+                        rng.random_range(-0.01..0.01),
+                    );
+                }
+                points.push(if i % 501 == 3 {
+                    p(f32::NAN, 0.0, 1.0)
+                } else {
+                    at
+                });
+            }
+            let intensities: Vec<f32> = (0..n).map(|_| rng.random_range(0.0..255.0)).collect();
+            let normals: Vec<Normal> = (0..n)
+                .map(|_| {
+                    let d = Vector3::new(
+                        rng.random_range(-1.0f32..1.0),
+                        rng.random_range(-1.0..1.0),
+                        rng.random_range(-1.0..1.0),
+                    );
+                    Normal {
+                        direction: d.normalize(),
+                        planar: rng.random_range(0.0..1.0) < 0.9,
+                    }
+                })
+                .collect();
+            let bare = PointCloud::new(points);
+            let full = bare
+                .clone()
+                .with_intensities(intensities)
+                .unwrap()
+                .with_normals(normals)
+                .unwrap();
+            for cloud in [&bare, &full] {
+                let got = voxel_downsample(cloud, size).unwrap();
+                let want = reference(cloud, size);
+                assert_eq!(got.len(), want.len(), "n {n}, size {size}");
+                assert_eq!(got.points(), want.points(), "n {n}, size {size}");
+                assert_eq!(got.intensities(), want.intensities());
+                assert_eq!(got.normals(), want.normals());
+            }
+        }
     }
 
     #[test]
