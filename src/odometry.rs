@@ -124,8 +124,30 @@ pub struct OdometryFrame {
     /// frame 0): what a labelling with `start = odometry` perturbs.
     #[serde(skip)]
     pub guess: Se3,
-    /// Wall time of this frame (map building and ICP), s.
+    /// Wall time of this frame (loading, map building and ICP), s.
     pub seconds: f64,
+    /// Where [`OdometryFrame::seconds`] went.
+    pub stages: StageSeconds,
+}
+
+/// One frame's wall time by stage, s: what `scancov odometry --json` reports per frame so a
+/// slow run can be profiled without a profiler. On a pool of two or more threads `target` runs
+/// beside `source`, and `window` beside everything from `merge` to `icp`, so the stages can add
+/// up to more than the frame's wall time.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct StageSeconds {
+    /// Reading and decoding the scan file.
+    pub load: f64,
+    /// Placing the previous scans in frame k−1 and merging them.
+    pub merge: f64,
+    /// The merged map's voxel filter, k-d tree and normals ([`prepare_target`]).
+    pub target: f64,
+    /// The scan's voxel filter ([`prepare_source`]).
+    pub source: f64,
+    /// The registration ([`register`]).
+    pub icp: f64,
+    /// Voxelising scan k for the maps of the frames after it.
+    pub window: f64,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -160,34 +182,51 @@ pub fn run(
         }
         let started = Instant::now();
         let scan = sequence.load_scan(k)?;
-        let guess = constant_velocity(&frames, sequence.times.as_deref(), k);
-        let (pose, status, hessian_covariance) = if k == 0 {
-            (sequence.poses[0], FrameStatus::Start, None)
-        } else {
-            let previous = frames[k - 1].pose;
-            match register_to_map(&scan, &window, &frames, k, &guess, config) {
-                Ok((prev_from_k, status, covariance)) => {
-                    (previous * prev_from_k, status, Some(covariance))
-                }
-                Err(e) => (
-                    previous * guess,
-                    FrameStatus::Failed {
-                        error: e.to_string(),
-                    },
-                    None,
-                ),
-            }
+        let mut stages = StageSeconds {
+            load: started.elapsed().as_secs_f64(),
+            ..StageSeconds::default()
         };
+        let guess = constant_velocity(&frames, sequence.times.as_deref(), k);
+        // Scan k's own map voxels (for the frames after it) are independent of its
+        // registration, and the map's normals of the scan's voxel filter: on a pool of two or
+        // more threads each pair runs side by side ([`StageSeconds`] then overlap).
+        let ((pose, status, hessian_covariance), (windowed, window_seconds)) = rayon::join(
+            || {
+                if k == 0 {
+                    return (sequence.poses[0], FrameStatus::Start, None);
+                }
+                let previous = frames[k - 1].pose;
+                match register_to_map(&scan, &window, &frames, k, &guess, config, &mut stages) {
+                    Ok((prev_from_k, status, covariance)) => {
+                        (previous * prev_from_k, status, Some(covariance))
+                    }
+                    Err(e) => (
+                        previous * guess,
+                        FrameStatus::Failed {
+                            error: e.to_string(),
+                        },
+                        None,
+                    ),
+                }
+            },
+            || {
+                let clock = Instant::now();
+                let points = map_points(&scan, config.map_voxel);
+                (points, clock.elapsed().as_secs_f64())
+            },
+        );
+        stages.window = window_seconds;
         if window.len() == config.map_frames {
             window.pop_front();
         }
-        window.push_back(map_points(&scan, config.map_voxel));
+        window.push_back(windowed);
         frames.push(OdometryFrame {
             pose,
             status,
             hessian_covariance,
             guess,
             seconds: started.elapsed().as_secs_f64(),
+            stages,
         });
         progress(k);
     }
@@ -229,7 +268,15 @@ fn register_to_map(
     k: usize,
     guess: &Se3,
     config: &OdometryConfig,
+    stages: &mut StageSeconds,
 ) -> Result<(Se3, FrameStatus, Cov6), IcpError> {
+    let mut clock = Instant::now();
+    let mut lap = || {
+        let now = Instant::now();
+        let s = (now - clock).as_secs_f64();
+        clock = now;
+        s
+    };
     let prev_from_world = frames[k - 1].pose.inverse();
     let first = k - window.len();
     let mut merged = Vec::with_capacity(window.iter().map(Vec::len).sum());
@@ -238,18 +285,35 @@ fn register_to_map(
         let cloud = PointCloud::new(points.clone()).transformed(&prev_from_j);
         merged.extend_from_slice(cloud.points());
     }
+    stages.merge = lap();
     let normals = NormalConfig {
         neighbours: config.normal_neighbours,
         ..NormalConfig::default()
     };
-    let target = prepare_target(
-        &PointCloud::new(merged),
-        Some(config.map_voxel as f32),
-        &normals,
-        &Point3::origin(),
-    )?;
-    let source = prepare_source(scan, Some(config.scan_voxel as f32))?;
+    let merged = PointCloud::new(merged);
+    let ((target, target_seconds), (source, source_seconds)) = rayon::join(
+        || {
+            let clock = Instant::now();
+            let target = prepare_target(
+                &merged,
+                Some(config.map_voxel as f32),
+                &normals,
+                &Point3::origin(),
+            );
+            (target, clock.elapsed().as_secs_f64())
+        },
+        || {
+            let clock = Instant::now();
+            let source = prepare_source(scan, Some(config.scan_voxel as f32));
+            (source, clock.elapsed().as_secs_f64())
+        },
+    );
+    stages.target = target_seconds;
+    stages.source = source_seconds;
+    let (target, source) = (target?, source?);
+    lap();
     let result = register(&source, &target, guess, &config.icp)?;
+    stages.icp = lap();
     Ok((
         result.target_from_source,
         FrameStatus::Registered {
@@ -274,6 +338,7 @@ mod tests {
             hessian_covariance: None,
             guess: Se3::identity(),
             seconds: 0.0,
+            stages: StageSeconds::default(),
         }
     }
 

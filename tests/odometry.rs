@@ -44,6 +44,30 @@ fn odometry_tracks_a_simulated_urban_drive() {
     assert_eq!(summary["frames"], 40);
     assert_eq!(summary["failed"], 0, "{summary}");
     assert_eq!(summary["per_frame"][0]["status"], "start");
+    // Each frame's stages: load, merge, target or source (side by side), then icp run one after
+    // another inside the frame, so they fit in its wall time; the window runs beside them.
+    for (k, frame) in summary["per_frame"].as_array().unwrap().iter().enumerate() {
+        let stage = |name: &str| frame["stages"][name].as_f64().unwrap();
+        let seconds = frame["seconds"].as_f64().unwrap();
+        for name in ["load", "merge", "target", "source", "icp", "window"] {
+            assert!(stage(name) >= 0.0, "frame {k}: {frame}");
+        }
+        assert!(stage("load") > 0.0 && stage("window") > 0.0, "frame {k}: {frame}");
+        let chain = stage("load") + stage("merge") + stage("target").max(stage("source"));
+        assert!(chain + stage("icp") <= seconds, "frame {k}: {frame}");
+        assert!(stage("window") <= seconds, "frame {k}: {frame}");
+        if k > 0 {
+            assert!(stage("icp") > 0.0 && stage("target") > 0.0, "frame {k}: {frame}");
+        }
+    }
+    let frames = summary["per_frame"].as_array().unwrap();
+    let mean_icp = frames
+        .iter()
+        .map(|f| f["stages"]["icp"].as_f64().unwrap())
+        .sum::<f64>()
+        / frames.len() as f64;
+    let reported = summary["mean_stages"]["icp"].as_f64().unwrap();
+    assert!((reported - mean_icp).abs() <= 1e-12 * mean_icp.max(1.0), "{reported} vs {mean_icp}");
 
     let reference = read_poses(&seq.join("poses.txt")).unwrap();
     let estimate = read_poses(&out).unwrap();

@@ -12,7 +12,7 @@ use scancov::cloud::io::calib::camera_poses_from_sensor;
 use scancov::cloud::io::poses::write_poses;
 use scancov::cloud::io::sequence::Sequence;
 use scancov::geometry::Se3;
-use scancov::odometry::{self, FrameStatus, OdometryConfig};
+use scancov::odometry::{self, FrameStatus, OdometryConfig, StageSeconds};
 
 fn defaults() -> OdometryConfig {
     OdometryConfig::default()
@@ -93,10 +93,18 @@ pub fn run(args: OdometryArgs) -> anyhow::Result<()> {
         .filter(|f| matches!(f.status, FrameStatus::Failed { .. }))
         .count();
     let seconds: f64 = frames.iter().map(|f| f.seconds).sum();
+    let mean = mean_stages(&frames);
     eprintln!(
-        "{} frames, {failed} failed registration(s), {:.3} s/frame -> {}",
+        "{} frames, {failed} failed registration(s), {:.1} ms/frame (load {:.1}, merge {:.1}, \
+         target {:.1}, source {:.1}, icp {:.1}, window {:.1}) -> {}",
         frames.len(),
-        seconds / frames.len() as f64,
+        1e3 * seconds / frames.len() as f64,
+        1e3 * mean.load,
+        1e3 * mean.merge,
+        1e3 * mean.target,
+        1e3 * mean.source,
+        1e3 * mean.icp,
+        1e3 * mean.window,
         args.out.display()
     );
     if args.json {
@@ -104,12 +112,36 @@ pub fn run(args: OdometryArgs) -> anyhow::Result<()> {
             "frames": frames.len(),
             "failed": failed,
             "seconds": seconds,
+            "mean_stages": mean,
             "out": args.out,
             "per_frame": frames,
         });
         println!("{summary}");
     }
     Ok(())
+}
+
+/// Each stage's mean over the frames, s.
+fn mean_stages(frames: &[odometry::OdometryFrame]) -> StageSeconds {
+    let mut sum = StageSeconds::default();
+    for f in frames {
+        let s = &f.stages;
+        sum.load += s.load;
+        sum.merge += s.merge;
+        sum.target += s.target;
+        sum.source += s.source;
+        sum.icp += s.icp;
+        sum.window += s.window;
+    }
+    let n = frames.len().max(1) as f64;
+    StageSeconds {
+        load: sum.load / n,
+        merge: sum.merge / n,
+        target: sum.target / n,
+        source: sum.source / n,
+        icp: sum.icp / n,
+        window: sum.window / n,
+    }
 }
 
 /// Raises `flag` on Ctrl-C, so the run stops between frames and writes nothing.

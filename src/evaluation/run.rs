@@ -400,6 +400,7 @@ mod tests {
             hessian_covariance: c,
             guess: Se3::identity(),
             seconds: 0.0,
+            stages: Default::default(),
         };
         let (a, b) = (Cov6::identity() * 1e-4, Cov6::identity() * 3e-4);
         let frames = [frame(None), frame(Some(a)), frame(Some(b))];
