@@ -1,4 +1,5 @@
-//! Point-cloud preprocessing: voxel downsampling of 120k points and normals of a 50k-point map.
+//! Point-cloud preprocessing: voxel downsampling of 120k points, normals of a 50k-point map, and
+//! the 20 nearest neighbours of each of its points alone (the normals' share).
 //!
 //! Uses the real data under `$SCANCOV_REAL_DATA` (small_gicp pair, riverside02) when set, and
 //! synthetic room samples of the same sizes otherwise (said on stderr).
@@ -69,6 +70,20 @@ fn benches(c: &mut Criterion) {
     });
     let map = map_50k(&real);
     let config = NormalConfig::default();
+    let points = map.points();
+    let index = scancov::cloud::knn::PointIndex::build(points).unwrap();
+    let k = std::num::NonZeroUsize::new(20).unwrap();
+    c.bench_function("knn/50k_map/k20/point_index", |b| {
+        let mut out = Vec::with_capacity(20);
+        b.iter(|| {
+            let mut sum = 0.0f32;
+            for p in points {
+                index.nearest_k(&[p.x, p.y, p.z], k, &mut out);
+                sum += out[19].distance_squared;
+            }
+            sum
+        })
+    });
     for threads in [1, 0] {
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(threads)

@@ -3,12 +3,16 @@
 //! scan-only diagnostics of every Predict, and inference of the committed linear fixture at batch
 //! 1 and 8. A PointNet-size model's own throughput is measured by `scancov loadtest --direct`
 //! (`make loadtest`).
+//!
+//! With `SCANCOV_REAL_DATA` set, the same steps for the shipped `localization` model on real
+//! riverside02 frame 100 (13 655 points): each part of one Predict's CPU work (`serving/…`),
+//! so the throughput limit of issue 19's target 4 can be read off as a sum.
 
 use std::hint::black_box;
 use std::path::Path;
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use scancov::icp::ScanDiagnostics;
+use scancov::icp::{ScanAnalysis, ScanDiagnostics};
 use scancov::model::onnx::{self, SessionOptions};
 use scancov::model::{Preprocess, Sampling};
 use scancov::sim::sensor::{SensorConfig, scan};
@@ -79,9 +83,57 @@ fn benches(c: &mut Criterion) {
     }
 }
 
+/// One Predict's CPU work for the shipped model on a real scan, step by step.
+fn serving(c: &mut Criterion) {
+    let Some(root) = std::env::var_os("SCANCOV_REAL_DATA") else {
+        eprintln!(
+            "SCANCOV_REAL_DATA is not set: the serving/… benchmarks on riverside02 are skipped"
+        );
+        return;
+    };
+    let scan_path = Path::new(&root).join("riverside02/scans/000100.pcd");
+    let scan = scancov::cloud::io::pcd::read(&scan_path).expect("riverside02 frame 100");
+    // What `scancov loadtest` sends: packed xyz float32.
+    let packed: Vec<u8> = scan
+        .points()
+        .iter()
+        .flat_map(|p| [p.x, p.y, p.z])
+        .flat_map(f32::to_le_bytes)
+        .collect();
+    eprintln!("riverside02 frame 100: {} points", scan.len());
+    let env = scancov::model::runtime::environment(None).expect("run `make onnxruntime`");
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/localization/3/model.onnx");
+    let model_bytes = std::fs::read(&path).unwrap();
+    let options = SessionOptions {
+        sessions: 1,
+        intra_op_threads: 1,
+    };
+    let mut model = onnx::load(env, "localization", 3, &path, &model_bytes, options).unwrap();
+    let preprocess = model.info.preprocess.clone();
+    c.bench_function("serving/riverside02/decode_xyz", |b| {
+        b.iter(|| scancov::model::scan::decode(black_box(&packed), 3).unwrap())
+    });
+    c.bench_function("serving/riverside02/preprocess", |b| {
+        b.iter(|| preprocess.apply(black_box(&scan)).unwrap())
+    });
+    c.bench_function("serving/riverside02/scan_analysis", |b| {
+        b.iter(|| ScanAnalysis::of(black_box(&scan)))
+    });
+    let one: Vec<f32> = preprocess.apply(&scan).unwrap().concat();
+    let prior = ScanAnalysis::of(&scan).prior_cholesky();
+    let n = preprocess.num_points;
+    for batch in [1, 8] {
+        let flat: Vec<f32> = one.repeat(batch);
+        let priors: Vec<f32> = prior.repeat(batch);
+        c.bench_function(&format!("serving/riverside02/infer_batch_{batch}"), |b| {
+            b.iter(|| onnx::infer(&mut model.sessions[0], black_box(&flat), &priors, n).unwrap())
+        });
+    }
+}
+
 criterion_group! {
     name = model;
     config = Criterion::default().sample_size(30);
-    targets = benches
+    targets = benches, serving
 }
 criterion_main!(model);

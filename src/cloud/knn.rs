@@ -115,9 +115,21 @@ mod tests {
         (a - b).abs() <= 1e-5 * b.max(1e-6)
     }
 
-    /// Checks `got` (closest first) against the brute-force ranking: same distances, same
-    /// indices except among equal distances.
+    /// Checks `got` (closest first) against the first `want.len()` of the brute-force ranking
+    /// `all`: same distances, same indices except among equal distances (a tie may reach past
+    /// rank k).
     fn check(points: &[Point3<f32>], q: &Point3<f32>, got: &[Neighbour], want: &[(f64, usize)]) {
+        check_ranked(points, q, got, want.len(), &brute_force(points, q));
+    }
+
+    fn check_ranked(
+        points: &[Point3<f32>],
+        q: &Point3<f32>,
+        got: &[Neighbour],
+        k: usize,
+        all: &[(f64, usize)],
+    ) {
+        let want = &all[..k];
         assert_eq!(got.len(), want.len());
         for (k, (g, &(d, i))) in got.iter().zip(want).enumerate() {
             let true_d = (points[g.index].cast::<f64>() - q.cast::<f64>()).norm_squared();
@@ -135,7 +147,7 @@ mod tests {
             if g.index != i {
                 // Only acceptable for a tie.
                 assert!(
-                    want.iter()
+                    all.iter()
                         .any(|&(dd, ii)| ii == g.index && same_distance(dd, d)),
                     "rank {k}: index {} instead of {i} without a tie",
                     g.index
@@ -197,6 +209,33 @@ mod tests {
             // The first of k agrees with nearest().
             let one = index.nearest(&[q.x, q.y, q.z]);
             assert_eq!(out[0].distance_squared, one.distance_squared);
+        }
+    }
+
+    /// Voxel centroids sit on a lattice (ties along every axis) and scans repeat points: the
+    /// tree's splits and pruning stay exact there, and a pile of identical points larger than a
+    /// leaf is one leaf.
+    #[test]
+    fn nearest_k_is_exact_on_lattices_and_repeated_points() {
+        let mut points = Vec::new();
+        for x in 0..12 {
+            for y in 0..12 {
+                for z in 0..3 {
+                    points.push(Point3::new(x as f32 * 0.5, y as f32 * 0.5, z as f32 * 0.5));
+                }
+            }
+        }
+        points.extend(std::iter::repeat_n(Point3::new(2.0f32, 2.0, 0.5), 40));
+        points.extend(std::iter::repeat_n(Point3::new(-3.0f32, 0.0, 0.0), 3));
+        let index = PointIndex::build(&points).unwrap();
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(14);
+        let mut queries = random_points(150, 4.0, &mut rng);
+        queries.extend(points.iter().step_by(7).copied());
+        let mut out = Vec::new();
+        for (n, q) in queries.iter().enumerate() {
+            let k = [1, 2, 3, 16, 17, 20, 45, 60][n % 8];
+            index.nearest_k(&[q.x, q.y, q.z], NonZeroUsize::new(k).unwrap(), &mut out);
+            check(&points, q, &out, &brute_force(&points, q)[..k]);
         }
     }
 
