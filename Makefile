@@ -5,6 +5,8 @@
 #   make test   every check CI runs: formatting, clippy, all tests
 #   make bench  criterion benchmarks (set SCANCOV_REAL_DATA for the real-data figures)
 #   make bench-icp-peers  ICP on the real small_gicp pair beside small_gicp (benches/icp_peers.py)
+#   make bench-odometry-peers  scancov odometry beside KISS-ICP on simulated sequences and
+#               riverside02 0–165 (benches/odometry_peers.py; the real one needs SCANCOV_REAL_DATA)
 #   make bench-native  the labelling benchmark built for this CPU with kiddo's SIMD kernels
 #   make simulate  a 100-frame mixed-world sequence in out/sim-mixed, with a preview PNG
 #   make loadtest  the covariance service under load (benches/loadtest.sh), figures in the README
@@ -32,7 +34,7 @@ ORT_VERSION := 1.31.1
 ORT_LIB     := .ort/libonnxruntime.so.$(ORT_VERSION)
 export ORT_DYLIB_PATH ?= $(CURDIR)/$(ORT_LIB)
 
-.PHONY: run test lint bench bench-claims bench-workers bench-icp-peers bench-native demo simulate onnxruntime fixtures loadtest soak fuzz default-models model-report table3 table3-wheel texture-scale FORCE
+.PHONY: run test lint bench bench-claims bench-workers bench-icp-peers bench-odometry-peers bench-native demo simulate onnxruntime fixtures loadtest soak fuzz default-models model-report table3 table3-wheel texture-scale FORCE
 
 onnxruntime: $(ORT_LIB)
 
@@ -179,6 +181,13 @@ bench-claims:
 bench-icp-peers: $(VENV_STAMP) $(SCANCOV)
 	$(VENV)/bin/pip install --quiet small_gicp==1.0.1
 	$(VENV)/bin/python benches/icp_peers.py
+
+# scancov odometry beside KISS-ICP 1.3.0 (PyPI), interleaved, 1 and 2 threads: ms/frame, APE and
+# RPE on simulated urban / highway / mixed (out/odometry-peers/) and riverside02 keyframes 0–165
+# (benches/odometry_peers.py; skips riverside02 without SCANCOV_REAL_DATA).
+bench-odometry-peers: $(VENV_STAMP) $(SCANCOV)
+	$(VENV)/bin/pip install --quiet kiss-icp==1.3.0
+	$(VENV)/bin/python benches/odometry_peers.py
 
 bench-native:
 	RUSTFLAGS="-C target-cpu=native" CARGO_TARGET_DIR=target/native \

@@ -52,12 +52,18 @@ fn odometry_tracks_a_simulated_urban_drive() {
         for name in ["load", "merge", "target", "source", "icp", "window"] {
             assert!(stage(name) >= 0.0, "frame {k}: {frame}");
         }
-        assert!(stage("load") > 0.0 && stage("window") > 0.0, "frame {k}: {frame}");
+        assert!(
+            stage("load") > 0.0 && stage("window") > 0.0,
+            "frame {k}: {frame}"
+        );
         let chain = stage("load") + stage("merge") + stage("target").max(stage("source"));
         assert!(chain + stage("icp") <= seconds, "frame {k}: {frame}");
         assert!(stage("window") <= seconds, "frame {k}: {frame}");
         if k > 0 {
-            assert!(stage("icp") > 0.0 && stage("target") > 0.0, "frame {k}: {frame}");
+            assert!(
+                stage("icp") > 0.0 && stage("target") > 0.0,
+                "frame {k}: {frame}"
+            );
         }
     }
     let frames = summary["per_frame"].as_array().unwrap();
@@ -67,7 +73,10 @@ fn odometry_tracks_a_simulated_urban_drive() {
         .sum::<f64>()
         / frames.len() as f64;
     let reported = summary["mean_stages"]["icp"].as_f64().unwrap();
-    assert!((reported - mean_icp).abs() <= 1e-12 * mean_icp.max(1.0), "{reported} vs {mean_icp}");
+    assert!(
+        (reported - mean_icp).abs() <= 1e-12 * mean_icp.max(1.0),
+        "{reported} vs {mean_icp}"
+    );
 
     let reference = read_poses(&seq.join("poses.txt")).unwrap();
     let estimate = read_poses(&out).unwrap();

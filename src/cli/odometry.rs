@@ -41,10 +41,12 @@ pub struct OdometryArgs {
     /// ICP maximum correspondence distance (m)
     #[arg(long, default_value_t = defaults().icp.max_correspondence_distance)]
     max_correspondence_distance: f64,
-    /// Print a JSON summary with per-frame ICP status to stdout
+    /// Print a JSON summary to stdout: per frame the ICP status, wall time and its stages (load,
+    /// merge, target, source, icp, window), and the stages' means
     #[arg(long)]
     json: bool,
-    /// Threads for ICP correspondences (0: one per core); the poses do not depend on it
+    /// Threads for ICP correspondences, normals and the stages that run side by side (0: one per
+    /// core); the poses do not depend on it
     #[arg(long, default_value_t = 0)]
     threads: usize,
 }
