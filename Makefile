@@ -175,7 +175,6 @@ bench-claims:
 	SCANCOV_TEST_PG=$${SCANCOV_TEST_PG:-postgres://root@127.0.0.1:5432} \
 		$(CARGO) bench --locked --bench claims
 
-# The labelling benchmark built for this machine's CPU with kiddo's SIMD kernels (not portable).
 # ICP on the real small_gicp pair: scancov's presets beside small_gicp 1.0.1 (PyPI), interleaved
 # (benches/icp_peers.py; needs SCANCOV_REAL_DATA).
 bench-icp-peers: $(VENV_STAMP) $(SCANCOV)
@@ -189,6 +188,7 @@ bench-odometry-peers: $(VENV_STAMP) $(SCANCOV)
 	$(VENV)/bin/pip install --quiet kiss-icp==1.3.0
 	$(VENV)/bin/python benches/odometry_peers.py
 
+# The labelling benchmark built for this machine's CPU with kiddo's SIMD kernels (not portable).
 bench-native:
 	RUSTFLAGS="-C target-cpu=native" CARGO_TARGET_DIR=target/native \
 		$(CARGO) bench --locked --features simd --bench labelling
