@@ -1,5 +1,7 @@
 //! Point-cloud preprocessing: voxel downsampling of 120k points, normals of a 50k-point map, and
-//! the 20 nearest neighbours of each of its points alone (the normals' share).
+//! the 20 nearest neighbours of each of its points alone (the normals' share); ICP's nearest-one
+//! and nearest-two searches of 50k queries near that map, beside kiddo's over the same points
+//! (what ICP searched with before).
 //!
 //! Uses the real data under `$SCANCOV_REAL_DATA` (small_gicp pair, riverside02) when set, and
 //! synthetic room samples of the same sizes otherwise (said on stderr).
@@ -11,10 +13,21 @@ use criterion::{Criterion, criterion_group, criterion_main};
 use nalgebra::Point3;
 use scancov::cloud::PointCloud;
 use scancov::cloud::io::{read_cloud, sequence::Sequence};
+use scancov::cloud::nearest::NearestTree;
 use scancov::cloud::normals::{NormalConfig, estimate_normals};
 use scancov::cloud::synthetic::{room, sample};
 use scancov::cloud::voxel::voxel_downsample;
 use scancov::geometry::Se3;
+
+/// The layout `PointIndex` gives kiddo (Eytzinger stems, flat buckets of 32).
+type KiddoTree = kiddo::KdTree<
+    f32,
+    u32,
+    kiddo::stem_strategies::Eytzinger,
+    kiddo::leaf_strategies::FlatVec<f32, u32, 3, 32>,
+    3,
+    32,
+>;
 
 fn real_data() -> Option<PathBuf> {
     let dir = std::env::var_os("SCANCOV_REAL_DATA").map(PathBuf::from);
@@ -83,6 +96,63 @@ fn benches(c: &mut Criterion) {
             }
             sum
         })
+    });
+    // ICP-like queries: off the surface by a few decimetres.
+    let queries: Vec<[f32; 3]> = points
+        .iter()
+        .map(|p| [p.x + 0.3, p.y - 0.2, p.z + 0.1])
+        .collect();
+    let kiddo: KiddoTree =
+        KiddoTree::new_from_slice(&points.iter().map(|p| [p.x, p.y, p.z]).collect::<Vec<_>>())
+            .unwrap();
+    c.bench_function("nearest/50k_map/kiddo/one", |b| {
+        b.iter(|| {
+            let mut sum = 0.0f32;
+            for q in &queries {
+                sum += kiddo
+                    .query(q)
+                    .nearest_one::<kiddo::SquaredEuclidean<f32>>()
+                    .execute()
+                    .distance;
+            }
+            sum
+        })
+    });
+    let tree = NearestTree::build(points).unwrap();
+    c.bench_function("nearest/50k_map/one", |b| {
+        b.iter(|| {
+            let mut sum = 0.0f32;
+            for q in &queries {
+                sum += tree.nearest(q).distance_squared;
+            }
+            sum
+        })
+    });
+    c.bench_function("nearest/50k_map/two", |b| {
+        b.iter(|| {
+            let mut sum = 0.0f32;
+            for q in &queries {
+                sum += tree.nearest_two(q).second.unwrap().distance_squared;
+            }
+            sum
+        })
+    });
+    c.bench_function("nearest/50k_map/kiddo/two", |b| {
+        let two = std::num::NonZeroUsize::new(2).unwrap();
+        b.iter(|| {
+            let mut sum = 0.0f32;
+            for q in &queries {
+                sum += kiddo
+                    .query(q)
+                    .nearest_n::<kiddo::SquaredEuclidean<f32>>(two)
+                    .execute()[1]
+                    .distance;
+            }
+            sum
+        })
+    });
+    c.bench_function("nearest/50k_map/build", |b| {
+        b.iter(|| NearestTree::build(black_box(points)).unwrap())
     });
     for threads in [1, 0] {
         let pool = rayon::ThreadPoolBuilder::new()

@@ -1,4 +1,5 @@
-//! Nearest-neighbour search over a fixed set of points, through kiddo's immutable k-d tree.
+//! k-nearest search over a fixed set of points (normals, constraint analysis), through kiddo's
+//! immutable k-d tree. ICP's nearest-one and nearest-two searches are [`super::nearest`]'s.
 
 use std::num::NonZeroUsize;
 
@@ -9,7 +10,7 @@ use nalgebra::Point3;
 
 /// kiddo's immutable layout (Eytzinger stems, buckets of 32) with flat leaf storage, which
 /// answered ICP's nearest-one queries ~25% faster than the default arenas on the real scan pair
-/// (`benches/icp.rs`).
+/// (`benches/icp.rs`) when those still ran on kiddo.
 type Tree = KdTree<f32, u32, Eytzinger, FlatVec<f32, u32, 3, 32>, 3, 32>;
 
 /// A k-d tree over points (f32). Items are indices into the slice it was built from.
@@ -48,20 +49,6 @@ impl PointIndex {
         self.len == 0
     }
 
-    /// The nearest indexed point to `query`.
-    #[inline]
-    pub fn nearest(&self, query: &[f32; 3]) -> Neighbour {
-        let r = self
-            .tree
-            .query(query)
-            .nearest_one::<SquaredEuclidean<f32>>()
-            .execute();
-        Neighbour {
-            index: r.item as usize,
-            distance_squared: r.distance,
-        }
-    }
-
     /// The `k` nearest indexed points to `query`, closest first, written into `out`.
     pub fn nearest_k(&self, query: &[f32; 3], k: NonZeroUsize, out: &mut Vec<Neighbour>) {
         out.clear();
@@ -78,7 +65,7 @@ impl PointIndex {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use std::num::NonZeroUsize;
 
     use nalgebra::Point3;
@@ -87,7 +74,11 @@ mod tests {
 
     use super::{Neighbour, PointIndex};
 
-    fn random_points(n: usize, half: f32, rng: &mut Xoshiro256PlusPlus) -> Vec<Point3<f32>> {
+    pub(crate) fn random_points(
+        n: usize,
+        half: f32,
+        rng: &mut Xoshiro256PlusPlus,
+    ) -> Vec<Point3<f32>> {
         (0..n)
             .map(|_| {
                 Point3::new(
@@ -99,8 +90,24 @@ mod tests {
             .collect()
     }
 
+    /// Voxel centroids on a 12 × 12 × 3 lattice at 0.5 m (ties along every axis), `pile` copies
+    /// of one of them and 3 copies of a point off the lattice.
+    pub(crate) fn lattice_with_piles(pile: usize) -> Vec<Point3<f32>> {
+        let mut points = Vec::new();
+        for x in 0..12 {
+            for y in 0..12 {
+                for z in 0..3 {
+                    points.push(Point3::new(x as f32 * 0.5, y as f32 * 0.5, z as f32 * 0.5));
+                }
+            }
+        }
+        points.extend(std::iter::repeat_n(Point3::new(2.0f32, 2.0, 0.5), pile));
+        points.extend(std::iter::repeat_n(Point3::new(-3.0f32, 0.0, 0.0), 3));
+        points
+    }
+
     /// Every point as (squared distance in f64, index), closest first, ties by index.
-    fn brute_force(points: &[Point3<f32>], q: &Point3<f32>) -> Vec<(f64, usize)> {
+    pub(crate) fn brute_force(points: &[Point3<f32>], q: &Point3<f32>) -> Vec<(f64, usize)> {
         let mut d: Vec<(f64, usize)> = points
             .iter()
             .enumerate()
@@ -122,7 +129,7 @@ mod tests {
         check_ranked(points, q, got, want.len(), &brute_force(points, q));
     }
 
-    fn check_ranked(
+    pub(crate) fn check_ranked(
         points: &[Point3<f32>],
         q: &Point3<f32>,
         got: &[Neighbour],
@@ -167,33 +174,15 @@ mod tests {
     }
 
     #[test]
-    fn nearest_matches_brute_force() {
-        let mut rng = Xoshiro256PlusPlus::seed_from_u64(11);
+    fn nearest_k_matches_brute_force() {
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(12);
         let points = random_points(2000, 10.0, &mut rng);
         let index = PointIndex::build(&points).unwrap();
         assert_eq!(index.len(), 2000);
         assert!(!index.is_empty());
         let mut queries = random_points(190, 12.0, &mut rng);
-        // Queries on indexed points: distance 0, the point itself.
+        // Queries on indexed points: distance 0, the point itself first.
         queries.extend(points.iter().step_by(200).copied());
-        for q in &queries {
-            let got = index.nearest(&[q.x, q.y, q.z]);
-            let want = brute_force(&points, q);
-            check(&points, q, &[got], &want[..1]);
-        }
-        for (k, p) in points.iter().enumerate().step_by(200) {
-            let got = index.nearest(&[p.x, p.y, p.z]);
-            assert_eq!(got.index, k);
-            assert_eq!(got.distance_squared, 0.0);
-        }
-    }
-
-    #[test]
-    fn nearest_k_matches_brute_force() {
-        let mut rng = Xoshiro256PlusPlus::seed_from_u64(12);
-        let points = random_points(2000, 10.0, &mut rng);
-        let index = PointIndex::build(&points).unwrap();
-        let queries = random_points(200, 12.0, &mut rng);
         let mut out = vec![
             Neighbour {
                 index: 7,
@@ -206,9 +195,6 @@ mod tests {
             index.nearest_k(&[q.x, q.y, q.z], NonZeroUsize::new(k).unwrap(), &mut out);
             let want = brute_force(&points, q);
             check(&points, q, &out, &want[..k]);
-            // The first of k agrees with nearest().
-            let one = index.nearest(&[q.x, q.y, q.z]);
-            assert_eq!(out[0].distance_squared, one.distance_squared);
         }
     }
 
@@ -217,16 +203,7 @@ mod tests {
     /// leaf is one leaf.
     #[test]
     fn nearest_k_is_exact_on_lattices_and_repeated_points() {
-        let mut points = Vec::new();
-        for x in 0..12 {
-            for y in 0..12 {
-                for z in 0..3 {
-                    points.push(Point3::new(x as f32 * 0.5, y as f32 * 0.5, z as f32 * 0.5));
-                }
-            }
-        }
-        points.extend(std::iter::repeat_n(Point3::new(2.0f32, 2.0, 0.5), 40));
-        points.extend(std::iter::repeat_n(Point3::new(-3.0f32, 0.0, 0.0), 3));
+        let points = lattice_with_piles(40);
         let index = PointIndex::build(&points).unwrap();
         let mut rng = Xoshiro256PlusPlus::seed_from_u64(14);
         let mut queries = random_points(150, 4.0, &mut rng);
@@ -255,9 +232,6 @@ mod tests {
         assert!(PointIndex::build(&[]).is_none());
         let one = [Point3::new(1.0f32, 2.0, 3.0)];
         let index = PointIndex::build(&one).unwrap();
-        let n = index.nearest(&[1.0, 2.0, 5.0]);
-        assert_eq!(n.index, 0);
-        assert_eq!(n.distance_squared, 4.0);
         let mut out = Vec::new();
         index.nearest_k(&[0.0, 0.0, 0.0], NonZeroUsize::new(3).unwrap(), &mut out);
         assert_eq!(out.len(), 1);

@@ -4,6 +4,7 @@
 pub mod crop;
 pub mod io;
 pub mod knn;
+pub mod nearest;
 pub mod normals;
 pub mod point_cloud;
 pub mod preprocess;

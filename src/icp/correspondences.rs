@@ -9,7 +9,8 @@
 //! - if d₁ − ε > max distance, nothing is within reach: still an outlier, no search;
 //! - otherwise search again (two nearest, to refresh d₁ and d₂).
 //!
-//! The two-nearest search costs ~1.7× a nearest-one search, which pays off only once points have
+//! The two-nearest search costs ~1.3× a nearest-one search ([`crate::cloud::nearest`]; it was
+//! ~1.7× with kiddo's), which pays off only once points have
 //! slowed down: a point that moved more than [`SETTLED`] since its last search (early iterations)
 //! gets a nearest-one search and a memory that can only prove it an outlier.
 //!
@@ -17,12 +18,9 @@
 //! memory depends only on its own history, so results stay independent of the thread count.
 //! ICP's last iterations move points by millimetres, so most of their searches are skipped.
 
-use std::num::NonZeroUsize;
-
 use nalgebra::Vector3;
 
 use super::Target;
-use crate::cloud::knn::Neighbour;
 
 /// Slack on the proof above for float rounding (m): a point closer than this to the boundary
 /// is searched again.
@@ -72,7 +70,6 @@ pub fn nearest_cached(
     q: &Vector3<f64>,
     max_distance: f64,
     memory: &mut Memory,
-    scratch: &mut Vec<Neighbour>,
 ) -> Option<(usize, f64)> {
     let a = Vector3::new(
         memory.at[0] as f64,
@@ -90,12 +87,9 @@ pub fn nearest_cached(
     }
     let query = [q.x as f32, q.y as f32, q.z as f32];
     let (nearest, first, second) = if eps < SETTLED {
-        target
-            .index
-            .nearest_k(&query, NonZeroUsize::new(2).expect("2 > 0"), scratch);
-        let first = scratch.first()?;
-        let second = scratch.get(1).map_or(f32::INFINITY, |n| n.distance_squared);
-        (first.index, first.distance_squared, second)
+        let two = target.index.nearest_two(&query);
+        let second = two.second.map_or(f32::INFINITY, |n| n.distance_squared);
+        (two.first.index, two.first.distance_squared, second)
     } else {
         let n = target.index.nearest(&query);
         (n.index, n.distance_squared, 0.0)

@@ -120,10 +120,8 @@ pub fn linearize_cached(
     let max_d = config.max_correspondence_distance;
     let max_d2 = max_d * max_d;
     let chunk = |(c, mem): (&[Point3<f32>], &mut [Memory])| {
-        let mut scratch = Vec::with_capacity(2);
         accumulate(c, target, target_from_source, config, |i, q| {
-            nearest_cached(target, q, max_d, &mut mem[i], &mut scratch)
-                .filter(|&(_, d2)| d2 <= max_d2)
+            nearest_cached(target, q, max_d, &mut mem[i]).filter(|&(_, d2)| d2 <= max_d2)
         })
     };
     let total = if config.parallel {

@@ -63,5 +63,5 @@ pub fn prepare_target(
     let index =
         PointIndex::build(cloud.points()).ok_or(IcpError::TooFewTargetPoints { got: 0, min: 6 })?;
     let estimated = estimate_with_index(cloud.points(), &index, normals, viewpoint);
-    Ok(Target::from_parts(&cloud, &estimated, index))
+    Target::from_parts(&cloud, &estimated)
 }

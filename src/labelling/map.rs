@@ -200,7 +200,7 @@ pub fn build_frame_map(
         min,
     }))?;
     let normals = estimate_with_index(map.points(), &index, &spec.map_normals(), &Point3::origin());
-    let target = Target::from_parts(&map, &normals, index);
+    let target = Target::from_parts(&map, &normals).map_err(icp_error)?;
     let normals_seconds = started.elapsed().as_secs_f64();
 
     Ok(FrameMap {

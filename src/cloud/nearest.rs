@@ -1,0 +1,361 @@
+//! ICP's nearest-one and nearest-two searches over a fixed set of points: a static k-d tree whose
+//! leaves hold 32 points in structure-of-arrays order, so that a leaf's 32 distances and their
+//! minimum are a few vector instructions even in the x86-64 baseline build. Against kiddo's tree
+//! (same bucket size), which ICP searched with before, it answers nearest-one and nearest-two
+//! queries (kiddo: `nearest_n` with n = 2) about 2× faster (`benches/cloud.rs`, `nearest/…`;
+//! issue 19, target 3). The same loops compiled for AVX2 or AVX-512 were measured
+//! slower on an AVX-512 machine (the search is bound by the descent, not the leaf arithmetic), so
+//! there is one portable compilation and no CPU dispatch.
+//!
+//! DESIGN §4 names kiddo's KD-tree for ICP's map: this tree departs from that for speed alone (same
+//! neighbours up to distance ties). k-nearest searches for normals stay on kiddo
+//! ([`super::knn::PointIndex`]).
+
+use nalgebra::Point3;
+
+use super::knn::Neighbour;
+
+/// Points per leaf; the one leaf of fewer is padded with points at infinity.
+const LEAF: usize = 32;
+
+/// Pending subtrees of one search: at most one per level below the root, and a tree over
+/// `u32::MAX` points (2²⁷ full leaves) is 27 levels deep.
+const STACK: usize = 32;
+
+#[derive(Debug, Clone, Copy)]
+struct Node {
+    /// Splitting coordinate; unused for a leaf.
+    split: f32,
+    /// 0, 1, 2: the split axis; [`LEAF_NODE`]: a leaf.
+    axis: u32,
+    /// Internal: the children (below, above). Leaf: (leaf number, unused).
+    children: [u32; 2],
+}
+
+const LEAF_NODE: u32 = 3;
+
+#[derive(Clone)]
+#[repr(C, align(64))]
+struct Leaf {
+    x: [f32; LEAF],
+    y: [f32; LEAF],
+    z: [f32; LEAF],
+    index: [u32; LEAF],
+}
+
+/// A static k-d tree for nearest-one and nearest-two queries. Items are indices into the slice
+/// it was built from.
+pub struct NearestTree {
+    nodes: Vec<Node>,
+    leaves: Vec<Leaf>,
+    len: usize,
+}
+
+/// The two nearest points; `second` is `None` when the tree holds one point.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct NearestTwo {
+    pub first: Neighbour,
+    pub second: Option<Neighbour>,
+}
+
+impl NearestTree {
+    /// Builds the tree. Points must be finite (callers sanitise first); returns `None` for an
+    /// empty slice or more than `u32::MAX` points.
+    pub fn build(points: &[Point3<f32>]) -> Option<Self> {
+        if points.is_empty() || points.len() > u32::MAX as usize {
+            return None;
+        }
+        let mut order: Vec<u32> = (0..points.len() as u32).collect();
+        let mut tree = Self {
+            nodes: Vec::with_capacity(2 * points.len().div_ceil(LEAF)),
+            leaves: Vec::with_capacity(points.len().div_ceil(LEAF)),
+            len: points.len(),
+        };
+        tree.split(points, &mut order);
+        Some(tree)
+    }
+
+    pub fn len(&self) -> usize {
+        self.len
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+
+    /// Appends the subtree over `order` (indices into `points`) and returns its node number.
+    /// Splits the axis of largest extent near its median, at a multiple of [`LEAF`] points.
+    fn split(&mut self, points: &[Point3<f32>], order: &mut [u32]) -> u32 {
+        let node = self.nodes.len() as u32;
+        if order.len() <= LEAF {
+            let mut leaf = Leaf {
+                x: [f32::INFINITY; LEAF],
+                y: [f32::INFINITY; LEAF],
+                z: [f32::INFINITY; LEAF],
+                index: [u32::MAX; LEAF],
+            };
+            for (slot, &i) in order.iter().enumerate() {
+                let p = &points[i as usize];
+                (leaf.x[slot], leaf.y[slot], leaf.z[slot]) = (p.x, p.y, p.z);
+                leaf.index[slot] = i;
+            }
+            self.nodes.push(Node {
+                split: 0.0,
+                axis: LEAF_NODE,
+                children: [self.leaves.len() as u32, 0],
+            });
+            self.leaves.push(leaf);
+            return node;
+        }
+        let mut lo = [f32::INFINITY; 3];
+        let mut hi = [f32::NEG_INFINITY; 3];
+        for &i in order.iter() {
+            let p = &points[i as usize];
+            for a in 0..3 {
+                lo[a] = lo[a].min(p[a]);
+                hi[a] = hi[a].max(p[a]);
+            }
+        }
+        let axis = (0..3)
+            .max_by(|&a, &b| (hi[a] - lo[a]).total_cmp(&(hi[b] - lo[b])))
+            .expect("three axes");
+        // The lower half gets the first ⌈leaves / 2⌉ leaves' worth of points, so every leaf but
+        // the last of the tree is full.
+        let mid = LEAF * order.len().div_ceil(LEAF).div_ceil(2);
+        order.select_nth_unstable_by(mid, |&a, &b| {
+            points[a as usize][axis].total_cmp(&points[b as usize][axis])
+        });
+        // Everything before `mid` is ≤ the split, everything from it on ≥: the bound
+        // |q − split| holds for either side, ties on the plane included.
+        let split = points[order[mid] as usize][axis];
+        self.nodes.push(Node {
+            split,
+            axis: axis as u32,
+            children: [0, 0],
+        });
+        let (below, above) = order.split_at_mut(mid);
+        let below = self.split(points, below);
+        let above = self.split(points, above);
+        self.nodes[node as usize].children = [below, above];
+        node
+    }
+
+    /// The nearest indexed point to `query`.
+    #[inline]
+    pub fn nearest(&self, query: &[f32; 3]) -> Neighbour {
+        self.search::<false>(query).first
+    }
+
+    /// The two nearest indexed points to `query`, closest first.
+    #[inline]
+    pub fn nearest_two(&self, query: &[f32; 3]) -> NearestTwo {
+        self.search::<true>(query)
+    }
+
+    /// Depth-first search, nearer child first, pruning a subtree whose lower bound on the
+    /// squared distance (Arya & Mount's incremental distance to its cell) is no better than the
+    /// current best (`TWO`: second best).
+    #[inline]
+    fn search<const TWO: bool>(&self, q: &[f32; 3]) -> NearestTwo {
+        #[derive(Clone, Copy)]
+        struct Pending {
+            node: u32,
+            bound: f32,
+            offset: [f32; 3],
+        }
+        let mut best = [(f32::INFINITY, u32::MAX); 2];
+        // The root (node 0) first, at distance 0 from its cell.
+        let mut stack = [Pending {
+            node: 0,
+            bound: 0.0,
+            offset: [0.0; 3],
+        }; STACK];
+        let mut depth = 1;
+        while depth > 0 {
+            depth -= 1;
+            let Pending {
+                mut node,
+                bound,
+                offset,
+            } = stack[depth];
+            let reach = if TWO { best[1].0 } else { best[0].0 };
+            if bound >= reach {
+                continue;
+            }
+            loop {
+                let n = self.nodes[node as usize];
+                if n.axis == LEAF_NODE {
+                    scan_leaf::<TWO>(&self.leaves[n.children[0] as usize], q, &mut best);
+                    break;
+                }
+                let axis = n.axis as usize;
+                let diff = q[axis] - n.split;
+                let (near, far) = if diff < 0.0 {
+                    (n.children[0], n.children[1])
+                } else {
+                    (n.children[1], n.children[0])
+                };
+                let far_bound = bound - offset[axis] * offset[axis] + diff * diff;
+                let reach = if TWO { best[1].0 } else { best[0].0 };
+                if far_bound < reach {
+                    let mut far_offset = offset;
+                    far_offset[axis] = diff;
+                    stack[depth] = Pending {
+                        node: far,
+                        bound: far_bound,
+                        offset: far_offset,
+                    };
+                    depth += 1;
+                }
+                // The near cell keeps the parent's offsets.
+                node = near;
+            }
+        }
+        let neighbour = |(d, i): (f32, u32)| Neighbour {
+            index: i as usize,
+            distance_squared: d,
+        };
+        NearestTwo {
+            first: neighbour(best[0]),
+            second: (best[1].1 != u32::MAX).then(|| neighbour(best[1])),
+        }
+    }
+}
+
+/// The leaf's 32 squared distances (padding: infinity) and their minimum; only a leaf with
+/// something better than the current best (second best) is looked at lane by lane. A lane
+/// ties with the best only if strictly closer, so the first of equal points found stays.
+#[inline(always)]
+fn scan_leaf<const TWO: bool>(leaf: &Leaf, q: &[f32; 3], best: &mut [(f32, u32); 2]) {
+    // Eight running minima, one per lane of two SSE registers, then theirs.
+    const LANES: usize = 8;
+    let mut d = [0.0f32; LEAF];
+    let mut lanes = [f32::INFINITY; LANES];
+    for c in 0..LEAF / LANES {
+        for (j, lane) in lanes.iter_mut().enumerate() {
+            let i = c * LANES + j;
+            let dx = leaf.x[i] - q[0];
+            let dy = leaf.y[i] - q[1];
+            let dz = leaf.z[i] - q[2];
+            let v = dx * dx + dy * dy + dz * dz;
+            d[i] = v;
+            *lane = if v < *lane { v } else { *lane };
+        }
+    }
+    let mut min = f32::INFINITY;
+    for &v in &lanes {
+        min = if v < min { v } else { min };
+    }
+    let reach = if TWO { best[1].0 } else { best[0].0 };
+    if min >= reach {
+        return;
+    }
+    if TWO {
+        for (i, &v) in d.iter().enumerate() {
+            if v < best[1].0 {
+                let item = (v, leaf.index[i]);
+                if v < best[0].0 {
+                    best[1] = best[0];
+                    best[0] = item;
+                } else {
+                    best[1] = item;
+                }
+            }
+        }
+    } else {
+        let lane = d
+            .iter()
+            .position(|&v| v == min)
+            .expect("the minimum is a lane");
+        best[0] = (min, leaf.index[lane]);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use nalgebra::Point3;
+    use rand::SeedableRng;
+    use rand::rngs::Xoshiro256PlusPlus;
+
+    use super::NearestTree;
+    use crate::cloud::knn::tests::{brute_force, check_ranked, lattice_with_piles, random_points};
+
+    /// Both queries against the brute-force ranking: the nearest, and the two nearest as
+    /// distinct points closest first (ties may swap indices, not distances).
+    fn check(points: &[Point3<f32>], queries: &[Point3<f32>]) {
+        let tree = NearestTree::build(points).unwrap();
+        assert_eq!(tree.len(), points.len());
+        for q in queries {
+            let all = brute_force(points, q);
+            let one = tree.nearest(&[q.x, q.y, q.z]);
+            check_ranked(points, q, &[one], 1, &all);
+            let two = tree.nearest_two(&[q.x, q.y, q.z]);
+            assert_eq!(two.first.distance_squared, one.distance_squared);
+            let got: Vec<_> = std::iter::once(two.first).chain(two.second).collect();
+            check_ranked(points, q, &got, points.len().min(2), &all);
+        }
+    }
+
+    #[test]
+    fn nearest_and_nearest_two_match_brute_force() {
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(21);
+        // Sizes around a leaf (32), an odd split (33 = 32 + 1), and a few levels deep.
+        for n in [1, 2, 31, 32, 33, 65, 500, 3000] {
+            let points = random_points(n, 10.0, &mut rng);
+            let mut queries = random_points(120, 13.0, &mut rng);
+            queries.extend(points.iter().step_by(n.div_ceil(20)).copied());
+            check(&points, &queries);
+        }
+    }
+
+    /// Voxel centroids on a lattice (ties on every split plane) and piles of identical points
+    /// larger than a leaf.
+    #[test]
+    fn exact_on_lattices_and_repeated_points() {
+        let points = lattice_with_piles(70);
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(22);
+        let mut queries = random_points(150, 4.0, &mut rng);
+        queries.extend(points.iter().step_by(7).copied());
+        check(&points, &queries);
+        // On a pile the two nearest are two distinct copies at distance 0.
+        let tree = NearestTree::build(&points).unwrap();
+        let two = tree.nearest_two(&[-3.0, 0.0, 0.0]);
+        let second = two.second.unwrap();
+        assert_eq!(
+            (two.first.distance_squared, second.distance_squared),
+            (0.0, 0.0)
+        );
+        assert_ne!(two.first.index, second.index);
+    }
+
+    /// A scan-sized tree (many levels, most subtrees pruned): the two smallest distances of a
+    /// linear scan, for queries near the points and far outside them.
+    #[test]
+    fn deep_trees_prune_nothing_they_need() {
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(23);
+        let points = random_points(20_000, 30.0, &mut rng);
+        let tree = NearestTree::build(&points).unwrap();
+        for q in random_points(300, 40.0, &mut rng) {
+            let mut d: Vec<f64> = points
+                .iter()
+                .map(|p| (p.cast::<f64>() - q.cast::<f64>()).norm_squared())
+                .collect();
+            d.select_nth_unstable_by(1, f64::total_cmp);
+            let (first, second) = (d[0].min(d[1]), d[0].max(d[1]));
+            let two = tree.nearest_two(&[q.x, q.y, q.z]);
+            let close = |a: f32, b: f64| (a as f64 - b).abs() <= 1e-5 * b.max(1e-6);
+            assert!(close(two.first.distance_squared, first), "{q:?}");
+            assert!(close(two.second.unwrap().distance_squared, second), "{q:?}");
+        }
+    }
+
+    #[test]
+    fn one_point_has_no_second_and_nothing_is_no_tree() {
+        assert!(NearestTree::build(&[]).is_none());
+        let tree = NearestTree::build(&[Point3::new(1.0f32, 2.0, 3.0)]).unwrap();
+        let two = tree.nearest_two(&[1.0, 2.0, 5.0]);
+        assert_eq!((two.first.index, two.first.distance_squared), (0, 4.0));
+        assert_eq!(two.second, None);
+        assert!(!tree.is_empty());
+    }
+}
