@@ -7,6 +7,7 @@
 #   make bench-icp-peers  ICP on the real small_gicp pair beside small_gicp (benches/icp_peers.py)
 #   make bench-odometry-peers  scancov odometry beside KISS-ICP on simulated sequences and
 #               riverside02 0–165 (benches/odometry_peers.py; the real one needs SCANCOV_REAL_DATA)
+#   make bench-labelling-peers  labelling beside Open3D and small_gicp (benches/labelling_peers.py)
 #   make bench-native  the labelling benchmark built for this CPU with kiddo's SIMD kernels
 #   make simulate  a 100-frame mixed-world sequence in out/sim-mixed, with a preview PNG
 #   make loadtest  the covariance service under load (benches/loadtest.sh), figures in the README
@@ -34,7 +35,7 @@ ORT_VERSION := 1.31.1
 ORT_LIB     := .ort/libonnxruntime.so.$(ORT_VERSION)
 export ORT_DYLIB_PATH ?= $(CURDIR)/$(ORT_LIB)
 
-.PHONY: run test lint bench bench-claims bench-workers bench-icp-peers bench-odometry-peers bench-native demo simulate onnxruntime fixtures loadtest soak fuzz default-models model-report table3 table3-wheel texture-scale FORCE
+.PHONY: run test lint bench bench-claims bench-workers bench-icp-peers bench-odometry-peers bench-labelling-peers bench-native demo simulate onnxruntime fixtures loadtest soak fuzz default-models model-report table3 table3-wheel texture-scale FORCE
 
 onnxruntime: $(ORT_LIB)
 
@@ -187,6 +188,27 @@ bench-icp-peers: $(VENV_STAMP) $(SCANCOV)
 bench-odometry-peers: $(VENV_STAMP) $(SCANCOV)
 	$(VENV)/bin/pip install --quiet kiss-icp==1.3.0
 	$(VENV)/bin/python benches/odometry_peers.py
+
+# Labelling (Algorithm 1, frames 10, 15, 19 of a simulated urban drive, localization, n = 100)
+# with scancov's default build beside Open3D 0.20 and small_gicp 1.0.1 (PyPI), LABEL_ROUNDS
+# interleaved rounds (benches/labelling_peers.py; Open3D's wheel needs Debian's libusb).
+LABEL_ROUNDS ?= 3
+LIBUSB := /usr/lib/x86_64-linux-gnu/libusb-1.0.so.0
+$(LIBUSB):
+	$(SUDO) apt-get install -y --no-install-recommends libusb-1.0-0 || \
+		{ $(SUDO) apt-get update && $(SUDO) apt-get install -y --no-install-recommends libusb-1.0-0; }
+bench-labelling-peers: $(VENV_STAMP) $(SCANCOV) $(LIBUSB)
+	$(VENV)/bin/pip install --quiet open3d==0.20.0 small_gicp==1.0.1
+	$(CARGO) build --release --locked --example label_table
+	rm -rf out/sim-urban40
+	$(SCANCOV) simulate --world urban --frames 40 --seed 1 --out out/sim-urban40
+	for round in $$(seq $(LABEL_ROUNDS)); do \
+		echo "== round $$round"; \
+		target/release/examples/label_table out/sim-urban40 localization 100 10 15 19 || exit 1; \
+		$(VENV)/bin/python benches/labelling_peers.py out/sim-urban40 --frames 10 15 19 || exit 1; \
+		$(VENV)/bin/python benches/labelling_peers.py out/sim-urban40 --frames 10 15 19 \
+			--engine small_gicp || exit 1; \
+	done
 
 # The labelling benchmark built for this machine's CPU with kiddo's SIMD kernels (not portable).
 bench-native:

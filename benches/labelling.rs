@@ -5,8 +5,8 @@
 //!
 //! Prints the frames per minute of `label_frame` over frames 10–19 (the frames with complete
 //! windows) with the mean breakdown (load, map build, normals, ICP runs), then benchmarks the map
-//! build alone and one whole frame. `benches/open3d_labelling.py` runs the same problem with
-//! Open3D's ICP for a side-by-side ratio.
+//! build alone and one whole frame. `benches/labelling_peers.py` runs the same problem with
+//! Open3D's ICP (or, `--engine small_gicp`, small_gicp's) for a side-by-side ratio.
 //!
 //! Under `cargo test --benches` (criterion's test mode: no `--bench` argument) the sequence uses a
 //! 16 × 500 sensor and n = 4, so the check takes a few seconds.
