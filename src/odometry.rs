@@ -150,6 +150,32 @@ pub struct StageSeconds {
     pub window: f64,
 }
 
+impl StageSeconds {
+    /// Each stage's mean over `frames` (zeros for none).
+    pub fn mean<'a>(frames: impl IntoIterator<Item = &'a StageSeconds>) -> Self {
+        let mut sum = StageSeconds::default();
+        let mut n = 0usize;
+        for s in frames {
+            sum.load += s.load;
+            sum.merge += s.merge;
+            sum.target += s.target;
+            sum.source += s.source;
+            sum.icp += s.icp;
+            sum.window += s.window;
+            n += 1;
+        }
+        let n = n.max(1) as f64;
+        StageSeconds {
+            load: sum.load / n,
+            merge: sum.merge / n,
+            target: sum.target / n,
+            source: sum.source / n,
+            icp: sum.icp / n,
+            window: sum.window / n,
+        }
+    }
+}
+
 #[derive(Debug, thiserror::Error)]
 pub enum OdometryError {
     #[error("invalid odometry configuration: {0}")]
@@ -209,11 +235,7 @@ pub fn run(
                     ),
                 }
             },
-            || {
-                let clock = Instant::now();
-                let points = map_points(&scan, config.map_voxel);
-                (points, clock.elapsed().as_secs_f64())
-            },
+            || timed(|| map_points(&scan, config.map_voxel)),
         );
         stages.window = window_seconds;
         if window.len() == config.map_frames {
@@ -260,6 +282,13 @@ fn map_points(scan: &PointCloud, voxel: f64) -> Vec<Point3<f32>> {
     }
 }
 
+/// `f`'s result and its wall time, s.
+fn timed<T>(f: impl FnOnce() -> T) -> (T, f64) {
+    let clock = Instant::now();
+    let out = f();
+    (out, clock.elapsed().as_secs_f64())
+}
+
 /// Registers scan k to the previous scans, placed in frame k−1 with their estimated poses.
 fn register_to_map(
     scan: &PointCloud,
@@ -270,50 +299,37 @@ fn register_to_map(
     config: &OdometryConfig,
     stages: &mut StageSeconds,
 ) -> Result<(Se3, FrameStatus, Cov6), IcpError> {
-    let mut clock = Instant::now();
-    let mut lap = || {
-        let now = Instant::now();
-        let s = (now - clock).as_secs_f64();
-        clock = now;
-        s
-    };
-    let prev_from_world = frames[k - 1].pose.inverse();
-    let first = k - window.len();
-    let mut merged = Vec::with_capacity(window.iter().map(Vec::len).sum());
-    for (offset, points) in window.iter().enumerate() {
-        let prev_from_j = prev_from_world * frames[first + offset].pose;
-        let cloud = PointCloud::new(points.clone()).transformed(&prev_from_j);
-        merged.extend_from_slice(cloud.points());
-    }
-    stages.merge = lap();
+    let (merged, merge_seconds) = timed(|| {
+        let prev_from_world = frames[k - 1].pose.inverse();
+        let first = k - window.len();
+        let mut merged = Vec::with_capacity(window.iter().map(Vec::len).sum());
+        for (offset, points) in window.iter().enumerate() {
+            let prev_from_j = prev_from_world * frames[first + offset].pose;
+            let cloud = PointCloud::new(points.clone()).transformed(&prev_from_j);
+            merged.extend_from_slice(cloud.points());
+        }
+        PointCloud::new(merged)
+    });
+    stages.merge = merge_seconds;
     let normals = NormalConfig {
         neighbours: config.normal_neighbours,
         ..NormalConfig::default()
     };
-    let merged = PointCloud::new(merged);
     let ((target, target_seconds), (source, source_seconds)) = rayon::join(
         || {
-            let clock = Instant::now();
-            let target = prepare_target(
-                &merged,
-                Some(config.map_voxel as f32),
-                &normals,
-                &Point3::origin(),
-            );
-            (target, clock.elapsed().as_secs_f64())
+            timed(|| {
+                let voxel = Some(config.map_voxel as f32);
+                prepare_target(&merged, voxel, &normals, &Point3::origin())
+            })
         },
-        || {
-            let clock = Instant::now();
-            let source = prepare_source(scan, Some(config.scan_voxel as f32));
-            (source, clock.elapsed().as_secs_f64())
-        },
+        || timed(|| prepare_source(scan, Some(config.scan_voxel as f32))),
     );
     stages.target = target_seconds;
     stages.source = source_seconds;
     let (target, source) = (target?, source?);
-    lap();
-    let result = register(&source, &target, guess, &config.icp)?;
-    stages.icp = lap();
+    let (result, icp_seconds) = timed(|| register(&source, &target, guess, &config.icp));
+    stages.icp = icp_seconds;
+    let result = result?;
     Ok((
         result.target_from_source,
         FrameStatus::Registered {

@@ -95,7 +95,7 @@ pub fn run(args: OdometryArgs) -> anyhow::Result<()> {
         .filter(|f| matches!(f.status, FrameStatus::Failed { .. }))
         .count();
     let seconds: f64 = frames.iter().map(|f| f.seconds).sum();
-    let mean = mean_stages(&frames);
+    let mean = StageSeconds::mean(frames.iter().map(|f| &f.stages));
     eprintln!(
         "{} frames, {failed} failed registration(s), {:.1} ms/frame (load {:.1}, merge {:.1}, \
          target {:.1}, source {:.1}, icp {:.1}, window {:.1}) -> {}",
@@ -121,29 +121,6 @@ pub fn run(args: OdometryArgs) -> anyhow::Result<()> {
         println!("{summary}");
     }
     Ok(())
-}
-
-/// Each stage's mean over the frames, s.
-fn mean_stages(frames: &[odometry::OdometryFrame]) -> StageSeconds {
-    let mut sum = StageSeconds::default();
-    for f in frames {
-        let s = &f.stages;
-        sum.load += s.load;
-        sum.merge += s.merge;
-        sum.target += s.target;
-        sum.source += s.source;
-        sum.icp += s.icp;
-        sum.window += s.window;
-    }
-    let n = frames.len().max(1) as f64;
-    StageSeconds {
-        load: sum.load / n,
-        merge: sum.merge / n,
-        target: sum.target / n,
-        source: sum.source / n,
-        icp: sum.icp / n,
-        window: sum.window / n,
-    }
 }
 
 /// Raises `flag` on Ctrl-C, so the run stops between frames and writes nothing.
