@@ -215,8 +215,16 @@ impl NearestTree {
             index: i as usize,
             distance_squared: d,
         };
+        // A query that finds nothing (NaN coordinates, or so far out that every squared distance
+        // overflows) gets point 0 at infinity, as from kiddo: a valid index that no
+        // correspondence gate accepts.
+        let first = if best[0].1 == u32::MAX {
+            (f32::INFINITY, 0)
+        } else {
+            best[0]
+        };
         NearestTwo {
-            first: neighbour(best[0]),
+            first: neighbour(first),
             second: (best[1].1 != u32::MAX).then(|| neighbour(best[1])),
         }
     }
@@ -346,6 +354,23 @@ mod tests {
             let close = |a: f32, b: f64| (a as f64 - b).abs() <= 1e-5 * b.max(1e-6);
             assert!(close(two.first.distance_squared, first), "{q:?}");
             assert!(close(two.second.unwrap().distance_squared, second), "{q:?}");
+        }
+    }
+
+    #[test]
+    fn a_query_that_finds_nothing_gets_a_valid_index_at_infinity() {
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(24);
+        let tree = NearestTree::build(&random_points(100, 1.0, &mut rng)).unwrap();
+        for q in [[f32::NAN, 0.0, 0.0], [3e19, 0.0, 0.0]] {
+            let one = tree.nearest(&q);
+            assert_eq!(
+                (one.index, one.distance_squared),
+                (0, f32::INFINITY),
+                "{q:?}"
+            );
+            let two = tree.nearest_two(&q);
+            assert_eq!(two.first, one);
+            assert_eq!(two.second, None);
         }
     }
 
