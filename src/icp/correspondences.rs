@@ -9,10 +9,10 @@
 //! - if d₁ − ε > max distance, nothing is within reach: still an outlier, no search;
 //! - otherwise search again (two nearest, to refresh d₁ and d₂).
 //!
-//! The two-nearest search costs ~1.3× a nearest-one search ([`crate::cloud::nearest`]; it was
-//! ~1.7× with kiddo's), which pays off only once points have
-//! slowed down: a point that moved more than [`SETTLED`] since its last search (early iterations)
-//! gets a nearest-one search and a memory that can only prove it an outlier.
+//! The two-nearest search costs ~1.8× a nearest-one search (criterion `nearest/50k_map`, with
+//! [`crate::cloud::nearest`] as with kiddo's tree before it), which pays off only once points
+//! have slowed down: a point that moved more than [`SETTLED`] since its last search (early
+//! iterations) gets a nearest-one search and a memory that can only prove it an outlier.
 //!
 //! The answer is the one a fresh search would give (exact up to distance ties), and each point's
 //! memory depends only on its own history, so results stay independent of the thread count.
