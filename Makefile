@@ -8,7 +8,6 @@
 #   make bench-odometry-peers  scancov odometry beside KISS-ICP on simulated sequences and
 #               riverside02 0–165 (benches/odometry_peers.py; the real one needs SCANCOV_REAL_DATA)
 #   make bench-labelling-peers  labelling beside Open3D and small_gicp (benches/labelling_peers.py)
-#   make bench-native  the labelling benchmark built for this CPU with kiddo's SIMD kernels
 #   make simulate  a 100-frame mixed-world sequence in out/sim-mixed, with a preview PNG
 #   make loadtest  the covariance service under load (benches/loadtest.sh), figures in the README
 #   make soak   5 minutes of mixed traffic with keys, reloads and jobs (benches/soak.sh)
@@ -35,7 +34,7 @@ ORT_VERSION := 1.31.1
 ORT_LIB     := .ort/libonnxruntime.so.$(ORT_VERSION)
 export ORT_DYLIB_PATH ?= $(CURDIR)/$(ORT_LIB)
 
-.PHONY: run test lint bench bench-claims bench-workers bench-icp-peers bench-odometry-peers bench-labelling-peers bench-native demo simulate onnxruntime fixtures loadtest soak fuzz default-models model-report table3 table3-wheel texture-scale FORCE
+.PHONY: run test lint bench bench-claims bench-workers bench-icp-peers bench-odometry-peers bench-labelling-peers demo simulate onnxruntime fixtures loadtest soak fuzz default-models model-report table3 table3-wheel texture-scale FORCE
 
 onnxruntime: $(ORT_LIB)
 
@@ -209,11 +208,6 @@ bench-labelling-peers: $(VENV_STAMP) $(SCANCOV) $(LIBUSB)
 		$(VENV)/bin/python benches/labelling_peers.py out/sim-urban40 --frames 10 15 19 \
 			--engine small_gicp || exit 1; \
 	done
-
-# The labelling benchmark built for this machine's CPU with kiddo's SIMD kernels (not portable).
-bench-native:
-	RUSTFLAGS="-C target-cpu=native" CARGO_TARGET_DIR=target/native \
-		$(CARGO) bench --locked --features simd --bench labelling
 
 simulate:
 	rm -rf out/sim-mixed

@@ -1,7 +1,7 @@
 //! Point-cloud preprocessing: voxel downsampling of 120k points, normals of a 50k-point map, and
 //! the 20 nearest neighbours of each of its points alone (the normals' share); ICP's nearest-one
-//! and nearest-two searches of 50k queries near that map, beside kiddo's over the same points
-//! (what ICP searched with before).
+//! and nearest-two searches of 50k queries near that map; each search beside kiddo's over the
+//! same points (what scancov searched with before `NearestTree`).
 //!
 //! Uses the real data under `$SCANCOV_REAL_DATA` (small_gicp pair, riverside02) when set, and
 //! synthetic room samples of the same sizes otherwise (said on stderr).
@@ -19,7 +19,8 @@ use scancov::cloud::synthetic::{room, sample};
 use scancov::cloud::voxel::voxel_downsample;
 use scancov::geometry::Se3;
 
-/// The layout `PointIndex` gives kiddo (Eytzinger stems, flat buckets of 32).
+/// kiddo's immutable layout as scancov used it before `NearestTree` (Eytzinger stems, flat
+/// buckets of 32).
 type KiddoTree = kiddo::KdTree<
     f32,
     u32,
@@ -84,15 +85,38 @@ fn benches(c: &mut Criterion) {
     let map = map_50k(&real);
     let config = NormalConfig::default();
     let points = map.points();
-    let index = scancov::cloud::knn::PointIndex::build(points).unwrap();
+    let kiddo: KiddoTree =
+        KiddoTree::new_from_slice(&points.iter().map(|p| [p.x, p.y, p.z]).collect::<Vec<_>>())
+            .unwrap();
+    let tree = NearestTree::build(points).unwrap();
     let k = std::num::NonZeroUsize::new(20).unwrap();
-    c.bench_function("knn/50k_map/k20/point_index", |b| {
+    // The normals' search: the 20 nearest of every map point, collected into a reused Vec.
+    c.bench_function("nearest/50k_map/k20", |b| {
         let mut out = Vec::with_capacity(20);
         b.iter(|| {
             let mut sum = 0.0f32;
             for p in points {
-                index.nearest_k(&[p.x, p.y, p.z], k, &mut out);
+                tree.nearest_k(&[p.x, p.y, p.z], k, &mut out);
                 sum += out[19].distance_squared;
+            }
+            sum
+        })
+    });
+    c.bench_function("nearest/50k_map/kiddo/k20", |b| {
+        let mut out = Vec::with_capacity(20);
+        b.iter(|| {
+            let mut sum = 0.0f32;
+            for p in points {
+                out.clear();
+                out.extend(
+                    kiddo
+                        .query(&[p.x, p.y, p.z])
+                        .nearest_n::<kiddo::SquaredEuclidean<f32>>(k)
+                        .execute()
+                        .into_iter()
+                        .map(|n| (n.item, n.distance)),
+                );
+                sum += out[19].1;
             }
             sum
         })
@@ -102,9 +126,6 @@ fn benches(c: &mut Criterion) {
         .iter()
         .map(|p| [p.x + 0.3, p.y - 0.2, p.z + 0.1])
         .collect();
-    let kiddo: KiddoTree =
-        KiddoTree::new_from_slice(&points.iter().map(|p| [p.x, p.y, p.z]).collect::<Vec<_>>())
-            .unwrap();
     c.bench_function("nearest/50k_map/kiddo/one", |b| {
         b.iter(|| {
             let mut sum = 0.0f32;
@@ -118,7 +139,6 @@ fn benches(c: &mut Criterion) {
             sum
         })
     });
-    let tree = NearestTree::build(points).unwrap();
     c.bench_function("nearest/50k_map/one", |b| {
         b.iter(|| {
             let mut sum = 0.0f32;

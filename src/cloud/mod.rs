@@ -3,7 +3,6 @@
 
 pub mod crop;
 pub mod io;
-pub mod knn;
 pub mod nearest;
 pub mod normals;
 pub mod point_cloud;

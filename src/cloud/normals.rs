@@ -12,7 +12,7 @@ use std::num::NonZeroUsize;
 use nalgebra::{Matrix3, Point3, SymmetricEigen, Vector3};
 use rayon::prelude::*;
 
-use super::knn::PointIndex;
+use super::nearest::NearestTree;
 use super::{Normal, PointCloud};
 
 /// Parameters of [`estimate_normals`].
@@ -51,7 +51,7 @@ pub fn estimate_normals(
     viewpoint: &Point3<f32>,
 ) -> PointCloud {
     let points = cloud.points();
-    let Some(index) = PointIndex::build(points) else {
+    let Some(index) = NearestTree::build(points) else {
         return cloud.clone();
     };
     let normals = estimate_with_index(points, &index, config, viewpoint);
@@ -64,7 +64,7 @@ pub fn estimate_normals(
 /// Like [`estimate_normals`] with a prebuilt index over `points` (ICP targets keep theirs).
 pub fn estimate_with_index(
     points: &[Point3<f32>],
-    index: &PointIndex,
+    index: &NearestTree,
     config: &NormalConfig,
     viewpoint: &Point3<f32>,
 ) -> Vec<Normal> {
@@ -75,7 +75,7 @@ pub fn estimate_with_index(
 /// `index` indexes): a subset of a cloud at a fraction of the cost.
 pub fn estimate_at(
     points: &[Point3<f32>],
-    index: &PointIndex,
+    index: &NearestTree,
     queries: &[Point3<f32>],
     config: &NormalConfig,
     viewpoint: &Point3<f32>,

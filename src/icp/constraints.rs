@@ -15,7 +15,7 @@
 use nalgebra::{Matrix6, Point3, SymmetricEigen, Vector6};
 use rayon::prelude::*;
 
-use crate::cloud::knn::PointIndex;
+use crate::cloud::nearest::NearestTree;
 use crate::cloud::normals::{NormalConfig, estimate_at};
 use crate::geometry::covariance::{Cov6, floored_inverse, symmetrize};
 use crate::geometry::se3::Tangent;
@@ -177,7 +177,7 @@ fn self_hessian_over(
         planar,
         points: queries.len(),
     };
-    let index = PointIndex::build(points).ok_or(unconstrained(0))?;
+    let index = NearestTree::build(points).ok_or(unconstrained(0))?;
     let fitted = estimate_at(points, &index, queries, normals, &Point3::origin());
     let mut hessian = Matrix6::zeros();
     let mut range_squared = 0.0;

@@ -6,7 +6,7 @@ use nalgebra::Point3;
 use super::{IcpError, Target};
 use crate::cloud::PointCloud;
 use crate::cloud::crop::sanitize;
-use crate::cloud::knn::PointIndex;
+use crate::cloud::nearest::NearestTree;
 use crate::cloud::normals::{NormalConfig, estimate_with_index};
 use crate::cloud::voxel::voxel_downsample;
 
@@ -60,8 +60,9 @@ pub fn prepare_target(
     viewpoint: &Point3<f32>,
 ) -> Result<Target, IcpError> {
     let cloud = downsample(cloud, voxel)?;
-    let index =
-        PointIndex::build(cloud.points()).ok_or(IcpError::TooFewTargetPoints { got: 0, min: 6 })?;
+    let (index, order) = NearestTree::build_in_leaf_order(cloud.points())
+        .ok_or(IcpError::TooFewTargetPoints { got: 0, min: 6 })?;
+    let cloud = cloud.select(&order);
     let estimated = estimate_with_index(cloud.points(), &index, normals, viewpoint);
-    Target::from_parts(&cloud, &estimated)
+    Ok(Target::from_parts(&cloud, index, &estimated))
 }

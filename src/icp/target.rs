@@ -19,27 +19,36 @@ pub struct Target {
 impl Target {
     /// Builds the index over a cloud that already has normals. Points must be finite.
     pub fn new(cloud: &PointCloud) -> Result<Self, IcpError> {
-        let normals = cloud.normals().ok_or(IcpError::TargetWithoutNormals)?;
+        if cloud.normals().is_none() {
+            return Err(IcpError::TargetWithoutNormals);
+        }
         require_finite(cloud.points(), "target points")?;
-        Self::from_parts(cloud, normals)
+        let (index, order) = NearestTree::build_in_leaf_order(cloud.points()).ok_or(
+            IcpError::TooFewTargetPoints {
+                got: cloud.len(),
+                min: 6,
+            },
+        )?;
+        let cloud = cloud.select(&order);
+        let normals = cloud.normals().expect("select keeps the normals");
+        Ok(Self::from_parts(&cloud, index, normals))
     }
 
-    /// Builds from finite points and their normals (estimated by the caller, which may have
-    /// indexed the points for that with kiddo: ICP's own searches use [`NearestTree`]).
+    /// Builds from finite points, the tree over them (which the caller estimated the normals
+    /// with) and their normals. The points are best in the tree's leaf order
+    /// ([`NearestTree::build_in_leaf_order`]): ICP reads them at every correspondence.
     pub(crate) fn from_parts(
         cloud: &PointCloud,
+        index: NearestTree,
         normals: &[crate::cloud::Normal],
-    ) -> Result<Self, IcpError> {
-        let index = NearestTree::build(cloud.points()).ok_or(IcpError::TooFewTargetPoints {
-            got: cloud.len(),
-            min: 6,
-        })?;
-        Ok(Self {
+    ) -> Self {
+        debug_assert_eq!(index.len(), cloud.len());
+        Self {
             points: cloud.points().to_vec(),
             normals: normals.iter().map(|n| n.direction).collect(),
             planar: normals.iter().map(|n| n.planar).collect(),
             index,
-        })
+        }
     }
 
     pub fn len(&self) -> usize {
