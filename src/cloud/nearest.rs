@@ -724,4 +724,26 @@ mod tests {
             assert!(out.is_empty(), "{out:?}");
         }
     }
+
+    /// Renumbered in leaf order: `order` is a permutation, and every search over the renumbered
+    /// tree answers items of the reordered points, exactly as the brute force over them.
+    #[test]
+    fn leaf_order_renumbers_items_into_a_permutation_of_the_points() {
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(16);
+        let points = random_points(1000, 5.0, &mut rng);
+        let (tree, order) = NearestTree::build_in_leaf_order(&points).unwrap();
+        let mut seen = order.clone();
+        seen.sort_unstable();
+        assert_eq!(seen, (0..points.len()).collect::<Vec<_>>());
+        assert_ne!(order, seen, "1000 random points already in leaf order");
+        let reordered: Vec<_> = order.iter().map(|&i| points[i]).collect();
+        let mut out = Vec::new();
+        for q in random_points(60, 6.0, &mut rng) {
+            let all = brute_force(&reordered, &q);
+            let query = [q.x, q.y, q.z];
+            check_ranked(&reordered, &q, &[tree.nearest(&query)], 1, &all);
+            tree.nearest_k(&query, NonZeroUsize::new(20).unwrap(), &mut out);
+            check_ranked(&reordered, &q, &out, 20, &all);
+        }
+    }
 }
