@@ -5,8 +5,9 @@
 //! of a k-nearest query are kept as integer sort keys, on the stack for k ≤ 32.
 //!
 //! Against kiddo's tree (same bucket size), which every search went through before, it answers
-//! nearest-one and nearest-two queries (kiddo: `nearest_n` with n = 2) about 2× faster, and k = 20
-//! queries about 1.5× faster (`benches/cloud.rs`, `nearest/…`; issue 19, targets 1, 3 and 4). The
+//! nearest-one queries 1.2–1.9× faster, nearest-two (kiddo: `nearest_n` with n = 2) 1.7–2× and
+//! k = 20 queries ~1.7× faster, by machine (`benches/cloud.rs`, `nearest/…`; issue 19, targets
+//! 1, 3 and 4). The
 //! same loops compiled for AVX2 or AVX-512 were measured slower on an AVX-512 machine (the search
 //! is bound by the descent, not the leaf arithmetic), so there is one portable compilation and no
 //! CPU dispatch.
