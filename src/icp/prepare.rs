@@ -6,8 +6,7 @@ use nalgebra::Point3;
 use super::{IcpError, Target};
 use crate::cloud::PointCloud;
 use crate::cloud::crop::sanitize;
-use crate::cloud::nearest::NearestTree;
-use crate::cloud::normals::{NormalConfig, estimate_with_index};
+use crate::cloud::normals::NormalConfig;
 use crate::cloud::voxel::voxel_downsample;
 
 /// How a pair of clouds is prepared before ICP. `Default` gives the values of the foundation's
@@ -59,10 +58,5 @@ pub fn prepare_target(
     normals: &NormalConfig,
     viewpoint: &Point3<f32>,
 ) -> Result<Target, IcpError> {
-    let cloud = downsample(cloud, voxel)?;
-    let (index, order) = NearestTree::build_in_leaf_order(cloud.points())
-        .ok_or(IcpError::TooFewTargetPoints { got: 0, min: 6 })?;
-    let cloud = cloud.select(&order);
-    let estimated = estimate_with_index(cloud.points(), &index, normals, viewpoint);
-    Ok(Target::from_parts(&cloud, index, &estimated))
+    Target::with_normals(&downsample(cloud, voxel)?, normals, viewpoint)
 }

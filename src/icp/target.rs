@@ -7,6 +7,7 @@ use super::IcpError;
 use super::error::require_finite;
 use crate::cloud::PointCloud;
 use crate::cloud::nearest::NearestTree;
+use crate::cloud::normals::{NormalConfig, estimate_with_index};
 
 /// A target cloud ready for point-to-plane ICP.
 pub struct Target {
@@ -23,21 +24,25 @@ impl Target {
             return Err(IcpError::TargetWithoutNormals);
         }
         require_finite(cloud.points(), "target points")?;
-        let (index, order) = NearestTree::build_in_leaf_order(cloud.points()).ok_or(
-            IcpError::TooFewTargetPoints {
-                got: cloud.len(),
-                min: 6,
-            },
-        )?;
-        let cloud = cloud.select(&order);
+        let (index, cloud) = leaf_ordered(cloud)?;
         let normals = cloud.normals().expect("select keeps the normals");
         Ok(Self::from_parts(&cloud, index, normals))
     }
 
-    /// Builds from finite points, the tree over them (which the caller estimated the normals
-    /// with) and their normals. The points are best in the tree's leaf order
-    /// ([`NearestTree::build_in_leaf_order`]): ICP reads them at every correspondence.
-    pub(crate) fn from_parts(
+    /// Builds over finite points, estimating their normals with the same tree that ICP will
+    /// search (one tree per map).
+    pub(crate) fn with_normals(
+        cloud: &PointCloud,
+        config: &NormalConfig,
+        viewpoint: &Point3<f32>,
+    ) -> Result<Self, IcpError> {
+        let (index, cloud) = leaf_ordered(cloud)?;
+        let normals = estimate_with_index(cloud.points(), &index, config, viewpoint);
+        Ok(Self::from_parts(&cloud, index, &normals))
+    }
+
+    /// Builds from the leaf-ordered points, the tree over them and their normals.
+    fn from_parts(
         cloud: &PointCloud,
         index: NearestTree,
         normals: &[crate::cloud::Normal],
@@ -58,4 +63,16 @@ impl Target {
     pub fn is_empty(&self) -> bool {
         self.points.is_empty()
     }
+}
+
+/// The tree over `cloud` and the cloud stored in the tree's leaf order
+/// ([`NearestTree::build_in_leaf_order`]): ICP reads a correspondence's point and normal at every
+/// iteration, and reads them near where the search read its leaf.
+fn leaf_ordered(cloud: &PointCloud) -> Result<(NearestTree, PointCloud), IcpError> {
+    let (index, order) =
+        NearestTree::build_in_leaf_order(cloud.points()).ok_or(IcpError::TooFewTargetPoints {
+            got: cloud.len(),
+            min: 6,
+        })?;
+    Ok((index, cloud.select(&order)))
 }

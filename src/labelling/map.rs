@@ -35,8 +35,6 @@ use super::{LabelError, LabelSpec, MapWindow, Timings};
 use crate::cloud::PointCloud;
 use crate::cloud::crop::sanitize;
 use crate::cloud::io::sequence::Sequence;
-use crate::cloud::nearest::NearestTree;
-use crate::cloud::normals::estimate_with_index;
 use crate::cloud::voxel::voxel_downsample;
 use crate::geometry::Se3;
 use crate::icp::{IcpError, Target, prepare_source};
@@ -195,15 +193,8 @@ pub fn build_frame_map(
         return Err(icp_error(IcpError::TooFewTargetPoints { got, min }));
     }
     let started = Instant::now();
-    let (index, order) = NearestTree::build_in_leaf_order(map.points()).ok_or(icp_error(
-        IcpError::TooFewTargetPoints {
-            got: map.len(),
-            min,
-        },
-    ))?;
-    let map = map.select(&order);
-    let normals = estimate_with_index(map.points(), &index, &spec.map_normals(), &Point3::origin());
-    let target = Target::from_parts(&map, index, &normals);
+    let target =
+        Target::with_normals(&map, &spec.map_normals(), &Point3::origin()).map_err(icp_error)?;
     let normals_seconds = started.elapsed().as_secs_f64();
 
     Ok(FrameMap {
